@@ -1,0 +1,80 @@
+"""The ``coach-live`` command: one entry point, one small module per subcommand.
+
+Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``.  Modules are
+imported lazily so that a missing optional library (say, hidapi) only affects the commands
+that need it.  User mistakes (:class:`~coach_live.errors.CoachLiveError`) print one line and
+exit with code 2; Ctrl-C exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+from typing import Sequence
+
+from ..errors import CoachLiveError
+
+#: name → (module, one-line help).
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "inspect": ("coach_live.cli.inspect", "describe a recording: rate, frames, joints, marker set, gaps"),
+    "convert": ("coach_live.cli.convert", "write a recording's joint centres as CSV or npz"),
+    "expert": ("coach_live.cli.expert", "add, list, show or remove stored experts"),
+    "compare": ("coach_live.cli.compare", "compare a learner recording with an expert, offline"),
+    "engine": ("coach_live.cli.engine", "run the comparison engine process (ZeroMQ)"),
+    "record": ("coach_live.cli.record", "record every live message into a session file"),
+    "replay": ("coach_live.cli.replay", "republish a recorded session with its timing"),
+    "broker": ("coach_live.cli.broker", "run an XSUB/XPUB proxy where drivers and viewers meet"),
+    "tap": ("coach_live.cli.tap", "print live messages and their rates"),
+    "keys": ("coach_live.cli.keys", "generate CurveZMQ key pairs"),
+    "drive": ("coach_live.cli.drive", "run a device driver (natnet, xbus, joycon, dualsense)"),
+    "simulate": ("coach_live.cli.simulate", "run a device simulator (natnet, xbus, joycon, dualsense)"),
+    "view": ("coach_live.cli.view", "show live or recorded feedback"),
+    "demo": ("coach_live.cli.demo", "run the whole live chain on bundled real data"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    """Subcommands whose module exists in this installation."""
+    out = {}
+    for name, (module, helptext) in SUBCOMMANDS.items():
+        if importlib.util.find_spec(module) is not None:
+            out[name] = (module, helptext)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coach-live", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, helptext) in _available().items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        p.set_defaults(_module=module)
+        importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_module", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except CoachLiveError as exc:
+        print(f"coach-live {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,17 @@
+"""``coach-live drive KIND``: run a device driver that publishes joint-centre frames."""
+
+from __future__ import annotations
+
+import argparse
+
+from drivers import DRIVERS
+
+from ._plugins import add_registry, run_registry
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_registry(parser, DRIVERS, "driver")
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_registry(args, "drive")

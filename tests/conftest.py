@@ -1,0 +1,41 @@
+"""Shared fixtures.  Real data lives in ``../shared/data`` (beside the checkout) or wherever
+``COACH_LIVE_SHARED_DATA`` points; tests that need it skip with a clear reason when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BUNDLED = REPO / "tests" / "data"
+
+
+def _shared_data_dir() -> Path:
+    env = os.environ.get("COACH_LIVE_SHARED_DATA")
+    return Path(env) if env else REPO.parent / "shared" / "data"
+
+
+SHARED_DATA = _shared_data_dir()
+
+
+def shared_file(relative: str) -> Path:
+    """Path of a file under the shared real-data folder, or skip the test when it is absent."""
+    path = SHARED_DATA / relative
+    if not path.exists():
+        pytest.skip(f"real data '{relative}' not found under {SHARED_DATA} "
+                    "(set COACH_LIVE_SHARED_DATA to the shared/data folder to run this test)")
+    return path
+
+
+@pytest.fixture
+def shared() -> "type[shared_file]":
+    """``shared('optical/cmu/cmu_02_05.c3d')`` → path, or skip."""
+    return shared_file
+
+
+@pytest.fixture(autouse=True)
+def _isolated_user_data(tmp_path_factory, monkeypatch):
+    """Stored experts go to a per-test folder, never the user's real data directory."""
+    monkeypatch.setenv("COACH_LIVE_HOME", str(tmp_path_factory.mktemp("coach_live_home")))
