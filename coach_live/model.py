@@ -307,3 +307,24 @@ class Feedback:
 def joint_mask(joints: Sequence[str], wanted: Mapping[str, bool]) -> np.ndarray:
     """Boolean mask over ``joints`` from a name → enabled mapping (missing names default to True)."""
     return np.array([bool(wanted.get(j, True)) for j in joints], dtype=bool)
+
+
+@dataclass
+class ImuSample:
+    """One reading of one inertial sensor, in the sensor's own frame, SI units.
+
+    ``acc`` is specific force (m/s², includes gravity's reaction), ``gyr`` angular rate (rad/s),
+    ``mag`` magnetic field (µT, or None), ``quat`` the device's own orientation estimate as
+    (w, x, y, z) sensor-to-world (or None when the device reports raw signals only).
+    ``time_s`` is the device's sample time (seconds); ``capture_ns`` is ``time.monotonic_ns()``
+    when the host received it.
+    """
+
+    sensor_id: str
+    time_s: float
+    capture_ns: int
+    acc: np.ndarray | None = None
+    gyr: np.ndarray | None = None
+    mag: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    counter: int | None = None
