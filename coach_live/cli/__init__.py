@@ -45,13 +45,18 @@ def _available() -> dict[str, tuple[str, str]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coach-live", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="coach-live",
+        description="Live motion coaching: where and when a learner's motion departs from an expert's.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, helptext) in _available().items():
         p = sub.add_parser(name, help=helptext, description=helptext)
-        p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        p.set_defaults(_module=module, _broken=None)
+        try:
+            importlib.import_module(module).add_arguments(p)
+        except Exception as exc:  # one broken or half-installed command must not take down the others
+            p.set_defaults(_broken=f"{type(exc).__name__}: {exc}")
     return parser
 
 
@@ -66,6 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not getattr(args, "_module", None):
         parser.print_help()
+        return 2
+    if args._broken:
+        print(f"coach-live {args.command}: error: this command is unavailable ({args._broken}); "
+              "reinstall with 'python3 -m pip install -e .'", file=sys.stderr)
         return 2
     try:
         return int(importlib.import_module(args._module).run(args) or 0)

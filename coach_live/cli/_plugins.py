@@ -16,7 +16,8 @@ def add_registry(parser: argparse.ArgumentParser, registry: dict[str, str], what
             continue
         try:
             mod = importlib.import_module(module)
-        except ImportError as exc:  # a device library is missing: say so when used
+            mod.add_arguments
+        except (ImportError, AttributeError) as exc:  # a device library is missing: say so when used
             p = sub.add_parser(name, help=f"{what} '{name}' (unavailable: {exc})")
             p.set_defaults(_plugin=None, _unavailable=str(exc))
             continue
