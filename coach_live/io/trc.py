@@ -1,0 +1,65 @@
+"""OpenSim TRC marker files (tab-separated text): labels, rate, units, and marker rows.
+
+Layout: ``PathFileType`` line; a line of header keys and one of their values (``DataRate``,
+``Units``...); a ``Frame#  Time  <label>  <blank>  <blank> ...`` line; an ``X1 Y1 Z1 ...`` line;
+then one row per frame.  An empty cell is a missing sample.  ``NumFrames`` is not trusted: the
+rows are counted.  OpenSim files are Y up by convention, which is the reader's up hint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FormatError
+from .markers import MarkerData
+
+
+def read_trc(path: str | Path) -> MarkerData:
+    """Markers in the file's own units and axes (``meta['file_units']``, ``meta['up_hint']``)."""
+    p = Path(path)
+    try:
+        lines = p.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as exc:
+        raise FormatError(f"cannot read '{p}': {exc.strerror}; check the path") from None
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise FormatError(f"cannot read '{p}': not a TRC file (first line must start with 'PathFileType')")
+    keys = lines[1].split("\t")
+    vals = lines[2].split("\t")
+    header = {k.strip(): v.strip() for k, v in zip(keys, vals)}
+    try:
+        rate = float(header.get("DataRate", header.get("CameraRate", "")))
+    except ValueError:
+        raise FormatError(f"cannot read '{p}': TRC header has no numeric DataRate") from None
+    cols = lines[3].split("\t")
+    labels = [c.strip() for c in cols[2::3]]
+    while labels and not labels[-1]:
+        labels.pop()
+    if not labels or any(not s for s in labels):
+        raise FormatError(f"cannot read '{p}': TRC marker-name line (line 4) is malformed")
+    m = len(labels)
+    rows = []
+    for lineno, line in enumerate(lines[5:], start=6):
+        if not line.strip():
+            continue
+        cells = line.split("\t")
+        if len(cells) < 2:
+            raise FormatError(f"cannot read '{p}': line {lineno} has no time column; the file is corrupt")
+        cells = cells[1:2 + 3 * m]
+        cells += [""] * (1 + 3 * m - len(cells))
+        try:
+            rows.append([float(c) if c.strip() else np.nan for c in cells])
+        except ValueError:
+            raise FormatError(f"cannot read '{p}': line {lineno} holds a non-numeric value; "
+                              "the file is corrupt") from None
+    if not rows:
+        raise FormatError(f"cannot read '{p}': the TRC file has no data rows")
+    data = np.asarray(rows, dtype=np.float64)
+    times = data[:, 0]
+    points = data[:, 1:].reshape(len(rows), m, 3)
+    valid = np.isfinite(points).all(axis=2)
+    points[~valid] = np.nan
+    meta = {"format": "trc", "source": str(p), "file_units": header.get("Units") or None,
+            "up_hint": "+Y", "header_frames": header.get("NumFrames")}
+    return MarkerData(tuple(labels), times, points, valid, rate, meta)
