@@ -9,11 +9,10 @@ _PACKAGE = Path(__file__).resolve().parent
 
 
 def configs_dir() -> Path:
-    """The ``configs/`` folder: ``$COACH_LIVE_CONFIGS``, else the checkout's top-level ``configs/``."""
+    """The ``configs/`` folder (marker sets, suits, sessions): ``$COACH_LIVE_CONFIGS``, else the
+    package's own (the checkout's top-level ``configs/`` links to it)."""
     env = os.environ.get("COACH_LIVE_CONFIGS")
-    if env:
-        return Path(env)
-    return _PACKAGE.parent / "configs"
+    return Path(env) if env else _PACKAGE / "configs"
 
 
 def bundled_data_dir() -> Path:
