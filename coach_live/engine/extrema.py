@@ -1,0 +1,173 @@
+"""Online extremum tracking per 1-D signal: the source design's Algorithm 2.
+
+Each coordinate of each joint is a signal.  Scanning its samples we count consecutive rises and
+consecutive falls; when a run of ``threshold`` rises completes while the confirmed trend was
+falling, the sample where that run began is a valley (V); a run of ``threshold`` falls after a
+rising trend marks a peak (P) at the start of the falls.  The first confirmed trend only sets
+the direction.  Start (S) is each signal's first valid sample and end (E) its last one (emitted
+by ``finish``).  Equal consecutive samples neither extend nor break a run.  An optional
+``min_delta`` (default 0, i.e. Algorithm 2 as published) also requires the confirming run to
+have moved that far, a hysteresis for noisy still signals.  Confirmation costs ``threshold``
+samples of delay.
+
+:class:`ExtremumTracker` is vectorised over channels (one call per frame for all J·3 signals);
+:func:`find_extrema` is the literal per-signal loop, the batch reference.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .stage import Stage
+
+#: Event types, in the row/column order of the source design's Table 4.1.
+VALLEY, PEAK, START, END = 0, 1, 2, 3
+KIND_NAMES = ("V", "P", "S", "E")
+
+
+class Event(NamedTuple):
+    """One typed event of one signal: sample ``index`` (from the tracker's start), confirmed at
+    sample ``confirmed`` (``index + threshold`` or later for V/P)."""
+
+    signal: int
+    index: int
+    kind: int
+    value: float
+    confirmed: int
+
+
+class ExtremumTracker(Stage):
+    """Algorithm 2 on ``n_signals`` channels at once: ``update((x, valid))`` → new events."""
+
+    def __init__(self, n_signals: int, threshold: int = 5, min_delta: float = 0.0):
+        if int(threshold) < 1:
+            raise ValueError(f"threshold must be at least 1 sample, got {threshold}")
+        self.n_signals = int(n_signals)
+        self.threshold = int(threshold)
+        self.min_delta = float(min_delta)
+        self.reset()
+
+    def reset(self) -> None:
+        d = self.n_signals
+        self._i = 0                                   # index of the next sample
+        self._prev = np.zeros(d)
+        self._prev_i = np.full(d, -1, dtype=np.int64)  # -1: no valid sample yet
+        self._rises = np.zeros(d, dtype=np.int64)
+        self._falls = np.zeros(d, dtype=np.int64)
+        self._rise_at = np.zeros(d, dtype=np.int64)
+        self._rise_val = np.zeros(d)
+        self._fall_at = np.zeros(d, dtype=np.int64)
+        self._fall_val = np.zeros(d)
+        self._trend = np.zeros(d, dtype=np.int8)
+
+    def update(self, item: tuple[np.ndarray, np.ndarray]) -> list[Event]:
+        x, valid = item
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_signals)
+        ok = np.asarray(valid, dtype=bool).reshape(self.n_signals) & np.isfinite(x)
+        i = self._i
+        self._i += 1
+        has_prev = self._prev_i >= 0
+        first = ok & ~has_prev
+        seen = ok & has_prev
+        up = seen & (x > self._prev)
+        down = seen & (x < self._prev)
+        start_rise = up & (self._rises == 0)
+        start_fall = down & (self._falls == 0)
+        np.copyto(self._rise_at, self._prev_i, where=start_rise)
+        np.copyto(self._rise_val, self._prev, where=start_rise)
+        np.copyto(self._fall_at, self._prev_i, where=start_fall)
+        np.copyto(self._fall_val, self._prev, where=start_fall)
+        self._rises *= ~down
+        self._rises += up
+        self._falls *= ~up
+        self._falls += down
+        n = self.threshold
+        rise_ok = up & (self._rises >= n) & (self._trend != 1) & (x - self._rise_val >= self.min_delta)
+        fall_ok = down & (self._falls >= n) & (self._trend != -1) & (self._fall_val - x >= self.min_delta)
+        np.copyto(self._prev, x, where=ok)
+        np.copyto(self._prev_i, i, where=ok)
+        if not (first.any() or rise_ok.any() or fall_ok.any()):
+            return []
+        events: list[Event] = []
+        for s in np.flatnonzero(first | rise_ok | fall_ok):
+            if first[s]:
+                events.append(Event(int(s), i, START, float(x[s]), i))
+            elif rise_ok[s]:
+                if self._trend[s] == -1:
+                    events.append(Event(int(s), int(self._rise_at[s]), VALLEY, float(self._rise_val[s]), i))
+                self._trend[s] = 1
+            else:
+                if self._trend[s] == 1:
+                    events.append(Event(int(s), int(self._fall_at[s]), PEAK, float(self._fall_val[s]), i))
+                self._trend[s] = -1
+        return events
+
+    def finish(self) -> list[Event]:
+        return [Event(int(s), int(self._prev_i[s]), END, float(self._prev[s]), self._i)
+                for s in np.flatnonzero(self._prev_i >= 0)]
+
+    def batch(self, items: list) -> list[Event]:
+        if not items:
+            return []
+        x = np.array([np.asarray(it[0], dtype=np.float64).reshape(self.n_signals) for it in items])
+        v = np.array([np.asarray(it[1], dtype=bool).reshape(self.n_signals) for it in items])
+        x = np.where(v, x, np.nan)
+        events = []
+        for s in range(self.n_signals):
+            events.extend(Event(s, *e) for e in find_extrema(x[:, s], self.threshold, self.min_delta))
+        return sorted(events, key=lambda e: (e.confirmed, e.signal))
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        return [{"n_signals": 3}, {"n_signals": 5, "threshold": 2}, {"n_signals": 2, "threshold": 4, "min_delta": 0.05}]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        d = params["n_signals"]
+        t = np.arange(n)[:, None] / 50.0
+        x = np.sin(2 * np.pi * t * rng.uniform(0.3, 2.0, d)) + rng.normal(0, 0.02, (n, d))
+        x[rng.uniform(size=(n, d)) < 0.02] = np.nan
+        return [(x[k], np.isfinite(x[k])) for k in range(n)]
+
+
+def find_extrema(signal: np.ndarray, threshold: int = 5,
+                 min_delta: float = 0.0) -> list[tuple[int, int, float, int]]:
+    """Algorithm 2 on one whole signal: ``(index, kind, value, confirmed)`` in confirmation order.
+
+    NaN samples are skipped (runs continue across them).  The literal loop the online tracker
+    must reproduce.
+    """
+    out: list[tuple[int, int, float, int]] = []
+    prev_i = -1
+    prev = 0.0
+    rises = falls = 0
+    rise_at = fall_at = 0
+    rise_val = fall_val = 0.0
+    trend = 0
+    for i, x in enumerate(np.asarray(signal, dtype=np.float64)):
+        if not np.isfinite(x):
+            continue
+        if prev_i < 0:
+            out.append((i, START, float(x), i))
+        elif x > prev:
+            if rises == 0:
+                rise_at, rise_val = prev_i, prev
+            rises, falls = rises + 1, 0
+            if rises >= threshold and trend != 1 and x - rise_val >= min_delta:
+                if trend == -1:
+                    out.append((rise_at, VALLEY, float(rise_val), i))
+                trend = 1
+        elif x < prev:
+            if falls == 0:
+                fall_at, fall_val = prev_i, prev
+            falls, rises = falls + 1, 0
+            if falls >= threshold and trend != -1 and fall_val - x >= min_delta:
+                if trend == 1:
+                    out.append((fall_at, PEAK, float(fall_val), i))
+                trend = -1
+        prev_i, prev = i, float(x)
+    if prev_i >= 0:
+        out.append((prev_i, END, prev, len(signal)))
+    return out

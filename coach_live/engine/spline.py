@@ -1,0 +1,240 @@
+"""Canonical form: a uniform cubic B-spline per coordinate, resampled to the expert's rate.
+
+The samples are the control points (the source design's Algorithm 1, sliding window of four
+samples and its basis matrix ``M``).  Input timestamps, not frame counts, drive the resampling:
+the spline parameter ``u`` runs 0, 1, 2, ... at the input timestamps and is linear in time
+between them, so jittered or missing input frames only change where the outputs fall.  Output
+``k`` is the curve at time ``t0 + k / rate_hz``.  At a knot the curve is the FIR
+``[1, 4, 1] / 6`` of the samples (the curve approximates, it does not interpolate); the first
+and last samples are repeated at the edges.
+
+The stream (``BSplineResampler``) and the batch (``canonical_form``: ``scipy.signal.lfilter``
+at the knots, ``scipy.interpolate.BSpline`` in between) are independent computations that agree
+to rounding (checked to 1e-12 in the tests).  Latency: a knot value needs the next sample, a
+value between knots ``i`` and ``i+1`` needs sample ``i+2``.
+
+Channels carry a validity flag: an output channel is valid only when every control point with a
+non-zero weight is, and invalid outputs hold NaN.  An input whose time does not increase (or
+is not finite) is dropped and counted (``dropped``).  A gap in the input is bridged by the
+curve; marking long gaps invalid is the caller's choice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import BSpline
+from scipy.signal import lfilter
+
+from .stage import Stage
+
+#: The source design's basis matrix: ``Q(s) = [s³ s² s 1] · M · [P_{i-1} P_i P_{i+1} P_{i+2}]ᵀ``.
+BASIS = np.array([[-1.0, 3.0, -3.0, 1.0],
+                  [3.0, -6.0, 3.0, 0.0],
+                  [-3.0, 0.0, 3.0, 0.0],
+                  [1.0, 4.0, 1.0, 0.0]]) / 6.0
+
+#: Fractional parameters this close to a knot are evaluated as the knot (timestamps that are
+#: multiples of the period only up to rounding must not shift an output into the next segment).
+KNOT_SNAP = 1e-6
+
+_KNOT_TAPS = np.array([1.0, 4.0, 1.0]) / 6.0
+
+
+def _segment_weights(s: float) -> np.ndarray:
+    """Weights on the 4 control points of a segment at local parameter ``s`` in (0, 1)."""
+    return np.array([s ** 3, s ** 2, s, 1.0]) @ BASIS
+
+
+class BSplineResampler(Stage):
+    """Uniform cubic B-spline (the source design's basis matrix) per channel, resampled to ``rate_hz``.
+
+    ``update((t_s, x, valid))`` → list of ``(k, t_k, y, valid_k)`` for every output time that
+    the new sample completes; ``finish()`` releases the tail (it needs the repeated last sample).
+    When the input rate equals ``rate_hz`` and frames are regular, output ``k`` is the knot value
+    of input ``k``.  State: the last four samples only.
+    """
+
+    def __init__(self, rate_hz: float, n_channels: int):
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        self.rate_hz = float(rate_hz)
+        self.n_channels = int(n_channels)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t: list[float] = []          # times of the last <= 4 samples
+        self._x: list[np.ndarray] = []     # values (NaN-free: invalid entries zeroed)
+        self._v: list[np.ndarray] = []     # validity
+        self._n = 0                        # samples accepted so far
+        self._t0 = 0.0
+        self._k = 0                        # next output index
+        self.dropped = 0
+
+    # -- helpers -------------------------------------------------------------------------
+    def _time(self, k: int) -> float:
+        return self._t0 + k / self.rate_hz
+
+    def _point(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Control point ``index`` (global sample index), edges clamped to what is buffered."""
+        first = self._n - len(self._t)
+        j = min(max(index, 0), self._n - 1) - first
+        return self._x[j], self._v[j]
+
+    def _knot(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        (a, va), (b, vb), (c, vc) = self._point(i - 1), self._point(i), self._point(i + 1)
+        return _KNOT_TAPS[0] * a + _KNOT_TAPS[1] * b + _KNOT_TAPS[2] * c, va & vb & vc
+
+    def _emit(self, last_knot: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """Outputs up to parameter ``u = last_knot`` (every control point they weight is present)."""
+        out = []
+        first = self._n - len(self._t)
+        while True:
+            tk = self._time(self._k)
+            if self._n == 1:
+                i, s = 0, (0.0 if self._k == 0 else np.inf)
+            else:
+                j = len(self._t) - 2                 # last buffered segment start with t_j <= tk
+                while j > 0 and self._t[j] > tk:
+                    j -= 1
+                i = first + j
+                s = (tk - self._t[j]) / (self._t[j + 1] - self._t[j])
+            u = i + s
+            near = round(u) if np.isfinite(u) else -1
+            if np.isfinite(u) and abs(u - near) <= KNOT_SNAP:
+                if near > last_knot:
+                    return out
+                y, v = self._knot(near)
+            else:
+                if not np.isfinite(u) or np.floor(u) + 1 > last_knot:
+                    return out
+                seg = int(np.floor(u))
+                w = _segment_weights(u - seg)
+                pts = [self._point(seg - 1 + m) for m in range(4)]
+                y = w[0] * pts[0][0] + w[1] * pts[1][0] + w[2] * pts[2][0] + w[3] * pts[3][0]
+                v = pts[0][1] & pts[1][1] & pts[2][1] & pts[3][1]
+            y = np.where(v, y, np.nan)
+            out.append((self._k, tk, y, v.copy()))
+            self._k += 1
+
+    # -- Stage protocol ------------------------------------------------------------------
+    def update(self, item: tuple[float, np.ndarray, np.ndarray]) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        t, x, valid = item
+        t = float(t)
+        if not np.isfinite(t) or (self._n and not t > self._t[-1]):
+            self.dropped += 1
+            return []
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_channels)
+        v = np.asarray(valid, dtype=bool).reshape(self.n_channels) & np.isfinite(x)
+        if self._n == 0:
+            self._t0 = t
+        self._t.append(t)
+        self._x.append(np.where(v, x, 0.0))
+        self._v.append(v)
+        self._n += 1
+        if len(self._t) > 4:
+            del self._t[0], self._x[0], self._v[0]
+        # with samples 0..n-1 present: knot n-2 and every segment before it are complete
+        return self._emit(self._n - 2)
+
+    def finish(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        if self._n == 0:
+            return []
+        return self._emit(self._n - 1)
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        return [{"rate_hz": 100.0, "n_channels": 3}, {"rate_hz": 240.0, "n_channels": 2},
+                {"rate_hz": 60.0, "n_channels": 4}]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        d = params["n_channels"]
+        dt = 1.0 / 100.0
+        times = np.cumsum(dt * (1.0 + rng.uniform(-0.3, 0.3, n)))
+        keep = rng.uniform(size=n) > 0.1                       # ~10 % missing frames
+        x = np.cumsum(rng.normal(0.0, 0.01, (n, d)), axis=0)
+        valid = rng.uniform(size=(n, d)) > 0.02
+        return [(float(times[i]), x[i], valid[i]) for i in range(n) if keep[i]]
+
+    def batch(self, items: list) -> list:
+        times: list[float] = []
+        xs, vs = [], []
+        for t, x, v in items:
+            if np.isfinite(t) and (not times or float(t) > times[-1]):
+                times.append(float(t))
+                xs.append(np.asarray(x, dtype=np.float64))
+                vs.append(np.asarray(v, dtype=bool))
+        if not times:
+            return []
+        values = np.array(xs).reshape(len(times), self.n_channels)
+        valid = np.array(vs).reshape(len(times), self.n_channels)
+        tk, yk, vk = _resample(np.array(times), values, valid, self.rate_hz)
+        return [(k, float(tk[k]), yk[k], vk[k]) for k in range(len(tk))]
+
+
+def _resample(times: np.ndarray, values: np.ndarray, valid: np.ndarray,
+              rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batch evaluation: knots by ``lfilter([1,4,1]/6)``, between knots by ``scipy BSpline``."""
+    n, d = values.shape
+    valid = valid & np.isfinite(values)
+    x = np.where(valid, values, 0.0)
+    n_max = int(np.floor((times[-1] - times[0]) * rate_hz)) + 2
+    tk = times[0] + np.arange(n_max) / rate_hz
+    if n == 1:
+        u = np.where(np.arange(n_max) == 0, 0.0, np.inf)
+    else:
+        i = np.clip(np.searchsorted(times, tk, side="right") - 1, 0, n - 2)
+        u = i + (tk - times[i]) / (times[i + 1] - times[i])
+    keep = u <= (n - 1) + KNOT_SNAP
+    tk, u = tk[keep], u[keep]
+    n_out = len(tk)
+    near = np.rint(u)
+    on_knot = np.abs(u - near) <= KNOT_SNAP
+    # padded control points P_{-1} = P_0, P_n = P_{n-1}
+    padded = np.concatenate([x[:1], x, x[-1:]])
+    padded_v = np.concatenate([valid[:1], valid, valid[-1:]])
+    knot_vals = lfilter(_KNOT_TAPS, [1.0], padded, axis=0)[2:]           # knot i at row i
+    knot_valid = padded_v[:-2] & padded_v[1:-1] & padded_v[2:]
+    y = np.empty((n_out, d))
+    v = np.empty((n_out, d), dtype=bool)
+    ki = near[on_knot].astype(np.int64)
+    y[on_knot] = knot_vals[ki]
+    v[on_knot] = knot_valid[ki]
+    off = ~on_knot
+    if off.any():
+        knots = np.arange(n + 6, dtype=np.float64) - 3.0                 # B_m centred on sample m-1
+        y[off] = BSpline(knots, padded, 3, extrapolate=False)(u[off])
+        seg = np.floor(u[off]).astype(np.int64)                          # points seg-1 .. seg+2
+        pv = padded_v
+        v[off] = pv[seg] & pv[seg + 1] & pv[seg + 2] & pv[seg + 3]
+    y[~v] = np.nan
+    return tk, y, v
+
+
+def canonical_form(times: np.ndarray, values: np.ndarray, rate_hz: float,
+                   valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Batch canonical form of a whole signal set: ``(times_out (K,), values_out (K, d))``.
+
+    ``values`` is (T, d) (or (T, J, 3), reshaped); NaN or ``valid == False`` marks missing
+    samples, and outputs touching them are NaN.  Samples whose time does not increase are
+    dropped, as the stream does.  Same numbers as :class:`BSplineResampler`.
+    """
+    times = np.asarray(times, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    shape = values.shape[1:]
+    values = values.reshape(len(times), -1)
+    if valid is None:
+        valid = np.isfinite(values)
+    else:
+        valid = np.asarray(valid, dtype=bool).reshape(len(times), -1)
+        if valid.shape != values.shape:            # per-joint flags (T, J) for (T, J, 3) values
+            valid = np.repeat(valid, values.shape[1] // valid.shape[1], axis=1)
+    keep = np.zeros(len(times), dtype=bool)
+    last = -np.inf
+    for i, t in enumerate(times):
+        if np.isfinite(t) and t > last:
+            keep[i], last = True, t
+    if not keep.any():
+        return np.empty(0), np.empty((0,) + shape)
+    tk, y, _ = _resample(times[keep], values[keep], valid[keep], rate_hz)
+    return tk, y.reshape((len(tk),) + shape)

@@ -1,0 +1,419 @@
+"""Body-proportion normalisation: make a learner comparable with an expert of another build.
+
+Three steps (after ``algorithms.md`` §8), the same on a stream (:class:`Normalizer`) and on a
+whole motion (:func:`normalize_motion`):
+
+1. **Bone lengths** of the learner are the medians over a calibration window (the first
+   ``calibration_s`` seconds); the expert's are the medians over its whole motion.
+2. **Retarget** the learner root-outward onto the expert's bone lengths:
+   ``p'_child = p'_parent + L_expert · unit(p_child − p_parent)``.  Every segment direction
+   (joint angle) is kept exactly; only lengths change.  A joint whose parent chain is invalid in
+   a frame is invalid too (its direction is unknown).
+3. **Rigid placement**: translation of the root plus a rotation about the vertical (Y) only,
+   from a 2-D Kabsch fit on the torso joints' root-relative horizontal components (a proper
+   rotation, gravity kept).  ``placement="once"`` (default) fits it once, over the calibration
+   window, so real differences of the whole-body path (a lower jump, a drifting stance) still
+   show; ``"per_frame"`` re-fits every frame (root centred on the expert's calibration root
+   position, yaw aligned); ``"none"`` keeps the learner where it is.
+
+The expert must go through the same pipeline onto itself (``normalize_motion(expert, expert)``)
+so both sides carry the same constant bone lengths; that makes a learner that *is* the expert
+(or a rescaled, rotated, moved copy of it) come back equal to the expert to rounding.
+Invalid joints are skipped in the fits and stay invalid (NaN) in the output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from .engine.stage import Stage
+from .model import TORSO_JOINTS, Frame, Motion, Skeleton
+
+PLACEMENTS = ("once", "per_frame", "none")
+
+
+@dataclass
+class ExpertReference:
+    """What the normaliser needs from the expert: plain arrays (saveable with :meth:`as_arrays`)."""
+
+    joints: tuple[str, ...]
+    parents: np.ndarray            # (J,) parent index per joint, -1 for the root
+    lengths: np.ndarray            # (n_bones,) expert median bone lengths, bones = Skeleton(joints).bones()
+    torso_template: np.ndarray     # (J, 3) mean root-relative position of torso joints over the window (NaN elsewhere)
+    root_position: np.ndarray      # (3,) mean root position over the calibration window
+    calibration_s: float
+
+    def as_arrays(self, prefix: str = "ref_") -> dict[str, np.ndarray]:
+        """The reference as named arrays, e.g. for an ``.npz`` file."""
+        return {prefix + "joints": np.array(self.joints), prefix + "parents": self.parents,
+                prefix + "lengths": self.lengths, prefix + "torso_template": self.torso_template,
+                prefix + "root_position": self.root_position,
+                prefix + "calibration_s": np.array(self.calibration_s)}
+
+    @classmethod
+    def from_arrays(cls, arrays, prefix: str = "ref_") -> "ExpertReference":
+        """Inverse of :meth:`as_arrays`."""
+        return cls(joints=tuple(str(j) for j in arrays[prefix + "joints"]),
+                   parents=np.asarray(arrays[prefix + "parents"], dtype=np.int64),
+                   lengths=np.asarray(arrays[prefix + "lengths"], dtype=np.float64),
+                   torso_template=np.asarray(arrays[prefix + "torso_template"], dtype=np.float64),
+                   root_position=np.asarray(arrays[prefix + "root_position"], dtype=np.float64),
+                   calibration_s=float(arrays[prefix + "calibration_s"]))
+
+
+@dataclass
+class Calibration:
+    """What the normaliser learned about the learner; plain arrays, saveable."""
+
+    joints: tuple[str, ...]
+    lengths: np.ndarray            # (n_bones,) learner median bone lengths over the window
+    rotation: np.ndarray           # (3, 3) yaw-only rotation applied after retargeting
+    translation: np.ndarray        # (3,)
+
+
+# -- array kernels shared by the stream and the batch ------------------------------------------
+
+def _bone_pairs(parents: np.ndarray) -> list[tuple[int, int]]:
+    """(parent, child) index pairs root-outward (the order of ``Skeleton.bones()``)."""
+    return [(int(p), c) for c, p in enumerate(parents) if p >= 0]
+
+
+def bone_lengths(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(T, n_bones) bone lengths, NaN where either end is invalid."""
+    pairs = _bone_pairs(parents)
+    out = np.full((positions.shape[0], len(pairs)), np.nan)
+    for b, (p, c) in enumerate(pairs):
+        ok = valid[:, p] & valid[:, c]
+        out[ok, b] = np.linalg.norm(positions[ok, c] - positions[ok, p], axis=1)
+    return out
+
+
+def _median_lengths(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    lengths = bone_lengths(positions, valid, parents)
+    out = np.full(lengths.shape[1], np.nan)
+    for b in range(lengths.shape[1]):
+        col = lengths[:, b]
+        col = col[np.isfinite(col)]
+        if col.size:
+            out[b] = np.median(col)
+    return out
+
+
+class _Tree:
+    """Precomputed chains of a skeleton: each joint's root and its (J, J) path matrix
+    (``path[c, b]`` = 1 when joint b's bone to its parent lies between c's root and c)."""
+
+    def __init__(self, parents: np.ndarray, lengths: np.ndarray):
+        n = len(parents)
+        self.root = np.arange(n)
+        self.path = np.zeros((n, n))
+        for c in range(n):
+            j = c
+            while parents[j] >= 0:
+                self.path[c, j] = 1.0
+                j = int(parents[j])
+            self.root[c] = j
+        self.has_parent = parents >= 0
+        self.parent = np.where(self.has_parent, parents, np.arange(n))
+        self.bone_len = np.zeros(n)
+        self.bone_len[self.has_parent] = lengths
+        self.all_finite = bool(np.isfinite(self.bone_len).all())
+
+
+def retarget(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray,
+             lengths: np.ndarray, tree: _Tree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Root-outward retargeting of (T, J, 3) onto ``lengths``; directions kept exactly.
+
+    Every bone's new vector ``L · unit(child − parent)`` is computed at once; each joint is its
+    root plus the sum of the new bone vectors along its chain (one matrix product).
+    """
+    tr = tree if tree is not None else _Tree(parents, lengths)
+    d = positions - positions[:, tr.parent]
+    n = np.sqrt(np.einsum("tjk,tjk->tj", d, d))
+    if tr.all_finite and valid.all() and (n[:, tr.has_parent] > 0).all():     # the common case, fewer steps
+        n[:, ~tr.has_parent] = 1.0
+        v = d * (tr.bone_len / n)[..., None]
+        return positions[:, tr.root] + np.einsum("cb,tbk->tck", tr.path, v), valid.copy()
+    bone = valid & valid[:, tr.parent] & (n > 0) & np.isfinite(tr.bone_len) & tr.has_parent
+    good = bone | (valid & ~tr.has_parent)
+    scale = np.where(bone, tr.bone_len / np.where(bone, n, 1.0), 0.0)
+    v = np.where(bone[..., None], d, 0.0) * scale[..., None]
+    out = np.where(valid[:, tr.root, None], positions[:, tr.root], 0.0) + np.einsum("cb,tbk->tck", tr.path, v)
+    ok = (np.einsum("cb,tb->tc", tr.path, (~good).astype(np.float64)) == 0.0) & valid[:, tr.root]
+    out[~ok] = np.nan
+    return out, ok
+
+
+def _root_relative_torso(positions: np.ndarray, valid: np.ndarray, root: int,
+                         torso: np.ndarray) -> np.ndarray:
+    """(T, J, 3) root-relative positions of torso joints, NaN where unusable."""
+    rel = np.full_like(positions, np.nan)
+    use = valid & torso[None, :] & valid[:, root:root + 1]
+    use[:, root] = False
+    rel[use] = (positions - positions[:, root:root + 1])[use]
+    return rel
+
+
+def _yaw(template: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """Yaw angles (T,) rotating ``rel`` (T, J, 3) onto ``template`` (J, 3): 2-D Kabsch on (x, z)."""
+    both = np.isfinite(template[None, :, 0]) & np.isfinite(rel[..., 0])
+    xe = np.where(both, template[None, :, 0], 0.0)
+    ze = np.where(both, template[None, :, 2], 0.0)
+    xl = np.where(both, rel[..., 0], 0.0)
+    zl = np.where(both, rel[..., 2], 0.0)
+    a = np.sum(xe * xl + ze * zl, axis=1)
+    b = np.sum(xe * zl - ze * xl, axis=1)
+    return np.arctan2(b, a)
+
+
+def yaw_matrix(theta: float) -> np.ndarray:
+    """Rotation by ``theta`` about +Y (right-handed): (3, 3)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _window_mean(x: np.ndarray) -> np.ndarray:
+    """Mean over axis 0 of the finite entries (NaN where none)."""
+    fin = np.isfinite(x)
+    n = fin.sum(axis=0)
+    s = np.where(fin, x, 0.0).sum(axis=0)
+    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+def _torso_mask(joints: tuple[str, ...]) -> np.ndarray:
+    return np.array([j in TORSO_JOINTS for j in joints], dtype=bool)
+
+
+def _root_index(parents: np.ndarray) -> int:
+    return int(np.flatnonzero(parents < 0)[0])
+
+
+def _window_count(times: np.ndarray, calibration_s: float) -> int:
+    """Frames in the calibration window ``[t0, t0 + calibration_s)``, at least one."""
+    if len(times) == 0:
+        return 0
+    return max(1, int(np.count_nonzero(times - times[0] < calibration_s)))
+
+
+# -- the expert side ---------------------------------------------------------------------------
+
+def expert_reference(expert: Motion, joints: Sequence[str] | None = None,
+                     calibration_s: float = 0.5) -> ExpertReference:
+    """The expert's bone lengths (medians over its whole motion) and calibration-window torso pose.
+
+    ``joints`` restricts the reference to a comparison's joint set (default: all the expert's).
+    The torso pose is taken after retargeting the expert onto its own lengths, which is what a
+    learner is compared against.
+    """
+    m = expert.select(joints if joints is not None else expert.joints)
+    sk = Skeleton(m.joints)
+    parents = sk.parent_indices()
+    lengths = _median_lengths(m.positions, m.valid, parents)
+    n = _window_count(m.times, calibration_s)
+    pos, ok = retarget(m.positions[:n], m.valid[:n], parents, lengths)
+    root = _root_index(parents)
+    rel = _root_relative_torso(pos, ok, root, _torso_mask(m.joints))
+    return ExpertReference(joints=m.joints, parents=parents, lengths=lengths,
+                           torso_template=_window_mean(rel),
+                           root_position=_window_mean(np.where(ok[:, root:root + 1], pos[:, root], np.nan)),
+                           calibration_s=float(calibration_s))
+
+
+# -- the learner side --------------------------------------------------------------------------
+
+class _Kernel:
+    """Calibrate on a window of frames, then apply to any frames (shared by stream and batch)."""
+
+    def __init__(self, reference: ExpertReference, placement: str, retarget_bones: bool):
+        if placement not in PLACEMENTS:
+            raise ValueError(f"unknown placement {placement!r}; choose one of {', '.join(PLACEMENTS)}")
+        self.ref = reference
+        self.placement = placement
+        self.retarget_bones = retarget_bones
+        self.root = _root_index(reference.parents)
+        self.torso = _torso_mask(reference.joints)
+        self.tree = _Tree(reference.parents, reference.lengths)
+
+    def _shape(self, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.retarget_bones:
+            return retarget(pos, valid, self.ref.parents, self.ref.lengths, self.tree)
+        return np.where(valid[..., None], pos, np.nan), valid.copy()
+
+    def calibrate(self, pos: np.ndarray, valid: np.ndarray) -> Calibration:
+        lengths = _median_lengths(pos, valid, self.ref.parents)
+        rotation, translation = np.eye(3), np.zeros(3)
+        if self.placement == "once":
+            shaped, ok = self._shape(pos, valid)
+            rel = _root_relative_torso(shaped, ok, self.root, self.torso)
+            theta = float(_yaw(self.ref.torso_template, _window_mean(rel)[None])[0])
+            rotation = yaw_matrix(theta)
+            root_mean = _window_mean(np.where(ok[:, self.root:self.root + 1], shaped[:, self.root], np.nan))
+            if np.all(np.isfinite(root_mean)) and np.all(np.isfinite(self.ref.root_position)):
+                translation = self.ref.root_position - rotation @ root_mean
+        return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation)
+
+    def apply(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shaped, ok = self._shape(pos, valid)
+        if self.placement == "once":
+            out = shaped @ cal.rotation.T + cal.translation
+        elif self.placement == "per_frame":
+            rel = _root_relative_torso(shaped, ok, self.root, self.torso)
+            theta = _yaw(self.ref.torso_template, rel)
+            c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+            r = self.root
+            local = shaped - shaped[:, r:r + 1]
+            out = np.empty_like(shaped)
+            out[..., 0] = c * local[..., 0] + s * local[..., 2]
+            out[..., 1] = local[..., 1]
+            out[..., 2] = -s * local[..., 0] + c * local[..., 2]
+            out = out + self.ref.root_position
+            ok = ok & ok[:, r:r + 1]                 # nothing is placed without its root
+        else:
+            out = shaped
+        out = np.where(ok[..., None], out, np.nan)
+        return out, ok
+
+
+class Normalizer(Stage):
+    """Per-frame normalisation of a learner stream onto an :class:`ExpertReference`.
+
+    ``update(frame)`` returns ``[]`` while the calibration window (the first ``calibration_s``
+    seconds of ``frame.time_s``) is being collected; the first frame past it calibrates, then
+    the buffered frames and that frame come out normalised; afterwards one frame out per frame
+    in.  Output frames carry exactly ``reference.joints``; a joint missing from an input frame
+    is invalid.  ``calibration`` holds what was learned (None until calibrated).
+    """
+
+    def __init__(self, reference: ExpertReference, *, calibration_s: float = 0.5,
+                 placement: str = "once", retarget: bool = True):
+        self.reference = reference
+        self.calibration_s = float(calibration_s)
+        self.placement = placement
+        self.retarget = retarget
+        self._kernel = _Kernel(reference, placement, retarget)
+        self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self.calibration: Calibration | None = None
+        self._buffer: list[tuple[Frame, np.ndarray, np.ndarray]] = []
+        self._t0: float | None = None
+
+    def _gather(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's positions/valid in the reference's joint order (missing joints invalid)."""
+        key = tuple(frame.joints)
+        if key not in self._index_cache:
+            lookup = {j: i for i, j in enumerate(key)}
+            idx = np.array([lookup.get(j, -1) for j in self.reference.joints], dtype=np.int64)
+            self._index_cache[key] = (np.where(idx < 0, 0, idx), idx >= 0)
+        idx, present = self._index_cache[key]
+        pos = np.asarray(frame.positions, dtype=np.float64)[idx]
+        valid = np.asarray(frame.valid, dtype=bool)[idx] & present & np.all(np.isfinite(pos), axis=1)
+        return pos, valid
+
+    def _emit(self, frame: Frame, pos: np.ndarray, valid: np.ndarray) -> Frame:
+        out, ok = self._kernel.apply(self.calibration, pos[None], valid[None])
+        est = None
+        if frame.estimated is not None:
+            idx, present = self._index_cache[tuple(frame.joints)]
+            est = np.asarray(frame.estimated, dtype=bool)[idx] & present
+        return replace(frame, joints=self.reference.joints, positions=out[0], valid=ok[0], estimated=est)
+
+    def _calibrate_and_release(self) -> list[Frame]:
+        pos = np.array([p for _, p, _ in self._buffer])
+        valid = np.array([v for _, _, v in self._buffer])
+        self.calibration = self._kernel.calibrate(pos, valid)
+        out = [self._emit(f, p, v) for f, p, v in self._buffer]
+        self._buffer = []
+        return out
+
+    def update(self, frame: Frame) -> list[Frame]:
+        pos, valid = self._gather(frame)
+        if self.calibration is not None:
+            return [self._emit(frame, pos, valid)]
+        if self._t0 is None:
+            self._t0 = float(frame.time_s)
+        if self._buffer and float(frame.time_s) - self._t0 >= self.calibration_s:
+            out = self._calibrate_and_release()
+            return out + [self._emit(frame, pos, valid)]
+        self._buffer.append((frame, pos, valid))
+        if self.calibration_s <= 0.0:          # the window is the first frame alone
+            return self._calibrate_and_release()
+        return []
+
+    def finish(self) -> list[Frame]:
+        if self.calibration is None and self._buffer:
+            return self._calibrate_and_release()
+        return []
+
+    def batch(self, items: list) -> list[Frame]:
+        if not items:
+            return []
+        gathered = [self._gather(f) for f in items]
+        pos = np.array([g[0] for g in gathered])
+        valid = np.array([g[1] for g in gathered])
+        times = np.array([float(f.time_s) for f in items])
+        n = _window_count(times, self.calibration_s)
+        cal = self._kernel.calibrate(pos[:n], valid[:n])
+        out, ok = self._kernel.apply(cal, pos, valid)
+        res = []
+        for k, f in enumerate(items):
+            idx, present = self._index_cache[tuple(f.joints)]
+            est = None if f.estimated is None else np.asarray(f.estimated, dtype=bool)[idx] & present
+            res.append(replace(f, joints=self.reference.joints, positions=out[k], valid=ok[k], estimated=est))
+        return res
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        ref = expert_reference(_demo_motion(np.random.default_rng(7), 80, 0.0), calibration_s=0.2)
+        return [{"reference": ref, "calibration_s": 0.2},
+                {"reference": ref, "calibration_s": 0.1, "placement": "per_frame"},
+                {"reference": ref, "calibration_s": 0.3, "placement": "none", "retarget": False}]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        m = _demo_motion(rng, n, 0.4)
+        m.valid[rng.uniform(size=m.valid.shape) < 0.03] = False
+        m.positions[~m.valid] = np.nan
+        return list(m.frames())
+
+
+def _demo_motion(rng: np.random.Generator, n: int, yaw: float) -> Motion:
+    """A small synthetic full-skeleton motion (for the conformance suite's inputs)."""
+    sk = Skeleton()
+    parents = sk.parent_indices()
+    offsets = rng.normal(0.0, 0.15, (len(sk), 3))
+    t = np.arange(n) / 100.0
+    pos = np.zeros((n, len(sk), 3))
+    pos[:, 0] = np.array([0.1, 1.3, -0.2]) + 0.05 * np.sin(t)[:, None]
+    for c, p in enumerate(parents):
+        if p >= 0:
+            wiggle = 0.05 * np.sin(2.0 * t[:, None] + rng.uniform(0, 6, 3))
+            pos[:, c] = pos[:, p] + offsets[c] + wiggle
+    pos = pos @ yaw_matrix(yaw).T
+    return Motion(times=t, positions=pos, valid=np.ones((n, len(sk)), bool), joints=sk.joints, rate_hz=100.0)
+
+
+def normalize_motion(learner: Motion, expert: Motion, *, calibration_s: float = 0.5,
+                     placement: str = "once", retarget: bool = True) -> Motion:
+    """A whole learner motion normalised onto ``expert`` (joints: those both carry).
+
+    Same numbers as streaming ``learner.frames()`` through a :class:`Normalizer`.
+    ``normalize_motion(expert, expert)`` gives the expert's own canonical skeleton.
+    """
+    joints = Skeleton(learner.joints).intersection(Skeleton(expert.joints)).joints
+    ref = expert_reference(expert, joints, calibration_s)
+    m = learner.select(joints)
+    kernel = _Kernel(ref, placement, retarget)
+    valid = m.valid & np.all(np.isfinite(m.positions), axis=2)
+    n = _window_count(m.times - (m.times[0] if len(m.times) else 0.0), calibration_s)
+    cal = kernel.calibrate(m.positions[:n], valid[:n])
+    pos, ok = kernel.apply(cal, m.positions, valid)
+    meta = dict(m.meta)
+    meta["normalized"] = {"placement": placement, "retarget": retarget, "calibration_s": calibration_s,
+                          "rotation": cal.rotation.tolist(), "translation": cal.translation.tolist(),
+                          "lengths": cal.lengths.tolist()}
+    return replace(m, positions=pos, valid=ok, meta=meta)

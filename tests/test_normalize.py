@@ -1,0 +1,210 @@
+"""Normalisation: retarget onto the expert's bone lengths, yaw + root placement, stream == whole motion."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from coach_live.model import Motion, Skeleton
+from coach_live.normalize import (Calibration, ExpertReference, Normalizer, bone_lengths, expert_reference,
+                                  normalize_motion, yaw_matrix)
+from conftest import shared_file
+
+
+def _load(rel: str) -> Motion:
+    from coach_live.io import load_motion
+    return load_motion(shared_file(rel))
+
+
+def _disguise(m: Motion, rng, yaw: float, shift) -> tuple[Motion, np.ndarray]:
+    """``m`` with every bone scaled by a factor in 0.8–1.2 (root outward), yawed and moved."""
+    parents = Skeleton(m.joints).parent_indices()
+    f = rng.uniform(0.8, 1.2, len(parents))
+    out = m.positions.copy()
+    for c, p in enumerate(parents):
+        if p >= 0:
+            out[:, c] = out[:, p] + f[c] * (m.positions[:, c] - m.positions[:, p])
+    out = out @ yaw_matrix(yaw).T + np.asarray(shift)
+    return replace(m, positions=out, meta={}), f
+
+
+def _stream(norm: Normalizer, m: Motion) -> list:
+    out = []
+    for fr in m.frames():
+        out += norm.update(fr)
+    return out + norm.finish()
+
+
+@pytest.fixture(scope="module")
+def dj1() -> Motion:
+    return _load("optical/opencap-subject4/DJ1.trc")
+
+
+def test_expert_comes_back_exactly_whole_and_streamed(dj1):
+    canon = normalize_motion(dj1, dj1)
+    lengths = bone_lengths(canon.positions, canon.valid, Skeleton(canon.joints).parent_indices())
+    assert np.nanmax(np.abs(lengths - np.nanmedian(lengths, axis=0))) < 1e-12   # constant bones
+    rng = np.random.default_rng(0)
+    learner, _ = _disguise(canon, rng, np.radians(37.0), [1.5, 0.3, -2.0])
+    assert np.abs(learner.positions - canon.positions).max() > 0.3
+    back = normalize_motion(learner, dj1)
+    assert back.joints == canon.joints
+    assert np.abs(back.positions - canon.positions).max() < 1e-9
+    norm = Normalizer(expert_reference(canon, canon.joints))
+    frames = _stream(norm, learner)
+    assert len(frames) == canon.n_frames
+    got = np.array([f.positions for f in frames])
+    assert np.abs(got - canon.positions).max() < 1e-9
+    assert np.abs(got - back.positions).max() <= 1e-12
+    assert abs(np.degrees(np.arctan2(norm.calibration.rotation[0, 2], norm.calibration.rotation[0, 0])) + 37.0) < 1e-9
+
+
+def test_expert_against_itself_is_identity(dj1):
+    canon = normalize_motion(dj1, dj1)
+    again = normalize_motion(canon, canon)
+    assert np.abs(again.positions - canon.positions).max() < 1e-12
+    cal = again.meta["normalized"]
+    assert np.allclose(cal["rotation"], np.eye(3), atol=1e-12) and np.allclose(cal["translation"], 0, atol=1e-12)
+
+
+def test_per_frame_placement_matches_expert_treated_alike(dj1):
+    canon = normalize_motion(dj1, dj1)
+    learner, _ = _disguise(canon, np.random.default_rng(1), -1.1, [0.2, -0.1, 3.0])
+    expert_pf = normalize_motion(canon, canon, placement="per_frame")
+    learner_pf = normalize_motion(learner, canon, placement="per_frame")
+    assert np.abs(learner_pf.positions - expert_pf.positions).max() < 1e-9
+    root = canon.joints.index("chest")
+    assert np.ptp(learner_pf.positions[:, root], axis=0).max() < 1e-12        # root pinned every frame
+
+
+def test_once_placement_keeps_whole_body_path(dj1):
+    """Fitted once, a learner who jumps 10 cm lower still shows it (per-frame centring hides it)."""
+    canon = normalize_motion(dj1, dj1)
+    lower = canon.positions.copy()
+    late = canon.times > canon.times[0] + 1.0
+    lower[late] -= [0.0, 0.10, 0.0]
+    learner = replace(canon, positions=lower)
+    once = normalize_motion(learner, canon)
+    assert np.allclose(once.positions[late] - canon.positions[late], [0.0, -0.10, 0.0], atol=1e-9)
+    pf = normalize_motion(learner, canon, placement="per_frame")
+    ref = normalize_motion(canon, canon, placement="per_frame")
+    assert np.abs(pf.positions - ref.positions).max() < 1e-9
+
+
+def test_dj1_onto_hamner_proportions_keeps_segment_directions(dj1):
+    hamner = _load("optical/hamner-subject04/run200.trc")
+    joints = Skeleton(dj1.joints).intersection(Skeleton(hamner.joints)).joints
+    assert len(joints) >= 15
+    src = dj1.select(joints)
+    out = normalize_motion(src, hamner, placement="none")
+    parents = Skeleton(joints).parent_indices()
+    ref = expert_reference(hamner, joints)
+    for b, (c, p) in enumerate((c, p) for c, p in enumerate(parents) if p >= 0):
+        d_in = src.positions[:, c] - src.positions[:, p]
+        d_out = out.positions[:, c] - out.positions[:, p]
+        u_in = d_in / np.linalg.norm(d_in, axis=1, keepdims=True)
+        u_out = d_out / np.linalg.norm(d_out, axis=1, keepdims=True)
+        assert np.abs(u_in - u_out).max() < 1e-9, joints[c]
+        assert np.abs(np.linalg.norm(d_out, axis=1) - ref.lengths[b]).max() < 1e-9
+    # with the placement fitted, directions are the same up to the one yaw rotation
+    placed = normalize_motion(src, hamner)
+    rot = np.array(placed.meta["normalized"]["rotation"])
+    for c, p in ((c, p) for c, p in enumerate(parents) if p >= 0):
+        d_in = (src.positions[:, c] - src.positions[:, p]) @ rot.T
+        d_out = placed.positions[:, c] - placed.positions[:, p]
+        cos = np.sum(d_in * d_out, axis=1) / np.linalg.norm(d_in, axis=1) / np.linalg.norm(d_out, axis=1)
+        assert np.abs(1.0 - cos).max() < 1e-12
+
+
+def test_calibration_window_buffers_then_one_to_one(dj1):
+    canon = normalize_motion(dj1, dj1)
+    norm = Normalizer(expert_reference(canon), calibration_s=0.3)
+    counts = [len(norm.update(fr)) for fr in canon.frames()]
+    assert counts[:30] == [0] * 30 and counts[30] == 31 and set(counts[31:]) == {1}
+    assert isinstance(norm.calibration, Calibration) and norm.calibration.lengths.shape == (len(canon.joints) - 1,)
+    assert norm.finish() == []
+    short = Normalizer(expert_reference(canon), calibration_s=10.0)
+    assert all(short.update(fr) == [] for fr in canon.slice_time(stop=canon.times[0] + 0.1).frames())
+    assert len(short.finish()) == 11
+
+
+def test_invalid_joints_are_skipped_and_propagate(dj1):
+    canon = normalize_motion(dj1, dj1)
+    learner, _ = _disguise(canon, np.random.default_rng(3), 0.5, [0.1, 0.0, 0.4])
+    rng = np.random.default_rng(4)
+    valid = learner.valid.copy()
+    valid[rng.uniform(size=valid.shape) < 0.05] = False
+    pos = learner.positions.copy()
+    pos[~valid] = np.nan
+    broken = replace(learner, positions=pos, valid=valid)
+    frames = _stream(Normalizer(expert_reference(canon)), broken)
+    got = np.array([f.positions for f in frames])
+    ok = np.array([f.valid for f in frames])
+    parents = Skeleton(canon.joints).parent_indices()
+    chain_ok = valid.copy()
+    for c, p in enumerate(parents):
+        if p >= 0:
+            chain_ok[:, c] &= chain_ok[:, p]
+    assert np.array_equal(ok, chain_ok)
+    assert np.all(np.isnan(got[~ok]))
+    # the placement is fitted around the gaps (means over what is valid): close, not exact
+    assert np.abs(got[ok] - canon.positions[ok]).max() < 0.005
+    # gaps only after the calibration window: exact again
+    late = broken.times >= broken.times[0] + 0.5
+    pos2 = np.where(late[:, None, None], pos, learner.positions)
+    valid2 = np.where(late[:, None], valid, True)
+    frames = _stream(Normalizer(expert_reference(canon)), replace(learner, positions=pos2, valid=valid2))
+    got = np.array([f.positions for f in frames])
+    ok = np.array([f.valid for f in frames])
+    assert np.abs(got[ok] - canon.positions[ok]).max() < 1e-9
+
+
+def test_frames_with_extra_and_reordered_joints(dj1):
+    canon = normalize_motion(dj1, dj1)
+    ref = expert_reference(canon, [j for j in canon.joints if j != "l_toe"], calibration_s=0.0)
+    fr = next(canon.frames())
+    order = np.arange(len(canon.joints))[::-1]
+    shuffled = replace(fr, joints=tuple(canon.joints[i] for i in order), positions=fr.positions[order],
+                       valid=fr.valid[order])
+    out = Normalizer(ref, calibration_s=0.0).update(shuffled)
+    assert out[0].joints == ref.joints and out[0].positions.shape == (len(ref.joints), 3)
+    assert np.abs(out[0].positions - canon.positions[0, :-1]).max() < 1e-9
+
+
+def test_reference_round_trips_as_arrays(dj1, tmp_path):
+    ref = expert_reference(dj1)
+    np.savez(tmp_path / "r.npz", **ref.as_arrays())
+    back = ExpertReference.from_arrays(np.load(tmp_path / "r.npz"))
+    assert back.joints == ref.joints and np.array_equal(back.lengths, ref.lengths)
+    assert np.array_equal(back.torso_template, ref.torso_template, equal_nan=True)
+
+
+def test_unknown_placement_is_rejected(dj1):
+    with pytest.raises(ValueError, match="placement"):
+        Normalizer(expert_reference(dj1), placement="sideways")
+
+
+def test_per_frame_without_root_marks_frame_invalid(dj1):
+    canon = normalize_motion(dj1, dj1)
+    valid = canon.valid.copy()
+    valid[10, canon.joints.index("chest")] = False
+    pos = canon.positions.copy()
+    pos[~valid] = np.nan
+    for retarget in (True, False):
+        out = normalize_motion(replace(canon, positions=pos, valid=valid), canon, placement="per_frame",
+                               retarget=retarget)
+        assert not out.valid[10].any() and np.isnan(out.positions[10]).all()
+        assert out.valid[11].all()
+
+
+def test_hamner_proportioned_copy_comes_back_to_the_expert(dj1):
+    hamner = _load("optical/hamner-subject04/run200.trc")
+    joints = Skeleton(dj1.joints).intersection(Skeleton(hamner.joints)).joints
+    expert = dj1.select(joints)
+    copy = normalize_motion(expert, hamner, placement="none")        # another person's proportions
+    canon = normalize_motion(expert, expert)
+    assert np.abs(copy.positions - canon.positions).max() > 0.02
+    back = normalize_motion(copy, expert)
+    assert np.abs(back.positions - canon.positions).max() < 1e-9
