@@ -1,0 +1,242 @@
+"""The NatNet driver: Motive's stream → joint-centre :class:`~coach_live.model.Frame` s.
+
+Joint centres come from the labelled markers through the marker-set configs (the same ones the
+file importers use: ``MarkerSet.compile(labels).apply`` per frame), directly when the markers
+are already joint centres (our simulator's ``coach_live`` set), or from a streamed skeleton's
+bone origins (global coordinates).  Motive is Y-up metres, like us, so positions pass unchanged.
+
+Timing: ``time_s`` is Motive's frame timestamp (kept monotonic across a server restart);
+``capture_ns`` is the camera mid-exposure on our monotonic clock when the frame has hi-res
+stamps: the server clock is mapped to ours by the smallest ``receive - transmit`` offset of the
+last :data:`CLOCK_WINDOW` frames (network delay only ever adds to it), else the receive time.
+Frame-number gaps count as ``lost``; frames older than the last one delivered (reordered or
+duplicated) are dropped and counted as ``late``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from coach_live.errors import CoachLiveError, MarkerSetError
+from coach_live.model import JOINTS, Frame
+from drivers.base import Driver
+
+from . import protocol as P
+from .client import NatNetClient, ReceivedFrame
+from .labels import MarkerTable, marker_table, skeleton_bones
+
+CLOCK_WINDOW = 240
+PENDING_MAX = 480                      # frames kept while MODELDEF is awaited (4 s at 120 Hz)
+
+
+class ClockMap:
+    """Maps the server's hi-res clock (ticks at ``hz``) onto ``time.monotonic_ns()``."""
+
+    def __init__(self, hz: int) -> None:
+        self.hz = hz
+        self._offsets: deque[int] = deque(maxlen=CLOCK_WINDOW)
+        self.offset_ns: int | None = None
+
+    def to_ns(self, ticks: int) -> int:
+        return ticks * 1_000_000_000 // self.hz
+
+    def update(self, transmit_ticks: int, recv_ns: int) -> None:
+        self._offsets.append(recv_ns - self.to_ns(transmit_ticks))
+        self.offset_ns = min(self._offsets)
+
+    def local(self, ticks: int) -> int:
+        return self.to_ns(ticks) + (self.offset_ns or 0)
+
+
+class _Mapper:
+    """Turns one decoded frame into joint positions for a fixed MODELDEF."""
+
+    def __init__(self, model: P.ModelDef, markerset: str | None, source: str) -> None:
+        self.table: MarkerTable | None = None
+        self.compiled = None
+        self.direct: np.ndarray | None = None
+        self.bones: tuple[int, dict[int, str]] | None = None
+        table = marker_table(model)
+        if source in ("auto", "markers") and len(table):
+            self.table = table
+            labels = list(table.labels)
+            if all(lab in JOINTS for lab in labels) and not markerset:
+                self.joints = tuple(j for j in JOINTS if j in labels)
+                self.direct = np.array([labels.index(j) for j in self.joints])
+                return
+            try:
+                self.compiled = _compile(labels, markerset)
+                self.joints = tuple(self.compiled.joints)
+                return
+            except MarkerSetError:
+                if source == "markers":
+                    raise
+        if source in ("auto", "skeleton"):
+            self.bones = skeleton_bones(model)
+            if self.bones is not None:
+                jset = set(self.bones[1].values())
+                self.joints = tuple(j for j in JOINTS if j in jset)
+                self._bone_col = {bid: self.joints.index(j) for bid, j in self.bones[1].items()}
+                self._bone_ids = np.array(sorted(self._bone_col), dtype=np.int64)
+                self._bone_cols = np.array([self._bone_col[b] for b in self._bone_ids])
+                return
+        raise MarkerSetError("the NatNet stream has neither labelled markers that a marker set "
+                             "matches nor a skeleton; choose a marker set with --markerset or "
+                             "stream a skeleton from Motive")
+
+    def apply(self, f: P.FrameOfData) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.table is not None:
+            pts, valid = self.table.points(f.labeled)
+            if self.direct is not None:
+                return pts[self.direct], valid[self.direct]
+            pos, ok = self.compiled.apply(pts, valid)
+            return np.asarray(pos, np.float64), np.asarray(ok, bool)
+        sid = self.bones[0]
+        skel = next((s for s in f.skeletons if s.id == sid), None)
+        if skel is None:
+            return None
+        rbs = skel.rigid_bodies
+        low = rbs["id"].astype(np.int64) & 0xFFFF
+        pos = np.full((len(self.joints), 3), np.nan)
+        valid = np.zeros(len(self.joints), bool)
+        k = np.searchsorted(self._bone_ids, low)
+        k = np.minimum(k, len(self._bone_ids) - 1)
+        hit = self._bone_ids[k] == low
+        ok = hit & ((rbs["params"] & 0x01) != 0)
+        cols = self._bone_cols[k[ok]]
+        pos[cols] = rbs["pos"][ok].astype(np.float64)
+        valid[cols] = True
+        return pos, valid
+
+
+def _compile(labels: list[str], markerset: str | None):
+    from coach_live.markersets import load_markerset, select_markerset
+
+    ms = load_markerset(markerset) if markerset else select_markerset(labels)
+    try:
+        return ms.compile(labels)
+    except MarkerSetError:
+        bare = [lab.rsplit(":", 1)[-1] for lab in labels]
+        if len(set(bare)) != len(bare):
+            raise
+        return ms.compile(bare)
+
+
+class NatNetDriver(Driver):
+    """Joint-centre frames from a NatNet server (Motive, or ``coach-live simulate natnet``)."""
+
+    name = "natnet"
+    source_kind = "optical"
+
+    def __init__(self, server: str = "127.0.0.1", *, command_port: int = 1510, data_port: int = 1511,
+                 markerset: str | None = None, performer_id: str = "p1", multicast: bool = False,
+                 multicast_group: str = "239.255.42.99", bitstream: P.Version | None = None,
+                 source: str = "auto", local: str = "") -> None:
+        super().__init__()
+        if source not in ("auto", "markers", "skeleton"):
+            raise CoachLiveError(f"unknown NatNet joint source {source!r}; use auto, markers or skeleton")
+        self.client = NatNetClient(server, command_port=command_port, data_port=data_port, local=local,
+                                   multicast=multicast, multicast_group=multicast_group, bitstream=bitstream)
+        self.markerset, self.performer_id, self.source = markerset, performer_id, source
+        self._mapper: _Mapper | None = None
+        self._model: P.ModelDef | None = None
+        self._clock: ClockMap | None = None
+        self._clock_gen = -1
+        self._last_number: int | None = None
+        self._last_gen = -1
+        self._time_base = 0.0
+        self._last_time: float | None = None
+        self._dt = 1.0 / 120.0                             # last frame period seen (s)
+        self._seq = 0
+        self.waiting_for_model = 0
+        self._pending: deque[ReceivedFrame] = deque(maxlen=PENDING_MAX)
+
+    @property
+    def joints(self) -> tuple[str, ...] | None:
+        return self._mapper.joints if self._mapper is not None else None
+
+    def _update_model(self) -> None:
+        model = self.client.modeldef
+        if model is not None and model is not self._model:
+            self._model = model
+            self._mapper = None
+            try:
+                self._mapper = _Mapper(model, self.markerset, self.source)
+            except MarkerSetError as exc:
+                self.note_error(str(exc))
+
+    def _sequence(self, rf: ReceivedFrame) -> bool:
+        """Loss / late bookkeeping; False when the frame must be dropped."""
+        n = rf.frame.frame_number
+        last = self._last_number
+        if last is not None and n <= last:
+            if rf.generation != self._last_gen:          # a restarted server counts from anew
+                self._restart_time(rf.frame)
+            else:
+                self.stats.late += 1
+                return False
+        elif last is not None and n > last + 1:
+            self.stats.lost += n - last - 1
+        self._last_number, self._last_gen = n, rf.generation
+        return True
+
+    def _restart_time(self, f: P.FrameOfData) -> None:
+        if self._last_time is not None:
+            self._time_base = self._last_time + self._dt - self._timestamp(f)
+
+    def _timestamp(self, f: P.FrameOfData) -> float:
+        return f.timestamp if self.client.version >= (2, 6) else float(f.latency)
+
+    def _capture_ns(self, rf: ReceivedFrame) -> int:
+        info = self.client.server_info
+        f = rf.frame
+        if info is None or not info.clock_hz or not f.stamp_transmit or not f.stamp_camera_mid_exposure:
+            return rf.recv_ns
+        if self._clock is None or self._clock_gen != rf.generation:
+            self._clock, self._clock_gen = ClockMap(info.clock_hz), rf.generation
+        self._clock.update(f.stamp_transmit, rf.recv_ns)
+        return min(self._clock.local(f.stamp_camera_mid_exposure), rf.recv_ns)
+
+    def _read_internal(self, timeout_s: float) -> list[Frame]:
+        received = self.client.poll(timeout_s)
+        self.stats.malformed = self.client.stats.malformed
+        self.stats.reconnects = self.client.stats.reconnects
+        self._update_model()
+        out: list[Frame] = []
+        if self._mapper is None:              # keep early frames until MODELDEF names them
+            for rf in received:
+                if len(self._pending) == self._pending.maxlen:
+                    self.waiting_for_model += 1
+                self._pending.append(rf)
+            return out
+        if self._pending:
+            received = list(self._pending) + received
+            self._pending.clear()
+        for rf in received:
+            if not self._sequence(rf):
+                continue
+            mapped = self._mapper.apply(rf.frame)
+            if mapped is None:
+                continue
+            pos, valid = mapped
+            t = self._timestamp(rf.frame) + self._time_base
+            if self._last_time is not None and t > self._last_time:
+                self._dt = min(t - self._last_time, 1.0)
+            self._last_time = t
+            out.append(Frame(performer_id=self.performer_id, seq=self._seq, time_s=t,
+                             capture_ns=self._capture_ns(rf), joints=self._mapper.joints,
+                             positions=pos, valid=valid, source=self.source_kind))
+            self._seq += 1
+        return out
+
+    def status(self) -> dict:
+        st = super().status()
+        st.update(connected=self.client.connected, packets=self.client.stats.packets,
+                  bitstream=f"{self.client.version[0]}.{self.client.version[1]}",
+                  dropped_before_model=self.waiting_for_model)
+        return st
+
+    def close(self) -> None:
+        self.client.close()
