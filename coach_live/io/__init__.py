@@ -183,6 +183,7 @@ def _register_builtin() -> None:
     register_writer(".csv", joints_csv.write_csv)
     register_reader(".npz", npz.read_npz)
     register_writer(".npz", npz.write_npz)
+    from . import session  # noqa: F401  (registers .session, the runtime's recorded-session file)
 
 
 __all__ = ["READERS", "WRITERS", "MarkerData", "load_markers", "load_motion", "motion_from_markers",

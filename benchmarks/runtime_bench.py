@@ -1,0 +1,241 @@
+"""End-to-end latency of the live chain: driver publish → engine → feedback received.
+
+For each transport (ipc, tcp loopback), rate (120, 240, 1000 Hz) and performer count (1, 3),
+a driver process publishes 21-joint frames (the bundled CMU 02_05 recording, resampled to the
+rate) stamped with ``capture_ns = time.monotonic_ns()`` at publish; a real engine process
+compares them with an expert made from the same recording at that rate; this process receives
+the feedback and takes ``now - capture_ns`` from each message header (the capture time of the
+newest frame the engine had when it produced that output).  The first ``warmup`` seconds of
+each run (the engine's calibration window and the resulting burst) are left out of the
+percentiles.
+
+``sent`` = frames published, ``received`` = feedback messages received, ``dropped`` = frames the
+engine never got (sequence gaps) + frames it dropped + feedback lost on the way (sequence gaps);
+``unprocessed`` = frames still queued when the run ended (the engine fell behind: it is then
+restarted so the next run starts clean).
+
+Usage: ``python benchmarks/runtime_bench.py [--json PATH] [--quick]`` (``--quick``: about 10 s).
+Numbers depend on the machine; report them with its description.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from coach_live.model import Motion  # noqa: E402
+
+RATES = (120, 240, 1000)
+PERFORMERS = (1, 3)
+TRANSPORTS = ("ipc", "tcp")
+
+_ENGINE = """
+import sys, warnings
+warnings.simplefilter("ignore")
+from coach_live.runtime import stop_on_signals
+from coach_live.engine.config import EngineConfig
+from coach_live.runtime.engine_proc import EngineProcess
+frames, feedback, control, expert = sys.argv[1:5]
+eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False,
+                    config=EngineConfig(calibration_s=0.1))
+eng.run(stop_on_signals())
+"""
+
+
+def resampled(motion: Motion, rate: float, seconds: float) -> Motion:
+    """``motion``'s first ``seconds`` at ``rate`` (linear interpolation per coordinate)."""
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    src = motion.times - motion.times[0]
+    flat = motion.positions.reshape(len(src), -1)
+    pos = np.stack([np.interp(t, src, flat[:, c]) for c in range(flat.shape[1])], axis=1)
+    return Motion(t, pos.reshape(len(t), -1, 3), np.ones((len(t), len(motion.joints)), bool),
+                  motion.joints, rate, {"performer_id": "p1"})
+
+
+def _driver(endpoint: str, tasks, results) -> None:
+    """Driver process: for each task (rate, performers, seconds, positions, joints) publish
+    ``performers`` streams at ``rate`` for ``seconds``, end them, and report frames sent."""
+    from coach_live import wire
+    from coach_live.model import Frame
+    from coach_live.runtime.bus import Publisher
+
+    pub = Publisher(endpoint, hwm=100_000)
+    pub.wait_subscribed("frame/", 10)
+    while (task := tasks.get()) is not None:
+        rate, performers, seconds, positions, joints = task
+        n = int(seconds * rate)
+        valid = np.ones(len(joints), bool)
+        start = time.perf_counter_ns()
+        period = 1e9 / rate
+        for k in range(n):
+            due = start + k * period
+            while (left := due - time.perf_counter_ns()) > 0:
+                time.sleep(left / 1e9 if left > 300_000 else 0)
+            now = time.monotonic_ns()
+            for p in range(performers):
+                f = Frame(f"p{p + 1}", k, k / rate, now, joints, positions[k % len(positions)], valid,
+                          source="synthetic")
+                pub.send_raw(wire.encode_frame(f, send_ns=now))
+        for p in range(performers):
+            pub.send_end(f"p{p + 1}")
+        results.put(n * performers)
+    pub.close(2000)
+
+
+def _control(endpoint: str, request: dict) -> dict:
+    import zmq
+
+    sock = zmq.Context.instance().socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(endpoint)
+    sock.send_json(request)
+    if not sock.poll(30_000):
+        raise RuntimeError(f"engine did not answer {request}")
+    reply = sock.recv_json()
+    sock.close(0)
+    if not reply.get("ok"):
+        raise RuntimeError(f"engine refused {request}: {reply.get('error')}")
+    return reply
+
+
+def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, rate: int, performers: int,
+            seconds: float, warmup: float, drain: float) -> dict:
+    """One configuration; ``unfinished`` lists performers whose feedback had not ended ``drain``
+    seconds after the driver stopped (the engine fell behind; the caller restarts it)."""
+    _control(eps["control"], {"cmd": "load_expert", "expert": str(expert_path)})
+    before = _control(eps["control"], {"cmd": "stats"})["stats"]
+    lost_before = sum(t.lost for t in sub.counters.streams.values())
+    learner = resampled(motion, rate, min(motion.duration, 12.0))
+    tasks, results = driver
+    tasks.put((rate, performers, seconds + warmup, learner.positions, learner.joints))
+    lat, received, open_ = [], 0, {f"p{p + 1}" for p in range(performers)}
+    deadline = time.monotonic() + seconds + warmup + 2 + drain
+    measure_from = None
+    while open_ and time.monotonic() < deadline:
+        m = sub.recv(1.0)
+        if m is None:
+            continue
+        if m.kind == "end":
+            open_.discard(m.name)
+        elif m.kind == "feedback" and m.name in open_:
+            received += 1
+            now = time.monotonic_ns()
+            if measure_from is None:
+                measure_from = now + int(warmup * 1e9)
+            if m.capture_ns >= measure_from:
+                lat.append(now - m.capture_ns)
+    sent = results.get(timeout=120)
+    after = _control(eps["control"], {"cmd": "stats"})["stats"]
+    published = after["feedback"] - before["feedback"]
+    engine_drops = (after["lost"] - before["lost"]) + (after["dropped"] - before["dropped"])
+    arr = np.array(lat, dtype=np.float64) / 1e6
+    return {"transport": None, "rate_hz": rate, "performers": performers, "seconds": seconds,
+            "p50_ms": round(float(np.percentile(arr, 50)), 4) if len(arr) else None,
+            "p99_ms": round(float(np.percentile(arr, 99)), 4) if len(arr) else None,
+            "max_ms": round(float(arr.max()), 4) if len(arr) else None, "samples": int(len(arr)),
+            "sent": int(sent), "received": int(received), "published": int(published),
+            "dropped": int(engine_drops + sum(t.lost for t in sub.counters.streams.values()) - lost_before),
+            "unprocessed": int(sent - (after["frames"] - before["frames"]) - engine_drops),
+            "engine_fps": after["fps"], "unfinished": sorted(open_)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", metavar="PATH", help="write the rows as JSON")
+    ap.add_argument("--quick", action="store_true", help="about 10 seconds in all")
+    ap.add_argument("--transport", action="append", choices=TRANSPORTS)
+    args = ap.parse_args(argv)
+    import warnings
+
+    warnings.simplefilter("ignore")
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.paths import bundled_data_dir
+    from coach_live.runtime.bus import Subscriber
+
+    motion = load_motion(bundled_data_dir() / "cmu_02_05.c3d")
+    tmp = Path(tempfile.mkdtemp(prefix="coach_live_bench_"))
+    experts = {}
+    for rate in RATES:
+        experts[rate] = Expert.build(resampled(motion, rate, 4.0), f"cmu{rate}").save(tmp / f"cmu{rate}.npz")
+    rows = []
+    for transport in args.transport or TRANSPORTS:
+        if transport == "ipc":
+            eps = {k: f"ipc://{tmp}/{k}" for k in ("frames", "feedback", "control")}
+        else:
+            eps = {k: f"tcp://127.0.0.1:{port}" for k, port in zip(("frames", "feedback", "control"),
+                                                                    _free_ports(3))}
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        def start_engine() -> subprocess.Popen:
+            proc = subprocess.Popen([sys.executable, "-c", _ENGINE, eps["frames"], eps["feedback"],
+                                     eps["control"], str(experts[RATES[0]])], env=env)
+            _control(eps["control"], {"cmd": "stats"})
+            return proc
+
+        engine = start_engine()
+        sub = Subscriber(eps["feedback"], ("feedback/",), hwm=1_000_000)
+        ctx = mp.get_context("spawn")
+        driver = (ctx.Queue(), ctx.Queue())
+        driver_proc = ctx.Process(target=_driver, args=(eps["frames"], *driver))
+        driver_proc.start()
+        try:
+            time.sleep(0.3)
+            for rate in RATES:
+                for performers in PERFORMERS:
+                    if args.quick:
+                        seconds, warmup, drain = 0.5, 0.2, 0.5
+                    else:
+                        seconds, warmup, drain = (60.0 if (rate, performers) == (1000, 1) else 5.0), 1.0, 30.0
+                    row = run_one(eps, sub, driver, motion, experts[rate], rate, performers, seconds, warmup,
+                                  drain)
+                    row["transport"] = transport
+                    rows.append(row)
+                    print(f"{transport:4} {rate:5d} Hz x{performers}: p50 {row['p50_ms']} ms  p99 "
+                          f"{row['p99_ms']} ms  sent {row['sent']}  received {row['received']}  "
+                          f"dropped {row['dropped']}" + ("  (engine fell behind)" if row["unfinished"] else ""),
+                          flush=True)
+                    if row["unfinished"]:  # a backlog would spoil the next run: start afresh
+                        engine.terminate()
+                        engine.wait(10)
+                        engine = start_engine()
+                        while sub.recv(0.2) is not None:
+                            pass
+        finally:
+            driver[0].put(None)
+            driver_proc.join(30)
+            sub.close()
+            engine.terminate()
+            engine.wait(10)
+    if args.json:
+        machine = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()}
+        Path(args.json).write_text(json.dumps([{**r, **machine} for r in rows], indent=1))
+    return 0
+
+
+def _free_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""ZeroMQ publish/subscribe sockets that speak :mod:`coach_live.wire`.
+
+A :class:`Publisher` never blocks: at the high-water mark ZeroMQ drops messages for the slow
+peer only, so one stalled viewer cannot delay the engine or the other viewers.  A viewer that
+only wants the newest state subscribes with ``conflate=True`` (ZeroMQ keeps one message, the
+newest: drop-oldest).  Receivers count sequence gaps and late (reordered) messages per topic and
+count undecodable messages instead of failing.
+
+The publisher is an XPUB socket so that it can see subscriptions arrive:
+:meth:`Publisher.wait_subscribed` replaces the usual "sleep and hope" against ZeroMQ's
+slow-joiner effect (messages published before a subscription reaches the publisher are lost).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterable, Sequence
+
+import zmq
+
+from .. import wire
+from ..errors import DecodeError
+from ..model import Feedback, Frame, RepetitionEvent
+from . import security
+from .security import CurveKeys
+from .stats import StreamCounters
+
+#: Default endpoints (loopback only; see :mod:`coach_live.runtime.security`).
+FRAMES_ENDPOINT = "tcp://127.0.0.1:5560"
+FEEDBACK_ENDPOINT = "tcp://127.0.0.1:5561"
+CONTROL_ENDPOINT = "tcp://127.0.0.1:5562"
+BROKER_FRONTEND = "tcp://127.0.0.1:5570"
+BROKER_BACKEND = "tcp://127.0.0.1:5571"
+
+DEFAULT_HWM = 1000
+
+
+def context() -> zmq.Context:
+    """The process-wide ZeroMQ context."""
+    return zmq.Context.instance()
+
+
+def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: CurveKeys | None,
+                options: Iterable[tuple[int, int]] = ()) -> zmq.Socket:
+    """A socket with ``options`` and CURVE applied, bound or connected to every endpoint.
+
+    Binding a non-loopback endpoint without keys raises :class:`~.security.SecurityError`.
+    """
+    eps = [endpoints] if isinstance(endpoints, str) else list(endpoints)
+    sock = context().socket(kind)
+    try:
+        for opt, value in options:
+            sock.setsockopt(opt, value)
+        security.apply(sock, keys, server=bind)
+        for ep in eps:
+            if bind:
+                security.check_bind(ep, keys)
+                try:
+                    sock.bind(ep)
+                except zmq.ZMQError as exc:
+                    raise security.SecurityError(
+                        f"cannot bind {ep}: {exc.strerror}; is another coach-live process using "
+                        "it? choose another endpoint with the command's flags") from None
+            else:
+                sock.connect(ep)
+    except BaseException:
+        sock.close(0)
+        raise
+    return sock
+
+
+class Publisher:
+    """Publishes frames, feedback, status and events on one endpoint (``bind`` or connect)."""
+
+    def __init__(self, endpoint: str | Sequence[str], *, bind: bool = False, keys: CurveKeys | None = None,
+                 hwm: int = DEFAULT_HWM) -> None:
+        opts = [(zmq.SNDHWM, hwm), (zmq.LINGER, 500)]
+        if not bind:  # while the peer is away, drop instead of queueing stale frames for later
+            opts.append((zmq.IMMEDIATE, 1))
+        self.socket = open_socket(zmq.XPUB, endpoint, bind=bind, keys=keys, options=opts)
+        self.sent = 0
+        self.dropped = 0
+        self._seq: dict[str, int] = {}
+        self._subscriptions: set[bytes] = set()
+
+    @property
+    def endpoint(self) -> str:
+        """The last endpoint bound or connected (with the real port when bound to port 0)."""
+        return self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def _next_seq(self, topic: str) -> int:
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        return seq
+
+    def send_raw(self, data: bytes) -> None:
+        """Send an already encoded message (replay, forwarding)."""
+        try:
+            self.socket.send(data, zmq.NOBLOCK)
+            self.sent += 1
+        except zmq.Again:
+            self.dropped += 1
+
+    def send_frame(self, frame: Frame) -> None:
+        self.send_raw(wire.encode_frame(frame))
+
+    def send_feedback(self, fb: Feedback) -> None:
+        self.send_raw(wire.encode_feedback(fb))
+
+    def send_status(self, process: str, status: dict) -> None:
+        self.send_raw(wire.encode_status(process, status, seq=self._next_seq(f"status/{process}")))
+
+    def send_event(self, ev: RepetitionEvent) -> None:
+        self.send_raw(wire.encode_event(ev, seq=self._next_seq(f"event/{ev.performer_id}")))
+
+    def send_hello(self, performer_id: str, joints: Sequence[str], **kw: object) -> None:
+        self.send_raw(wire.encode_hello(performer_id, joints, seq=self._next_seq(f"hello/{performer_id}"),
+                                        **kw))
+
+    def send_end(self, performer_id: str, stream: str = "frame") -> None:
+        self.send_raw(wire.encode_end(performer_id, stream, seq=self._next_seq(f"end/{stream}/{performer_id}")))
+
+    def poll_subscriptions(self) -> set[bytes]:
+        """Read pending (un)subscriptions; returns the prefixes some peer subscribes to now."""
+        while True:
+            try:
+                msg = self.socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return self._subscriptions
+            if msg[:1] == b"\x01":
+                self._subscriptions.add(msg[1:])
+            elif msg[:1] == b"\x00":
+                self._subscriptions.discard(msg[1:])
+
+    def wait_subscribed(self, topic: str = "", timeout_s: float = 5.0) -> bool:
+        """Wait until some peer subscribes to a prefix of ``topic``; False on timeout."""
+        want = topic.encode()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if any(want.startswith(s) for s in self.poll_subscriptions()):
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self.socket.poll(int(min(left, 0.05) * 1000) + 1, zmq.POLLIN)
+
+    def close(self, linger_ms: int = 500) -> None:
+        self.socket.close(linger_ms)
+
+    def __enter__(self) -> "Publisher":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Subscriber:
+    """Receives and decodes messages whose topic starts with one of ``topics``.
+
+    ``endpoint`` may be a list (one socket connected to several publishers).  Undecodable
+    messages are counted in :attr:`counters` and skipped; so are sequence gaps and late arrivals
+    per topic.  ``conflate=True`` keeps only the newest message (viewers): with several
+    performers on one conflating socket, only the newest of any topic survives.
+    """
+
+    def __init__(self, endpoint: str | Sequence[str], topics: Sequence[str] = ("frame/",), *,
+                 bind: bool = False, conflate: bool = False, keys: CurveKeys | None = None,
+                 hwm: int = DEFAULT_HWM) -> None:
+        opts = [(zmq.LINGER, 0)]
+        opts.append((zmq.CONFLATE, 1) if conflate else (zmq.RCVHWM, hwm))
+        self.socket = open_socket(zmq.SUB, endpoint, bind=bind, keys=keys, options=opts)
+        for t in topics:
+            self.socket.setsockopt(zmq.SUBSCRIBE, t.encode())
+        self.counters = StreamCounters()
+
+    @property
+    def endpoint(self) -> str:
+        return self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def recv_raw(self, timeout_s: float | None = None) -> bytes | None:
+        """The next message's bytes, undecoded; None after ``timeout_s`` (None = wait forever)."""
+        if timeout_s is not None and not self.socket.poll(max(int(timeout_s * 1000), 0), zmq.POLLIN):
+            return None
+        return self.socket.recv()
+
+    def recv(self, timeout_s: float | None = None) -> wire.Message | None:
+        """The next decodable message, or None when none arrives within ``timeout_s``."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            data = self.recv_raw(left)
+            if data is None:
+                return None
+            try:
+                msg = wire.decode(data)
+            except DecodeError as exc:
+                self.counters.bad(str(exc))
+                continue
+            if msg.kind in ("frame", "feedback"):
+                self.counters.observe(msg.topic, msg.seq)
+            elif msg.kind == "end" and msg.topic in self.counters.streams:
+                self.counters.streams[msg.topic].reset()  # the next stream may number from 0
+            return msg
+
+    def close(self) -> None:
+        self.socket.close(0)
+
+    def __enter__(self) -> "Subscriber":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,367 @@
+"""The engine process: frames in over ZeroMQ, one Comparator per performer, feedback out.
+
+Sockets (endpoints from flags or the session config):
+
+- frames: SUB on ``frame/`` and ``hello/`` (bound by default; drivers connect),
+- output: PUB of ``feedback/<id>``, ``event/<id>``, ``status/engine`` (bound by default); it also
+  republishes every frame/hello/end it received, so a recorder connected here has the whole
+  session in one place,
+- control: REP, JSON requests ``{"cmd": ..., ...}`` answered ``{"ok": true, ...}`` or
+  ``{"ok": false, "error": "..."}`` (see :meth:`EngineProcess.control`).
+
+Never blocks on a consumer (publishers drop at the high-water mark), never crashes on input:
+undecodable messages, late (reordered) frames and comparator errors are counted, reported in
+``status/engine`` once a second, and dropped.  An end-of-stream message on ``frame/<id>``
+flushes that performer's comparator (``finish()``), forwards an end on ``feedback/<id>`` and
+starts the performer afresh, so a replayed file gives exactly the offline comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import zmq
+
+from .. import wire
+from ..engine.comparator import Comparator
+from ..engine.config import EngineConfig
+from ..engine.expert import Expert, resolve_expert
+from ..errors import CoachLiveError, DecodeError
+from ..model import GROUP_LEVELS, JOINTS, Feedback
+from .bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT, FRAMES_ENDPOINT, Publisher, Subscriber, open_socket
+from .security import CurveKeys
+from .stats import LatencyWindow, RateMeter, SequenceTracker
+
+PROCESS = "engine"
+_BATCH = 256  # frames handled before the control socket is looked at again
+
+
+@dataclass
+class _Performer:
+    """One athlete's comparator and counters."""
+
+    pid: str
+    expert: str
+    comparator: Comparator | None = None
+    seq: SequenceTracker = field(default_factory=SequenceTracker)
+    hello: dict = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    frames: int = 0
+    feedback: int = 0
+    errors: int = 0
+    streams: int = 0
+
+    def summary(self) -> dict:
+        return {"expert": self.expert, "frames": self.frames, "feedback": self.feedback,
+                "lost": self.seq.lost, "late": self.seq.late, "errors": self.errors,
+                "streams_ended": self.streams}
+
+
+class EngineProcess:
+    """The engine's sockets and state; :meth:`run` serves until its stop event is set."""
+
+    def __init__(self, expert: str | None = None, *, performers: dict[str, str] | None = None,
+                 config: EngineConfig | None = None, frames: str = FRAMES_ENDPOINT,
+                 feedback: str = FEEDBACK_ENDPOINT, control: str = CONTROL_ENDPOINT,
+                 frames_bind: bool = True, feedback_bind: bool = True,
+                 server_keys: CurveKeys | None = None, client_keys: CurveKeys | None = None,
+                 mirror_frames: bool = True, status_period_s: float = 1.0) -> None:
+        self.default_expert = expert
+        self.mapping = dict(performers or {})
+        self.config = config
+        self._experts: dict[str, Expert] = {}
+        for spec in {s for s in (expert, *self.mapping.values()) if s}:
+            self._expert(spec)  # a bad name fails now, with the store's message, not mid-session
+        if not self._experts:
+            raise CoachLiveError("the engine needs an expert: pass --expert NAME|FILE or map "
+                                 "performers to experts in the session config ([performers.<id>])")
+        def keys_for(bind: bool) -> CurveKeys | None:
+            return server_keys if bind else client_keys
+        self.sub = Subscriber(frames, ("frame/", "hello/"), bind=frames_bind, keys=keys_for(frames_bind),
+                              hwm=100_000)
+        self.pub = Publisher(feedback, bind=feedback_bind, keys=keys_for(feedback_bind), hwm=10_000)
+        self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys, options=[(zmq.LINGER, 0)])
+        self.mirror = mirror_frames
+        self.status_period_s = status_period_s
+        self.performers: dict[str, _Performer] = {}
+        self.settings: dict[str, Any] = {}
+        self.latency = LatencyWindow()
+        self.frame_rate, self.feedback_rate = RateMeter(), RateMeter()
+        self.malformed = 0
+        self.unassigned = 0
+        self.control_errors = 0
+        self.last_error = ""
+        self._started = time.monotonic()
+        self._commands: dict[str, Callable[[dict], dict]] = {
+            "stats": lambda req: {"stats": self.stats()},
+            "hello": self._cmd_hello,
+            "load_expert": self._cmd_load_expert,
+            "set_sensitivity": lambda req: self._cmd_set(req, "sensitivity", float),
+            "set_level": lambda req: self._cmd_set(req, "level", str),
+            "set_tolerance": lambda req: self._cmd_set(req, "tolerance", float),
+            "set_joint": self._cmd_set_joint,
+            "reset_repetition": self._cmd_reset_repetition,
+        }
+
+    def endpoints(self) -> dict[str, str]:
+        """The endpoints in use (real ports when bound to port 0)."""
+        return {"frames": self.sub.endpoint, "feedback": self.pub.endpoint,
+                "control": self.rep.getsockopt_string(zmq.LAST_ENDPOINT)}
+
+    # ------------------------------------------------------------------ experts and comparators
+
+    def _expert(self, spec: str) -> Expert:
+        if spec not in self._experts:
+            self._experts[spec] = resolve_expert(spec)
+        return self._experts[spec]
+
+    def _performer(self, pid: str) -> _Performer | None:
+        perf = self.performers.get(pid)
+        if perf is None:
+            spec = self.mapping.get(pid, self.default_expert)
+            if spec is None:
+                return None
+            perf = self.performers[pid] = _Performer(pid, spec)
+        return perf
+
+    def _comparator(self, perf: _Performer) -> Comparator:
+        if perf.comparator is None:
+            comp = Comparator(self._expert(perf.expert), config=self.config)
+            for key, value in {**self.settings, **perf.settings}.items():
+                _apply(comp, key, value)
+            perf.comparator = comp
+        return perf.comparator
+
+    def _restart(self, perf: _Performer) -> None:
+        """Forget a performer's comparator and sequence position, closing its feedback stream."""
+        if perf.comparator is not None:
+            self.pub.send_end(perf.pid, "feedback")
+        perf.comparator = None
+        perf.seq.reset()
+
+    # ------------------------------------------------------------------ frames
+
+    def _error(self, perf: _Performer | None, exc: Exception) -> None:
+        if perf is not None:
+            perf.errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, CoachLiveError) else str(exc)
+
+    def _publish(self, perf: _Performer, outputs: list[Feedback], capture_ns: int) -> None:
+        perf.feedback += len(outputs)
+        for fb in outputs:
+            self.pub.send_raw(wire.encode_feedback(fb))
+            for ev in fb.events:
+                self.pub.send_event(ev)
+        if outputs:
+            self.feedback_rate.tick(len(outputs))
+            if capture_ns > 0:
+                lat = time.monotonic_ns() - capture_ns
+                for _ in outputs:
+                    self.latency.add(lat)
+
+    def handle(self, data: bytes) -> None:
+        """Process one received message (public so tests and benchmarks can drive it directly)."""
+        try:
+            msg = wire.decode(data)
+        except DecodeError as exc:
+            self.malformed += 1
+            self.last_error = str(exc)
+            return
+        if msg.kind not in ("frame", "end", "hello"):
+            self.malformed += 1
+            self.last_error = f"unexpected {msg.kind} message on '{msg.topic}' at the frame socket"
+            return
+        if self.mirror:
+            self.pub.send_raw(data)
+        perf = self._performer(msg.name)
+        if perf is None:
+            self.unassigned += 1
+            self.last_error = (f"no expert for performer '{msg.name}'; map it in the session config "
+                               f"([performers.{msg.name}] expert = ...) or pass --expert")
+            return
+        if msg.kind == "hello":
+            perf.hello = msg.body
+            return
+        if msg.kind == "end":
+            if perf.comparator is not None:
+                try:
+                    self._publish(perf, perf.comparator.finish(), 0)
+                except Exception as exc:  # noqa: BLE001 - a comparator bug must not stop the engine
+                    self._error(perf, exc)
+                perf.streams += 1
+            self._restart(perf)
+            return
+        self.frame_rate.tick()
+        if not perf.seq.observe(msg.seq):
+            return  # late or duplicate: alignment only moves forward; counted in perf.seq.late
+        perf.frames += 1
+        try:
+            outputs = self._comparator(perf).update(msg.body)
+        except Exception as exc:  # noqa: BLE001 - counted and reported, the session goes on
+            self._error(perf, exc)
+            return
+        self._publish(perf, outputs, msg.capture_ns)
+
+    # ------------------------------------------------------------------ control
+
+    def control(self, request: dict) -> dict:
+        """Answer one control request.  Commands:
+
+        ``stats``; ``hello`` (joint names and units per performer); ``load_expert`` {expert,
+        performer?}; ``set_sensitivity`` {value (m), performer?}; ``set_level`` {value:
+        joint|segment|limb, performer?}; ``set_tolerance`` {value, performer?}; ``set_joint``
+        {joint, enabled, performer?}; ``reset_repetition`` {performer?}.
+        """
+        cmd = request.get("cmd") if isinstance(request, dict) else None
+        handler = self._commands.get(cmd) if isinstance(cmd, str) else None
+        if handler is None:
+            return {"ok": False, "error": f"unknown command {cmd!r}; use one of "
+                                          f"{', '.join(sorted(self._commands))}"}
+        try:
+            return {"ok": True, **handler(request)}
+        except (CoachLiveError, ValueError, TypeError, KeyError) as exc:
+            return {"ok": False, "error": str(exc)}
+
+    def _targets(self, req: dict) -> list[_Performer]:
+        pid = req.get("performer")
+        if pid is None:
+            return list(self.performers.values())
+        perf = self._performer(str(pid))
+        if perf is None:
+            raise CoachLiveError(f"unknown performer '{pid}' and no default expert")
+        return [perf]
+
+    def _cmd_hello(self, req: dict) -> dict:
+        return {"performers": {p.pid: {"joints": p.hello.get("joints", list(self._expert(p.expert).joints)),
+                                       "units": p.hello.get("units", "m"), "expert": p.expert,
+                                       "expert_joints": list(self._expert(p.expert).joints)}
+                               for p in self.performers.values()}}
+
+    def _cmd_load_expert(self, req: dict) -> dict:
+        spec = str(req["expert"])
+        expert = self._expert(spec)
+        pid = req.get("performer")
+        if pid is None:
+            self.default_expert = spec
+            self.mapping = {k: spec for k in self.mapping}
+        else:
+            self.mapping[str(pid)] = spec
+        for perf in self._targets(req):
+            perf.expert = spec
+            self._restart(perf)
+        return {"expert": expert.name, "joints": list(expert.joints)}
+
+    def _store(self, req: dict, key: str, value: Any) -> None:
+        if req.get("performer") is None:
+            self.settings[key] = value
+        for perf in self._targets(req):
+            if req.get("performer") is not None:
+                perf.settings[key] = value
+            if perf.comparator is not None:
+                _apply(perf.comparator, key, value)
+
+    def _cmd_set(self, req: dict, key: str, cast: Callable[[Any], Any]) -> dict:
+        value = cast(req["value"])
+        if key == "level" and value not in GROUP_LEVELS:
+            raise ValueError(f"level {value!r} is unknown; use one of {', '.join(GROUP_LEVELS)}")
+        if key == "sensitivity" and not value >= 0:
+            raise ValueError(f"sensitivity {value!r} m is invalid; use zero or more metres")
+        if key == "tolerance" and not value > 0:
+            raise ValueError(f"tolerance {value!r} is invalid; use a positive number (e.g. 0.15)")
+        self._store(req, key, value)
+        return {key: value}
+
+    def _cmd_set_joint(self, req: dict) -> dict:
+        joint, enabled = str(req["joint"]), bool(req["enabled"])
+        if joint not in JOINTS:
+            raise ValueError(f"joint {joint!r} is unknown; use one of {', '.join(JOINTS)}")
+        self._store(req, f"joint:{joint}", enabled)
+        return {"joint": joint, "enabled": enabled}
+
+    def _cmd_reset_repetition(self, req: dict) -> dict:
+        done = []
+        for perf in self._targets(req):
+            if perf.comparator is not None:
+                perf.comparator.reset_repetition()
+                done.append(perf.pid)
+        return {"reset": done}
+
+    def _serve_control(self) -> None:
+        raw = self.rep.recv()
+        try:
+            request = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            self.control_errors += 1
+            reply = {"ok": False, "error": f"control request is not JSON ({exc}); send e.g. "
+                                           '{"cmd": "stats"}'}
+        else:
+            reply = self.control(request)
+            if not reply["ok"]:
+                self.control_errors += 1
+        self.rep.send(json.dumps(reply, default=str).encode())
+
+    # ------------------------------------------------------------------ status and loop
+
+    def stats(self) -> dict:
+        p50, p99 = self.latency.percentiles_ms()
+        perfs = {p.pid: p.summary() for p in self.performers.values()}
+        late = sum(p.seq.late for p in self.performers.values())
+        errors = sum(p.errors for p in self.performers.values())
+        return {"process": PROCESS, "uptime_s": round(time.monotonic() - self._started, 3),
+                "fps": round(self.frame_rate.rate, 2), "feedback_fps": round(self.feedback_rate.rate, 2),
+                "latency_p50_ms": p50, "latency_p99_ms": p99,
+                "frames": sum(p.frames for p in self.performers.values()),
+                "feedback": sum(p.feedback for p in self.performers.values()),
+                "lost": sum(p.seq.lost for p in self.performers.values()), "late": late,
+                "dropped": late + errors + self.unassigned + self.pub.dropped,
+                "malformed": self.malformed, "errors": errors, "unassigned": self.unassigned,
+                "control_errors": self.control_errors, "last_error": self.last_error,
+                "performers": perfs}
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve frames and control until ``stop`` is set; status every ``status_period_s``."""
+        poller = zmq.Poller()
+        poller.register(self.sub.socket, zmq.POLLIN)
+        poller.register(self.rep, zmq.POLLIN)
+        next_status = time.monotonic()
+        try:
+            while not stop.is_set():
+                wait_ms = max(0, min(int((next_status - time.monotonic()) * 1000), 100))
+                events = dict(poller.poll(wait_ms))
+                if self.sub.socket in events:
+                    for _ in range(_BATCH):
+                        try:
+                            data = self.sub.socket.recv(zmq.NOBLOCK)
+                        except zmq.Again:
+                            break
+                        self.handle(data)
+                if self.rep in events:
+                    self._serve_control()
+                if time.monotonic() >= next_status:
+                    self.pub.send_status(PROCESS, self.stats())
+                    next_status = time.monotonic() + self.status_period_s
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self.sub.close()
+        self.pub.close(100)
+        self.rep.close(0)
+
+
+def _apply(comp: Comparator, key: str, value: Any) -> None:
+    """Apply one stored run-time setting to a comparator."""
+    if key == "sensitivity":
+        comp.set_sensitivity(value)
+    elif key == "level":
+        comp.set_level(value)
+    elif key == "tolerance":
+        comp.set_tolerance(value)
+    elif key.startswith("joint:"):
+        comp.set_joint_enabled(key[6:], value)
+    else:
+        raise ValueError(f"unknown engine setting {key!r}")

@@ -1,0 +1,411 @@
+"""The message codec that joins coach_live processes (documented byte by byte in ``docs/protocol.md``).
+
+One message is one ZeroMQ frame, so a viewer can subscribe with ``ZMQ_CONFLATE`` (which keeps only
+one part of a multipart message).  Layout::
+
+    topic (ASCII/UTF-8, e.g. b"frame/p1")  b"\\x00"  header (40 bytes, little-endian)  payload
+
+The topic comes first so ZeroMQ's prefix subscriptions filter on it; the NUL ends it, so a
+subscription to ``b"frame/p1\\x00"`` does not also match ``frame/p10``.  Arrays travel as raw
+float64 (bit-exact: what the engine computed is what the viewer gets).  Joint sets are a 32-bit
+mask over :data:`coach_live.model.JOINTS` (canonical order); names and units travel in a ``hello``
+message.  Decoding is stateless: every message can be decoded alone.
+
+Everything that can go wrong with received bytes raises :class:`~coach_live.errors.DecodeError`;
+long-running processes count it and drop the message.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import DecodeError
+from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, Arrow, Feedback, Frame,
+                    RepetitionEvent)
+
+MAGIC = b"CLWM"
+VERSION_MAJOR = 1
+VERSION_MINOR = 0
+
+#: Message types (header byte 6).
+MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6}
+_TYPE_NAMES = {v: k for k, v in MESSAGE_TYPES.items()}
+#: The topic family each message type travels under.
+_TOPIC_FAMILY = {"frame": "frame", "feedback": "feedback", "status": "status", "event": "event",
+                 "hello": "hello"}
+
+#: Header flags.
+FLAG_END_OF_STREAM = 0x0001  #: the stream named by the topic ends here (replay/file end)
+FLAG_JOINT_NAMES = 0x0002    #: joints are spelled out as names, not a mask over JOINTS
+FLAG_ESTIMATED = 0x0004      #: a frame carries a per-joint "estimated" mask
+
+_HEADER = struct.Struct("<4sBBBBHHqqqI")
+HEADER_SIZE = _HEADER.size
+_CAPTURE_AT, _SEND_AT = 20, 28  # byte offsets of the timestamps inside the header
+_SOURCE_NAMES = {v: k for k, v in SOURCE_KINDS.items()}
+_JOINT_BIT = {name: 1 << i for i, name in enumerate(JOINTS)}
+_FB_SCALARS = struct.Struct("<qdqqdddB")
+_EVENT = struct.Struct("<qBddBddd")
+_EVENT_KINDS = {"start": 0, "end": 1}
+_EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
+_ARROW = struct.Struct("<6dB")
+_MAX_TOPIC = 128
+
+
+@dataclass
+class Message:
+    """A decoded message: what it is (``kind``), where it travelled (``topic``) and its ``body``.
+
+    ``body`` is a :class:`Frame` (``frame``), :class:`Feedback` (``feedback``), ``dict``
+    (``status``, ``hello``), :class:`RepetitionEvent` (``event``) or ``None`` (``end``).
+    """
+
+    kind: str
+    topic: str
+    body: Any
+    seq: int
+    capture_ns: int
+    send_ns: int
+    source: str
+    flags: int
+    version: tuple[int, int]
+    size: int
+
+    @property
+    def name(self) -> str:
+        """The part of the topic after the family: performer id, or process name for status."""
+        return self.topic.partition("/")[2]
+
+    @property
+    def end_of_stream(self) -> bool:
+        return bool(self.flags & FLAG_END_OF_STREAM)
+
+
+# --------------------------------------------------------------------------- encoding
+
+def _topic(family: str, name: str) -> bytes:
+    raw = f"{family}/{name}".encode()
+    if not name or b"\x00" in raw or len(raw) > _MAX_TOPIC:
+        raise ValueError(f"bad topic name {name!r}: use 1–{_MAX_TOPIC - len(family) - 1} "
+                         "characters without NUL, e.g. 'p1'")
+    return raw + b"\x00"
+
+
+def _joints_block(joints: Sequence[str]) -> tuple[bytes, int]:
+    """Mask over JOINTS when ``joints`` is a canonical-order subset, else the names spelled out."""
+    mask, last = 0, -1
+    for j in joints:
+        bit = _JOINT_BIT.get(j)
+        if bit is None or bit.bit_length() - 1 <= last:
+            names = ",".join(joints).encode()
+            return struct.pack("<H", len(names)) + names, FLAG_JOINT_NAMES
+        last = bit.bit_length() - 1
+        mask |= bit
+    return struct.pack("<I", mask), 0
+
+
+def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int, send_ns: int | None,
+          source: str, flags: int, joints: int) -> bytes:
+    header = _HEADER.pack(MAGIC, VERSION_MAJOR, VERSION_MINOR, MESSAGE_TYPES[kind],
+                          SOURCE_KINDS.get(source, 0), flags, joints, seq, capture_ns,
+                          time.monotonic_ns() if send_ns is None else send_ns, len(payload))
+    return b"".join((topic, header, payload))
+
+
+def _f64(a: np.ndarray, shape: tuple[int, ...]) -> bytes:
+    arr = np.ascontiguousarray(a, dtype="<f8")
+    if arr.shape != shape:
+        raise ValueError(f"array has shape {arr.shape}, expected {shape}")
+    return arr.tobytes()
+
+
+def _u8(a: np.ndarray | None, n: int, dtype: str = "u1") -> bytes:
+    arr = np.ascontiguousarray(a, dtype=dtype)
+    if arr.shape != (n,):
+        raise ValueError(f"array has shape {arr.shape}, expected {(n,)}")
+    return arr.tobytes()
+
+
+def _text(s: str) -> bytes:
+    raw = s.encode()
+    return struct.pack("<H", len(raw)) + raw
+
+
+def _opt(x: float | None) -> float:
+    return float("nan") if x is None else float(x)
+
+
+def _event_record(ev: RepetitionEvent) -> bytes:
+    if ev.kind not in _EVENT_KINDS:
+        raise ValueError(f"event kind {ev.kind!r}: use 'start' or 'end'")
+    present = (ev.end_s is not None) | (ev.distance is not None) << 1 | (ev.score is not None) << 2
+    return _EVENT.pack(ev.rep_id, _EVENT_KINDS[ev.kind], ev.time_s, ev.start_s, present,
+                       _opt(ev.end_s), _opt(ev.distance), _opt(ev.score))
+
+
+def encode_frame(frame: Frame, *, send_ns: int | None = None) -> bytes:
+    """``frame/<performer_id>``: one sample of joint centres."""
+    n = len(frame.joints)
+    block, flags = _joints_block(frame.joints)
+    parts = [block, struct.pack("<d", frame.time_s), _f64(frame.positions, (n, 3)), _u8(frame.valid, n)]
+    if frame.estimated is not None:
+        flags |= FLAG_ESTIMATED
+        parts.append(_u8(frame.estimated, n))
+    return _pack("frame", _topic("frame", frame.performer_id), b"".join(parts), seq=frame.seq,
+                 capture_ns=frame.capture_ns, send_ns=send_ns, source=frame.source, flags=flags,
+                 joints=n)
+
+
+def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "unknown") -> bytes:
+    """``feedback/<performer_id>``: the engine's verdict for one output frame."""
+    n = len(fb.joints)
+    block, flags = _joints_block(fb.joints)
+    if fb.level not in GROUP_LEVELS:
+        raise ValueError(f"feedback level {fb.level!r}: use one of {', '.join(GROUP_LEVELS)}")
+    parts = [block,
+             _FB_SCALARS.pack(fb.frame, fb.time_s, fb.expert_frame, fb.rep_id, fb.progress, fb.score,
+                              fb.sensitivity, GROUP_LEVELS.index(fb.level)),
+             _f64(fb.learner, (n, 3)), _f64(fb.expert, (n, 3)), _f64(fb.expert_velocity, (n, 3)),
+             _f64(fb.diff, (n, 3)), _f64(fb.distance, (n,)), _f64(fb.tempo, (n,)),
+             _u8(fb.timing, n, "i1"), _u8(fb.enabled, n),
+             _text(fb.directive), struct.pack("<H", len(fb.arrows))]
+    for arrow in fb.arrows:
+        name = arrow.name.encode()
+        parts += [struct.pack("<B", len(name)), name,
+                  _ARROW.pack(*np.asarray(arrow.origin, dtype=float), *np.asarray(arrow.vector, dtype=float),
+                              bool(arrow.visible))]
+    parts.append(struct.pack("<H", len(fb.events)))
+    parts += [_event_record(ev) for ev in fb.events]
+    return _pack("feedback", _topic("feedback", fb.performer_id), b"".join(parts), seq=fb.seq,
+                 capture_ns=fb.capture_ns, send_ns=send_ns, source=source, flags=flags, joints=n)
+
+
+def encode_event(ev: RepetitionEvent, *, seq: int = 0, send_ns: int | None = None) -> bytes:
+    """``event/<performer_id>``: a repetition started or ended."""
+    return _pack("event", _topic("event", ev.performer_id), _event_record(ev), seq=seq, capture_ns=0,
+                 send_ns=send_ns, source="unknown", flags=0, joints=0)
+
+
+def _json(d: dict) -> bytes:
+    def default(x: Any) -> Any:
+        if isinstance(x, np.generic):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+        return str(x)
+    return json.dumps(d, default=default, separators=(",", ":")).encode()
+
+
+def encode_status(process: str, status: dict, *, seq: int = 0, send_ns: int | None = None) -> bytes:
+    """``status/<process>``: a health summary (JSON object), sent once a second."""
+    return _pack("status", _topic("status", process), _json(status), seq=seq, capture_ns=0,
+                 send_ns=send_ns, source="unknown", flags=0, joints=0)
+
+
+def encode_hello(performer_id: str, joints: Sequence[str], *, units: str = "m",
+                 rate_hz: float | None = None, source: str = "unknown", seq: int = 0,
+                 extra: dict | None = None, send_ns: int | None = None) -> bytes:
+    """``hello/<performer_id>``: joint names and units of a stream (sent at start and on request)."""
+    body = {"performer_id": performer_id, "joints": list(joints), "units": units,
+            "rate_hz": rate_hz, "source": source, **(extra or {})}
+    return _pack("hello", _topic("hello", performer_id), _json(body), seq=seq, capture_ns=0,
+                 send_ns=send_ns, source=source, flags=0, joints=len(joints))
+
+
+def encode_end(performer_id: str, stream: str = "frame", *, seq: int = 0,
+               send_ns: int | None = None) -> bytes:
+    """End of a performer's stream, on ``<stream>/<performer_id>`` with :data:`FLAG_END_OF_STREAM`.
+
+    A replay sends it after the last frame so the engine flushes (``Comparator.finish``) and live
+    output equals offline output row for row; the engine forwards one on ``feedback/<id>``.
+    """
+    if stream not in ("frame", "feedback"):
+        raise ValueError(f"end-of-stream on {stream!r}: use 'frame' or 'feedback'")
+    return _pack("end", _topic(stream, performer_id), b"", seq=seq, capture_ns=0, send_ns=send_ns,
+                 source="unknown", flags=FLAG_END_OF_STREAM, joints=0)
+
+
+# --------------------------------------------------------------------------- decoding
+
+class _Reader:
+    """Bounds-checked cursor over a payload: a short payload is a DecodeError, never an IndexError."""
+
+    def __init__(self, buf: memoryview, what: str) -> None:
+        self.buf, self.pos, self.what = buf, 0, what
+
+    def take(self, n: int) -> memoryview:
+        if n < 0 or self.pos + n > len(self.buf):
+            raise DecodeError(f"{self.what} payload is truncated (needs {self.pos + n} bytes, has "
+                              f"{len(self.buf)}); the sender and receiver disagree on the format")
+        out = self.buf[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def unpack(self, st: struct.Struct) -> tuple:
+        return st.unpack(self.take(st.size))
+
+    def f64(self, *shape: int) -> np.ndarray:
+        return np.frombuffer(self.take(8 * math.prod(shape)), dtype="<f8").reshape(shape).astype(np.float64)
+
+    def array(self, n: int, dtype: str) -> np.ndarray:
+        return np.frombuffer(self.take(n), dtype=dtype).copy()
+
+    def text(self, width: str = "<H") -> str:
+        (length,) = struct.unpack(width, self.take(struct.calcsize(width)))
+        try:
+            return str(self.take(length), "utf-8")
+        except UnicodeDecodeError:
+            raise DecodeError(f"{self.what} holds text that is not UTF-8") from None
+
+    def done(self) -> None:
+        if self.pos != len(self.buf):
+            raise DecodeError(f"{self.what} payload has {len(self.buf) - self.pos} unexpected trailing bytes")
+
+
+def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
+    if flags & FLAG_JOINT_NAMES:
+        text = r.text()
+        joints = tuple(text.split(",")) if text else ()
+    else:
+        (mask,) = struct.unpack("<I", r.take(4))
+        if mask >> len(JOINTS):
+            raise DecodeError(f"{r.what} joint mask {mask:#x} names joints beyond the {len(JOINTS)} known")
+        joints = tuple(j for j in JOINTS if mask & _JOINT_BIT[j])
+    if len(joints) != count:
+        raise DecodeError(f"{r.what} lists {len(joints)} joints but its header says {count}")
+    return joints
+
+
+def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
+    rep_id, kind, time_s, start_s, present, end_s, distance, score = r.unpack(_EVENT)
+    if kind not in _EVENT_KIND_NAMES:
+        raise DecodeError(f"{r.what} has unknown repetition event kind {kind}")
+    return RepetitionEvent(performer_id=performer_id, rep_id=rep_id, kind=_EVENT_KIND_NAMES[kind],
+                           time_s=time_s, start_s=start_s, end_s=end_s if present & 1 else None,
+                           distance=distance if present & 2 else None,
+                           score=score if present & 4 else None)
+
+
+def _read_json(r: _Reader) -> dict:
+    try:
+        body = json.loads(str(r.take(len(r.buf)), "utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DecodeError(f"{r.what} payload is not valid JSON ({exc})") from None
+    if not isinstance(body, dict):
+        raise DecodeError(f"{r.what} payload is JSON but not an object")
+    return body
+
+
+def split(data: bytes) -> tuple[str, int]:
+    """(topic, offset of the header) of a message, without decoding the rest."""
+    end = data.find(b"\x00", 0, _MAX_TOPIC + 1)
+    if end <= 0:
+        raise DecodeError("message has no topic (expected e.g. b'frame/p1\\x00' before the header); "
+                          "is the sender a coach_live process?")
+    try:
+        return data[:end].decode(), end + 1
+    except UnicodeDecodeError:
+        raise DecodeError("message topic is not UTF-8") from None
+
+
+def peek(data: bytes) -> tuple[str, str, int, int]:
+    """(topic, kind, seq, flags) from the header alone: cheap routing without decoding the payload."""
+    topic, off = split(data)
+    if len(data) < off + HEADER_SIZE:
+        raise DecodeError(f"message on '{topic}' is shorter than its {HEADER_SIZE}-byte header")
+    magic, major, _minor, mtype, _source, flags, _count, seq = struct.unpack_from("<4sBBBBHHq", data, off)
+    if magic != MAGIC or major != VERSION_MAJOR or mtype not in _TYPE_NAMES:
+        raise DecodeError(f"message on '{topic}' is not a coach_live {VERSION_MAJOR}.x message")
+    return topic, _TYPE_NAMES[mtype], seq, flags
+
+
+def restamp(data: bytes, *, capture_ns: int | None = None, send_ns: int | None = None) -> bytes:
+    """The same message with new capture/send timestamps (a replay stamps with this host's clock)."""
+    _, off = split(data)
+    if len(data) < off + HEADER_SIZE:
+        raise DecodeError("message is shorter than its header")
+    buf = bytearray(data)
+    if capture_ns is not None:
+        struct.pack_into("<q", buf, off + _CAPTURE_AT, capture_ns)
+    if send_ns is not None:
+        struct.pack_into("<q", buf, off + _SEND_AT, send_ns)
+    return bytes(buf)
+
+
+def decode(data: bytes) -> Message:
+    """Decode one message; any problem raises DecodeError naming it."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"cannot decode a {type(data).__name__}; expected bytes")
+    data = bytes(data)
+    topic, off = split(data)
+    if len(data) < off + HEADER_SIZE:
+        raise DecodeError(f"message on '{topic}' is {len(data)} bytes, shorter than its "
+                          f"{HEADER_SIZE}-byte header")
+    magic, major, minor, mtype, source, flags, count, seq, capture_ns, send_ns, length = \
+        _HEADER.unpack_from(data, off)
+    if magic != MAGIC:
+        raise DecodeError(f"message on '{topic}' has magic {magic!r}, not {MAGIC!r}; "
+                          "is the sender a coach_live process?")
+    if major != VERSION_MAJOR:
+        raise DecodeError(f"message on '{topic}' uses protocol version {major}.{minor}, but this "
+                          f"coach_live speaks {VERSION_MAJOR}.x; run the same coach_live version "
+                          "on every machine")
+    kind = _TYPE_NAMES.get(mtype)
+    if kind is None:
+        raise DecodeError(f"message on '{topic}' has unknown type {mtype}")
+    family, _, name = topic.partition("/")
+    expected = ("frame", "feedback") if kind == "end" else (_TOPIC_FAMILY[kind],)
+    if family not in expected or not name:
+        raise DecodeError(f"{kind} message on topic '{topic}'; expected '{expected[0]}/<name>'")
+    payload = memoryview(data)[off + HEADER_SIZE:]
+    if len(payload) != length:
+        raise DecodeError(f"message on '{topic}' has {len(payload)} payload bytes, header says {length}")
+    r = _Reader(payload, f"{kind} message on '{topic}'")
+    source_name = _SOURCE_NAMES.get(source, "unknown")
+    body: Any
+    if kind == "frame":
+        joints = _read_joints(r, flags, count)
+        (time_s,) = struct.unpack("<d", r.take(8))
+        n = len(joints)
+        body = Frame(performer_id=name, seq=seq, time_s=time_s, capture_ns=capture_ns, joints=joints,
+                     positions=r.f64(n, 3), valid=r.array(n, "u1").astype(bool), source=source_name,
+                     estimated=r.array(n, "u1").astype(bool) if flags & FLAG_ESTIMATED else None)
+    elif kind == "feedback":
+        joints = _read_joints(r, flags, count)
+        n = len(joints)
+        frame, time_s, expert_frame, rep_id, progress, score, sensitivity, level = r.unpack(_FB_SCALARS)
+        if level >= len(GROUP_LEVELS):
+            raise DecodeError(f"{r.what} has unknown aggregation level code {level}")
+        learner, expert, velocity, diff = (r.f64(n, 3) for _ in range(4))
+        distance, tempo = r.f64(n), r.f64(n)
+        timing, enabled = r.array(n, "i1"), r.array(n, "u1").astype(bool)
+        directive = r.text()
+        arrows = []
+        for _ in range(struct.unpack("<H", r.take(2))[0]):
+            aname = r.text("<B")
+            *vals, visible = r.unpack(_ARROW)
+            arrows.append(Arrow(name=aname, origin=np.array(vals[:3]), vector=np.array(vals[3:]),
+                                visible=bool(visible)))
+        events = [_read_event(r, name) for _ in range(struct.unpack("<H", r.take(2))[0])]
+        body = Feedback(performer_id=name, seq=seq, frame=frame, time_s=time_s, capture_ns=capture_ns,
+                        expert_frame=expert_frame, joints=joints, learner=learner, expert=expert,
+                        expert_velocity=velocity, diff=diff, distance=distance, tempo=tempo,
+                        timing=timing, enabled=enabled, rep_id=rep_id, progress=progress, score=score,
+                        level=GROUP_LEVELS[level], sensitivity=sensitivity, arrows=arrows,
+                        directive=directive, events=events)
+    elif kind == "event":
+        body = _read_event(r, name)
+    elif kind in ("status", "hello"):
+        body = _read_json(r)
+    else:
+        body = None
+    r.done()
+    return Message(kind=kind, topic=topic, body=body, seq=seq, capture_ns=capture_ns, send_ns=send_ns,
+                   source=source_name, flags=flags, version=(major, minor), size=len(data))

@@ -1,0 +1,113 @@
+"""Broker (XSUB/XPUB) and tap: drivers and viewers meet at one address; the tap prints what passes."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from coach_live.model import JOINTS, Frame
+from coach_live.runtime.broker import Broker
+from coach_live.runtime.bus import Publisher, Subscriber
+from _runtime_util import finish, ipc, start
+
+
+def _frame(pid: str, seq: int) -> Frame:
+    return Frame(pid, seq, seq / 100, time.monotonic_ns(), JOINTS, np.zeros((21, 3)), np.ones(21, bool))
+
+
+def test_broker_joins_many_publishers_and_subscribers(tmp_path):
+    broker = Broker(ipc(tmp_path, "front"), ipc(tmp_path, "back"))
+    halt = threading.Event()
+    t = threading.Thread(target=broker.run, args=(halt,))
+    t.start()
+    drivers = [Publisher(ipc(tmp_path, "front")) for _ in range(2)]
+    viewers = [Subscriber(ipc(tmp_path, "back"), ("frame/",)) for _ in range(2)]
+    only_p2 = Subscriber(ipc(tmp_path, "back"), ("frame/p2\x00",))
+    try:
+        for d in drivers:
+            assert d.wait_subscribed("frame/", 10)  # subscriptions travel through the broker
+        time.sleep(0.2)
+        for k in range(30):
+            drivers[0].send_frame(_frame("p1", k))
+            drivers[1].send_frame(_frame("p2", k))
+        for v in viewers:
+            got = [v.recv(5.0) for _ in range(60)]
+            assert all(got) and {m.name for m in got} == {"p1", "p2"}
+            assert all(s.lost == 0 for s in v.counters.streams.values())
+        p2 = [only_p2.recv(5.0) for _ in range(30)]
+        assert all(m.name == "p2" for m in p2) and only_p2.recv(0.2) is None
+    finally:
+        for s in (*drivers, *viewers, only_p2):
+            s.close()
+        halt.set()
+        t.join(10)
+    assert broker.forwarded >= 60
+
+
+def test_engine_behind_a_broker(tmp_path):
+    """Driver, engine and viewer all connect to the broker; the engine does not loop its own output."""
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.runtime.engine_proc import EngineProcess
+    from conftest import shared_file
+
+    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    Expert.build(load_motion(shared_file("optical/opencap-subject4/DJ1.trc")), "DJ1").save(tmp_path / "dj1.npz")
+    front, back = ipc(tmp_path, "front"), ipc(tmp_path, "back")
+    broker = Broker(front, back)
+    engine = EngineProcess(str(tmp_path / "dj1.npz"), frames=back, feedback=front, control=ipc(tmp_path, "c"),
+                           frames_bind=False, feedback_bind=False, mirror_frames=False)
+    halt = threading.Event()
+    threads = [threading.Thread(target=broker.run, args=(halt,)), threading.Thread(target=engine.run, args=(halt,))]
+    for t in threads:
+        t.start()
+    viewer = Subscriber(back, ("feedback/",))
+    driver = Publisher(front)
+    try:
+        assert driver.wait_subscribed("frame/", 10)
+        time.sleep(0.3)
+        for f in motion.frames("p1"):
+            driver.send_frame(f)
+            time.sleep(0.0005)
+        driver.send_end("p1")
+        got = []
+        while (m := viewer.recv(30.0)) is not None and m.kind != "end":
+            got.append(m)
+        assert m is not None and len(got) == 250
+        st = engine.stats()
+        assert st["frames"] == 250 and st["late"] == 0 and st["malformed"] == 0
+    finally:
+        viewer.close()
+        driver.close()
+        halt.set()
+        for t in threads:
+            t.join(10)
+
+
+def test_tap_prints_messages_and_rates(tmp_path):
+    pub = Publisher(ipc(tmp_path, "out"), bind=True)
+    tap = start("tap", "--connect", ipc(tmp_path, "out"), "--count", "25")
+    try:
+        assert pub.wait_subscribed("frame/", 30)
+        time.sleep(0.2)
+        for k in range(20):
+            pub.send_frame(_frame("p1", k))
+        pub.send_status("engine", {"fps": 240.0, "lost": 0})
+        pub.send_hello("p1", JOINTS, rate_hz=100.0)
+        pub.send_raw(b"frame/p1\x00garbage")
+        pub.send_end("p1")
+        time.sleep(1.2)  # a rate line comes once a second
+        pub.send_frame(_frame("p1", 20))
+        out, err = finish(tap, 30)
+    finally:
+        pub.close()
+    lines = out.splitlines()
+    assert tap.returncode == 0, err
+    assert sum("frame/p1" in l and " frame " in l for l in lines) == 21
+    assert any("status/engine" in l and "fps=240.0" in l for l in lines)
+    assert any("hello/p1" in l and "joints=21" in l for l in lines)
+    assert any("MALFORMED" in l for l in lines) and any("end of stream" in l for l in lines)
+    assert any(l.startswith("-- rates: ") and "frame/p1" in l for l in lines)
+    assert all("lat=" in l for l in lines if " frame " in l and "frame/p1" in l)

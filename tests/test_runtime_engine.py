@@ -1,0 +1,320 @@
+"""The engine process end to end on real data: live output equals offline output, row for row.
+
+Chain: a session file made from OpenCap DJAsym1 → ``coach-live replay`` → ``coach-live engine``
+(expert DJ1) → a subscriber; compared with offline ``compare_motion`` of the same pair.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+
+from coach_live import wire
+from coach_live.engine.expert import Expert
+from coach_live.engine.offline import compare_motion, write_diff
+from coach_live.io import load_motion, save_motion
+from coach_live.io.session import SessionReader
+from coach_live.model import Feedback, Motion
+from coach_live.runtime.bus import Publisher, Subscriber
+from coach_live.runtime.engine_proc import EngineProcess
+from conftest import shared_file
+from _runtime_util import control, ipc, join, start, stop, wait_for
+
+DATA = "optical/opencap-subject4/"
+FIELDS = ("learner", "expert", "expert_velocity", "diff", "distance", "tempo", "timing", "enabled")
+SCALARS = ("performer_id", "seq", "frame", "time_s", "expert_frame", "joints", "rep_id", "progress",
+           "level", "sensitivity", "directive")
+
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """Expert files DJ1/DJ2/DJ3 and learner motions DJAsym1/2/3 (real OpenCap data)."""
+    d = tmp_path_factory.mktemp("lab")
+    out = {"dir": d}
+    for k in (1, 2, 3):
+        Expert.build(load_motion(shared_file(f"{DATA}DJ{k}.trc")), f"DJ{k}").save(d / f"dj{k}.npz")
+        out[f"expert{k}"] = d / f"dj{k}.npz"
+        out[f"learner{k}"] = load_motion(shared_file(f"{DATA}DJAsym{k}.trc"))
+    save_motion(out["learner1"], d / "djasym1.session")
+    out["session"] = d / "djasym1.session"
+    return out
+
+
+def _offline(expert_path: Path, motion: Motion, pid: str = "p1") -> list[Feedback]:
+    motion.meta["performer_id"] = pid
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return compare_motion(Expert.load(expert_path), motion)
+
+
+def _same_rows(live: list[Feedback], offline: list[Feedback], tmp: Path, skip: tuple[str, ...] = ()) -> None:
+    """Same feedback, bit for bit (all but the capture timestamp, which is this host's clock)."""
+    assert len(live) == len(offline) > 100
+    for a, b in zip(live, offline):
+        for f in FIELDS:
+            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+            assert x.tobytes() == y.astype(x.dtype).tobytes(), f
+        for f in SCALARS:
+            if f not in skip:
+                assert getattr(a, f) == getattr(b, f), f
+        assert np.asarray(a.score).tobytes() == np.asarray(b.score).tobytes()
+        assert [(r.name, r.visible, r.origin.tobytes(), r.vector.tobytes()) for r in a.arrows] == \
+            [(r.name, r.visible, np.asarray(r.origin, float).tobytes(), np.asarray(r.vector, float).tobytes())
+             for r in b.arrows]
+        assert a.events == b.events
+    write_diff(live, tmp / "live.csv")
+    write_diff(offline, tmp / "offline.csv")
+    assert (tmp / "live.csv").read_bytes() == (tmp / "offline.csv").read_bytes()
+
+
+def _collect(sub: Subscriber, pids: set[str], timeout_s: float = 60.0) -> dict[str, list[Feedback]]:
+    """Feedback per performer until each performer's feedback stream ends."""
+    out: dict[str, list[Feedback]] = {p: [] for p in pids}
+    open_ = set(pids)
+    while open_:
+        m = sub.recv(timeout_s)
+        assert m is not None, f"no feedback for {sorted(open_)} within {timeout_s} s"
+        if m.kind == "feedback":
+            out[m.name].append(m.body)
+        elif m.kind == "end":
+            open_.discard(m.name)
+    return out
+
+
+def _engine_proc(tmp: Path, *args: str):
+    eps = {k: ipc(tmp, k) for k in ("frames", "feedback", "control")}
+    proc = start("engine", "--frames", eps["frames"], "--feedback", eps["feedback"],
+                 "--control", eps["control"], *args)
+    wait_for(lambda: proc.poll() is not None or _alive(eps["control"]), 60)
+    assert proc.poll() is None, proc.communicate()
+    return proc, eps
+
+
+def _alive(endpoint: str) -> bool:
+    try:
+        return control(endpoint, {"cmd": "stats"}, timeout_s=0.5)["ok"]
+    except TimeoutError:
+        return False
+
+
+def test_replay_through_engine_equals_offline_compare(lab, tmp_path):
+    offline = _offline(lab["expert1"], lab["learner1"])
+    engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
+    viewer = Subscriber(eps["feedback"], ("feedback/",))
+    stalled = Subscriber(eps["feedback"], ("",), hwm=1)  # a consumer that never reads
+    replay = None
+    try:
+        time.sleep(0.3)  # let both subscriptions reach the engine before the replay starts
+        replay = start("replay", str(lab["session"]), "--speed", "4", "--frames", eps["frames"])
+        live = _collect(viewer, {"p1"})["p1"]
+        _same_rows(live, offline, tmp_path)
+        assert viewer.counters.streams["feedback/p1"].lost == 0
+        stats = control(eps["control"], {"cmd": "stats"})["stats"]
+        assert stats["frames"] == 250 and stats["feedback"] == len(offline)
+        assert stats["lost"] == stats["late"] == stats["malformed"] == stats["errors"] == 0
+        assert stats["latency_p99_ms"] is not None
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(engine)
+        viewer.close()
+        stalled.close()
+
+
+def test_three_performers_each_with_own_expert_no_cross_talk(lab, tmp_path):
+    cfg = tmp_path / "three.toml"
+    cfg.write_text("name = 'three athletes'\n" + "".join(
+        f"[performers.a{k}]\nexpert = '{lab[f'expert{k}']}'\n" for k in (1, 2, 3)))
+    offline = {f"a{k}": _offline(lab[f"expert{k}"], lab[f"learner{k}"], f"a{k}") for k in (1, 2, 3)}
+    engine, eps = _engine_proc(tmp_path, "--config", str(cfg))
+    viewer = Subscriber(eps["feedback"], ("feedback/",))
+    status = Subscriber(eps["feedback"], ("status/",))
+    driver = Publisher(eps["frames"])
+    try:
+        join(driver, viewer, "frame/")
+        time.sleep(0.3)
+        streams = [list(lab[f"learner{k}"].frames(f"a{k}")) for k in (1, 2, 3)]
+        for k in range(max(map(len, streams))):  # interleaved, as three drivers would send them
+            for s in streams:
+                if k < len(s):
+                    driver.send_frame(s[k])
+            time.sleep(0.0005)
+        for pid in offline:
+            driver.send_end(pid)
+        live = _collect(viewer, set(offline))
+        for pid in offline:
+            assert all(fb.performer_id == pid for fb in live[pid])
+            _same_rows(live[pid], offline[pid], tmp_path)
+        perfs = control(eps["control"], {"cmd": "stats"})["stats"]["performers"]
+        assert {p: v["expert"] for p, v in perfs.items()} == {f"a{k}": str(lab[f"expert{k}"]) for k in (1, 2, 3)}
+        def finished_status():  # status/engine once a second, until it shows all three streams ended
+            s = status.recv(0.5)
+            ok = s and [v["streams_ended"] for v in s.body.get("performers", {}).values()] == [1, 1, 1]
+            return ok and s
+        m = wait_for(finished_status, 10)
+        assert m.topic == "status/engine" and {"fps", "latency_p50_ms", "latency_p99_ms", "lost"} <= set(m.body)
+        assert [v["frames"] for v in m.body["performers"].values()] == [len(s) for s in streams]
+    finally:
+        driver.close()
+        viewer.close()
+        status.close()
+        stop(engine)
+
+
+def test_dropped_reordered_and_malformed_input_is_counted_and_alignment_goes_on(lab, tmp_path):
+    motion = lab["learner1"]
+    frames = list(motion.frames("p1"))
+    rng = np.random.default_rng(11)
+    lost = {k for k in range(1, len(frames)) if rng.random() < 0.05}
+    order = [k for k in range(len(frames)) if k not in lost]
+    swaps = list(range(5, len(order) - 1, 25))
+    for i in swaps:
+        order[i], order[i + 1] = order[i + 1], order[i]
+    # the engine drops late frames, so it compares exactly the frames that arrived in order
+    accepted = [k for i, k in enumerate(order) if k > max(order[:i], default=-1)]
+    kept = Motion(motion.times[accepted], motion.positions[accepted], motion.valid[accepted], motion.joints,
+                  motion.rate_hz, dict(motion.meta))
+    offline = _offline(lab["expert1"], kept)
+    eps = {k: ipc(tmp_path, k) for k in ("frames", "feedback", "control")}
+    engine = EngineProcess(str(lab["expert1"]), frames=eps["frames"], feedback=eps["feedback"],
+                           control=eps["control"])
+    halt = threading.Event()
+    thread = threading.Thread(target=engine.run, args=(halt,))
+    thread.start()
+    viewer = Subscriber(eps["feedback"], ("feedback/",))
+    junk = zmq.Context.instance().socket(zmq.PUB)
+    junk.connect(eps["frames"])
+    driver = Publisher(eps["frames"])
+    try:
+        join(driver, viewer, "frame/")
+        time.sleep(0.3)
+        for i, k in enumerate(order):
+            f = frames[k]
+            f.seq = k
+            f.time_s = float(motion.times[k] - motion.times[0])
+            driver.send_frame(f)
+            if i % 50 == 0:
+                junk.send(b"frame/p1\x00not a header")
+        driver.send_end("p1")
+        live = _collect(viewer, {"p1"})["p1"]
+        _same_rows(live, offline, tmp_path, skip=("seq",))  # seq: the live stream keeps its numbering
+        assert max(fb.expert_frame for fb in live) >= 0.9 * Expert.load(lab["expert1"]).n_frames
+        st = control(eps["control"], {"cmd": "stats"})["stats"]
+        assert st["late"] == len(order) - len(accepted) == len(swaps)
+        assert st["lost"] == len(lost) and st["frames"] == len(accepted)
+        assert st["malformed"] == len(range(0, len(order), 50))
+    finally:
+        halt.set()
+        thread.join(10)
+        for s in (driver, viewer):
+            s.close()
+        junk.close(0)
+
+
+def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path):
+    engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
+    session = tmp_path / "rec.session"
+    recorder = start("record", "-o", str(session), "--connect", eps["feedback"])
+    viewer = Subscriber(eps["feedback"], ("feedback/",))
+    driver = Publisher(eps["frames"])  # one driver socket for the whole test: never restarted
+    frames = list(lab["learner1"].frames("p1"))
+    seen: list[wire.Message] = []
+
+    def send_until_feedback(start_seq: int, n_feedback: int) -> int:
+        seq = start_seq
+        target = len(seen) + n_feedback
+        deadline = time.monotonic() + 60
+        while len(seen) < target:
+            assert time.monotonic() < deadline, "no feedback"
+            f = frames[seq % len(frames)]
+            f.seq, f.time_s = seq, seq / 100.0
+            driver.send_frame(f)
+            seq += 1
+            time.sleep(0.005)
+            while (m := viewer.recv(0)) is not None:
+                seen.append(m)
+        return seq
+
+    try:
+        join(driver, viewer, "frame/")
+        wait_for(lambda: recorder.poll() is not None or session.exists(), 30)
+        time.sleep(0.5)  # the recorder's subscription reaches the engine
+        seq = send_until_feedback(0, 20)
+        engine.send_signal(signal.SIGKILL)
+        engine.wait(10)
+        before_kill = [m.seq for m in seen]
+        time.sleep(0.3)
+        engine, eps2 = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
+        n_before = len(seen)
+        send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
+        assert len(seen) >= n_before + 20
+        stop(recorder)
+        assert recorder.returncode == 0
+        recorded = [wire.decode(d) for _, d in SessionReader.open(session).records()]
+        rec_fb = {m.seq for m in recorded if m.kind == "feedback"}
+        assert set(before_kill) <= rec_fb  # everything up to the kill is in the session
+        rec_frames = [m.seq for m in recorded if m.kind == "frame"]
+        pre = [s for s in rec_frames if s < seq]
+        assert pre == list(range(len(pre))) and len(pre) > max(before_kill)  # no frame missing
+        assert any(s > seq for s in rec_frames)  # and the recorder went on after the restart
+    finally:
+        driver.close()
+        viewer.close()
+        stop(engine)
+        if recorder.poll() is None:
+            stop(recorder)
+
+
+def test_control_requests_change_the_live_comparator(lab, tmp_path):
+    eps = {k: ipc(tmp_path, k) for k in ("frames", "feedback", "control")}
+    engine = EngineProcess(str(lab["expert1"]), frames=eps["frames"], feedback=eps["feedback"],
+                           control=eps["control"])
+    try:
+        frames = list(lab["learner1"].frames("p1"))
+        for f in frames[:120]:
+            engine.handle(wire.encode_frame(f))
+        assert engine.control({"cmd": "set_level", "value": "limb"})["ok"]
+        assert engine.control({"cmd": "set_sensitivity", "value": 0.5})["ok"]
+        assert engine.control({"cmd": "set_joint", "joint": "r_knee", "enabled": False})["ok"]
+        assert engine.control({"cmd": "set_tolerance", "value": 0.3})["ok"]
+        comp = engine.performers["p1"].comparator
+        outs = comp.update(frames[120])
+        assert outs and outs[-1].level == "limb" and outs[-1].sensitivity == 0.5
+        assert not outs[-1].enabled[outs[-1].joints.index("r_knee")]
+        assert engine.control({"cmd": "reset_repetition"})["reset"] == ["p1"]
+        hello = engine.control({"cmd": "hello"})["performers"]["p1"]
+        assert hello["units"] == "m" and hello["joints"] == list(frames[0].joints)
+        assert engine.control({"cmd": "load_expert", "expert": str(lab["expert2"]), "performer": "p1"})["ok"]
+        assert engine.performers["p1"].comparator is None and engine.performers["p1"].expert == str(lab["expert2"])
+        bad = [engine.control(r) for r in ({"cmd": "set_level", "value": "toe"}, {"cmd": "nope"},
+                                           {"cmd": "load_expert", "expert": "no_such_expert"},
+                                           {"cmd": "set_joint", "joint": "tail", "enabled": True}, [])]
+        assert not any(r["ok"] for r in bad) and all(r["error"] for r in bad)
+        assert "toe" in bad[0]["error"] and "unknown command" in bad[1]["error"]
+        # through the real REP socket, with a request that is not JSON
+        thread_stop = threading.Event()
+        t = threading.Thread(target=engine.run, args=(thread_stop,))
+        t.start()
+        try:
+            req = zmq.Context.instance().socket(zmq.REQ)
+            req.connect(eps["control"])
+            req.send(b"{not json")
+            assert req.poll(10_000)
+            assert "not JSON" in req.recv_json()["error"]
+            req.close(0)
+            assert control(eps["control"], {"cmd": "stats"})["stats"]["control_errors"] == 1
+        finally:
+            thread_stop.set()
+            t.join(10)
+    finally:
+        if not engine.sub.socket.closed:
+            engine.close()

@@ -1,0 +1,74 @@
+"""CurveZMQ: only authorised subscribers receive; non-loopback binds need keys."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from coach_live.model import JOINTS, Frame
+from coach_live.runtime.bus import Publisher, Subscriber
+from coach_live.runtime.security import SecurityError, generate_keys, is_loopback, load_keys
+from _runtime_util import finish, free_tcp, start
+
+
+def _frame(seq: int) -> Frame:
+    return Frame("p1", seq, 0.0, 0, JOINTS, np.zeros((21, 3)), np.ones(21, bool))
+
+
+def test_only_an_authenticated_subscriber_receives(tmp_path):
+    generate_keys(tmp_path / "lab", ("viewer",))
+    generate_keys(tmp_path / "stranger", ("viewer",))  # a valid key pair the server does not know
+    server = load_keys(tmp_path / "lab", "server")
+    stranger = load_keys(tmp_path / "stranger", "client", "viewer")
+    stranger = type(stranger)(stranger.public, stranger.secret, server.public)  # knows the server key
+    pub = Publisher(free_tcp(), bind=True, keys=server)
+    good = Subscriber(pub.endpoint, ("frame/",), keys=load_keys(tmp_path / "lab", "client", "viewer"))
+    plain = Subscriber(pub.endpoint, ("frame/",))
+    wrong = Subscriber(pub.endpoint, ("frame/",), keys=stranger)
+    try:
+        deadline = time.monotonic() + 10
+        seq = 0
+        while good.recv(0.05) is None:  # publish until the authorised subscriber is joined
+            assert time.monotonic() < deadline
+            pub.send_frame(_frame(seq))
+            seq += 1
+        for k in range(20):
+            pub.send_frame(_frame(seq + k))
+        assert good.recv(2.0) is not None
+        assert plain.recv(0.5) is None and wrong.recv(0.5) is None
+    finally:
+        for s in (pub, good, plain, wrong):
+            s.close()
+
+
+@pytest.mark.parametrize("endpoint", ["tcp://0.0.0.0:55999", "tcp://*:55999", "tcp://10.1.2.3:55999"])
+def test_binding_beyond_loopback_without_keys_is_refused(endpoint):
+    with pytest.raises(SecurityError, match="keys generate"):
+        Publisher(endpoint, bind=True)
+
+
+def test_loopback_detection():
+    assert all(map(is_loopback, ["tcp://127.0.0.1:1", "tcp://127.3.4.5:1", "tcp://localhost:1",
+                                 "tcp://[::1]:1", "ipc:///tmp/x", "inproc://y"]))
+    assert not any(map(is_loopback, ["tcp://0.0.0.0:1", "tcp://*:1", "tcp://eth0:1", "tcp://192.168.1.2:1"]))
+
+
+def test_cli_refuses_with_one_line_and_keys_cli_writes_files(tmp_path):
+    proc = start("broker", "--frontend", "tcp://0.0.0.0:55998", "--backend", free_tcp())
+    out, err = finish(proc)
+    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1
+    assert "refusing to bind tcp://0.0.0.0:55998" in err and "Traceback" not in err
+    proc = start("keys", "generate", str(tmp_path / "k"))
+    out, err = finish(proc)
+    assert proc.returncode == 0, err
+    for name in ("server.key", "server.key_secret", "client.key", "client.key_secret",
+                 "authorized_clients/client.key"):
+        assert (tmp_path / "k" / name).exists()
+    assert load_keys(tmp_path / "k", "client").server_public == load_keys(tmp_path / "k", "server").public
+
+
+def test_missing_key_files_are_a_clear_error(tmp_path):
+    with pytest.raises(SecurityError, match="does not exist.*keys generate"):
+        load_keys(tmp_path, "server")

@@ -1,0 +1,137 @@
+"""Session files, the recorder process and replay: append-only, crash-tolerant, bit-exact."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from coach_live import wire
+from coach_live.errors import FormatError
+from coach_live.io import load_motion, save_motion
+from coach_live.io.session import SessionReader, SessionWriter
+from coach_live.model import JOINTS, Frame
+from coach_live.runtime.bus import Publisher, Subscriber
+from conftest import shared_file
+from _runtime_util import finish, ipc, start, stop
+
+
+def _frame(seq: int, pid: str = "p1") -> Frame:
+    return Frame(pid, seq, seq / 100, time.monotonic_ns(), JOINTS, np.full((21, 3), float(seq)), np.ones(21, bool))
+
+
+def test_writer_reader_round_trip_and_truncated_tail(tmp_path):
+    path = tmp_path / "a.session"
+    msgs = [wire.encode_frame(_frame(k)) for k in range(30)]
+    with SessionWriter(path, {"note": "x"}) as w:
+        for k, m in enumerate(msgs):
+            w.write(k * 10, m)
+            if k % 10 == 9:
+                w.flush()
+    r = SessionReader.open(path)
+    assert r.meta["note"] == "x" and r.meta["protocol"] == [wire.VERSION_MAJOR, wire.VERSION_MINOR]
+    assert list(r.records()) == [(k * 10, m) for k, m in enumerate(msgs)] and not r.truncated
+    size = path.stat().st_size
+    os.truncate(path, size - 7)  # a crash in the middle of writing the last chunk
+    r = SessionReader.open(path)
+    got = list(r.records())
+    assert got == [(k * 10, m) for k, m in enumerate(msgs[:20])] and r.truncated and r.ignored_bytes > 0
+    with pytest.raises(FormatError, match="already exists"):
+        SessionWriter(path)
+    (tmp_path / "b.session").write_bytes(b"not a session")
+    with pytest.raises(FormatError, match="not a coach_live session"):
+        SessionReader.open(tmp_path / "b.session")
+
+
+def test_corrupt_chunk_stops_reading_there(tmp_path):
+    path = tmp_path / "c.session"
+    with SessionWriter(path) as w:
+        for k in range(3):
+            w.write(k, wire.encode_frame(_frame(k)))
+            w.flush()
+    data = bytearray(path.read_bytes())
+    data[-5] ^= 0xFF  # flip a byte of the last chunk: its CRC no longer matches
+    path.write_bytes(bytes(data))
+    r = SessionReader.open(path)
+    assert [t for t, _ in r.records()] == [0, 1] and r.truncated
+
+
+def test_load_motion_reads_a_session_of_real_data(tmp_path):
+    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    path = tmp_path / "djasym1.session"
+    save_motion(motion, path)
+    back = load_motion(path)
+    assert back.joints == motion.joints and back.n_frames == motion.n_frames == 250
+    assert back.positions.tobytes() == motion.positions.tobytes()
+    assert np.array_equal(back.valid, motion.valid) and back.rate_hz == pytest.approx(100.0)
+
+
+def test_recorder_killed_keeps_everything_up_to_the_kill(tmp_path):
+    ep = ipc(tmp_path, "out")
+    pub = Publisher(ep, bind=True)
+    out = tmp_path / "rec.session"
+    rec = start("record", "-o", str(out), "--connect", ep)
+    try:
+        pub.wait_subscribed("frame/", 30)
+        for k in range(200):
+            pub.send_frame(_frame(k))
+            time.sleep(0.001)
+        pub.send_status("engine", {"fps": 1})
+        time.sleep(0.3)  # longer than the recorder's flush period (<= 100 ms)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait(10)
+    finally:
+        pub.close()
+    r = SessionReader.open(out)
+    kinds = [wire.decode(d).kind for _, d in r.records()]
+    assert kinds.count("frame") == 200 and kinds[-1] == "status"
+    assert [wire.decode(d).seq for _, d in r.records()][:200] == list(range(200))
+
+
+def test_replay_republishes_recorded_bytes_with_end_of_stream(tmp_path):
+    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    path = tmp_path / "s.session"
+    save_motion(motion, path)
+    sub = Subscriber(ipc(tmp_path, "frames"), ("frame/", "hello/"), bind=True)
+    proc = start("replay", str(path), "--speed", "20", "--loop", "--frames", sub.endpoint)
+    try:
+        got = []
+        while sum(m.kind == "end" for m in got) < 2:  # two passes
+            m = sub.recv(30.0)
+            assert m is not None, "replay stopped sending"
+            got.append(m)
+    finally:
+        stop(proc)
+        sub.close()
+    first = got[:next(i for i, m in enumerate(got) if m.kind == "end") + 1]
+    frames = [m.body for m in first if m.kind == "frame"]
+    assert first[0].kind == "hello" and first[0].body["joints"] == list(motion.joints)
+    assert len(frames) == 250 and first[-1].kind == "end"
+    assert np.stack([f.positions for f in frames]).tobytes() == motion.positions.tobytes()
+    assert all(m.capture_ns > 0 for m in first if m.kind == "frame")  # restamped with this host's clock
+    sends = [m.send_ns for m in first if m.kind == "frame"]
+    assert sends == sorted(sends)
+
+
+def test_replay_of_a_motion_file_and_missing_file_error(tmp_path):
+    sub = Subscriber(ipc(tmp_path, "frames"), ("frame/",), bind=True)
+    proc = start("replay", str(shared_file("optical/opencap-subject4/DJ1.trc")), "--speed", "0",
+                 "--performer", "coach", "--frames", sub.endpoint)
+    try:
+        frames = []
+        while True:
+            m = sub.recv(30.0)
+            assert m is not None
+            if m.kind == "end":
+                break
+            frames.append(m)
+        assert len(frames) == 269 and {m.name for m in frames} == {"coach"} and m.name == "coach"
+    finally:
+        out, err = stop(proc)
+        sub.close()
+    proc = start("replay", str(tmp_path / "nope.session"))
+    out, err = finish(proc)
+    assert proc.returncode == 2 and "does not exist" in err and "Traceback" not in err

@@ -1,0 +1,148 @@
+"""The wire codec: every message type round-trips bit for bit; bad input is a DecodeError."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from coach_live import wire
+from coach_live.errors import DecodeError
+from coach_live.model import JOINTS, Arrow, Feedback, Frame, RepetitionEvent
+
+RNG = np.random.default_rng(7)
+
+
+def _frame(joints=JOINTS, estimated=False) -> Frame:
+    n = len(joints)
+    valid = RNG.random(n) > 0.2
+    pos = RNG.normal(size=(n, 3))
+    pos[~valid] = np.nan
+    return Frame("athlete-2", 123456789, 3.14159, 987654321012, tuple(joints), pos, valid, source="optical",
+                 estimated=(RNG.random(n) > 0.5) if estimated else None)
+
+
+def _feedback(joints=JOINTS) -> Feedback:
+    n = len(joints)
+    arr = lambda *s: RNG.normal(size=s)  # noqa: E731
+    ev = RepetitionEvent("p1", 3, "end", 2.5, 1.25, end_s=2.5, distance=None, score=0.875)
+    return Feedback("p1", 42, 40, 0.4, 555, 37, tuple(joints), arr(n, 3), arr(n, 3), arr(n, 3), arr(n, 3),
+                    np.abs(arr(n)), arr(n), RNG.integers(-1, 2, n), RNG.random(n) > 0.3, rep_id=3,
+                    progress=0.61, score=float("nan"), level="segment", sensitivity=0.03,
+                    arrows=[Arrow("r_forearm", arr(3), arr(3), True), Arrow("l_shank", arr(3), arr(3), False)],
+                    directive="move your right hand up ✓", events=[ev])
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return np.asarray(a).tobytes() == np.asarray(b, dtype=np.asarray(a).dtype).tobytes()
+
+
+@pytest.mark.parametrize("joints", [JOINTS, ("chest", "r_knee", "l_toe"), ("l_toe", "chest"), ()])
+@pytest.mark.parametrize("estimated", [False, True])
+def test_frame_round_trip(joints, estimated):
+    f = _frame(joints, estimated)
+    m = wire.decode(wire.encode_frame(f, send_ns=77))
+    assert (m.kind, m.topic, m.name, m.seq, m.capture_ns, m.send_ns, m.source) == \
+        ("frame", "frame/athlete-2", "athlete-2", f.seq, f.capture_ns, 77, "optical")
+    g = m.body
+    assert g.joints == f.joints and g.time_s == f.time_s and g.performer_id == f.performer_id
+    assert _same(f.positions, g.positions) and np.array_equal(f.valid, g.valid)
+    assert (g.estimated is None) == (f.estimated is None)
+    if estimated:
+        assert np.array_equal(f.estimated, g.estimated)
+    assert m.version == (wire.VERSION_MAJOR, wire.VERSION_MINOR)
+
+
+def test_feedback_round_trip_bit_for_bit():
+    fb = _feedback()
+    m = wire.decode(wire.encode_feedback(fb))
+    g = m.body
+    assert m.kind == "feedback" and m.topic == "feedback/p1" and m.seq == 42 and m.capture_ns == 555
+    for name in ("learner", "expert", "expert_velocity", "diff", "distance", "tempo"):
+        assert _same(getattr(fb, name), getattr(g, name)), name
+    assert np.array_equal(fb.timing, g.timing) and np.array_equal(fb.enabled, g.enabled)
+    for name in ("frame", "time_s", "expert_frame", "joints", "rep_id", "progress", "level", "sensitivity",
+                 "directive", "events"):
+        assert getattr(fb, name) == getattr(g, name), name
+    assert np.isnan(g.score)
+    assert [a.name for a in g.arrows] == ["r_forearm", "l_shank"] and [a.visible for a in g.arrows] == [True, False]
+    assert all(_same(a.origin, b.origin) and _same(a.vector, b.vector) for a, b in zip(fb.arrows, g.arrows))
+
+
+def test_event_status_hello_end_round_trip():
+    ev = RepetitionEvent("p3", 1, "start", 0.5, 0.5)
+    m = wire.decode(wire.encode_event(ev, seq=9))
+    assert m.kind == "event" and m.topic == "event/p3" and m.seq == 9 and m.body == ev
+    st = {"fps": 239.5, "latency_p99_ms": 0.8, "performers": {"p1": {"lost": 0}}, "n": np.int64(3)}
+    m = wire.decode(wire.encode_status("engine", st, seq=4))
+    assert m.kind == "status" and m.name == "engine" and m.body == {**st, "n": 3}
+    m = wire.decode(wire.encode_hello("p1", JOINTS[:3], rate_hz=240.0, source="inertial"))
+    assert m.kind == "hello" and m.body["joints"] == list(JOINTS[:3]) and m.body["units"] == "m"
+    assert m.body["rate_hz"] == 240.0 and m.source == "inertial"
+    m = wire.decode(wire.encode_end("p1"))
+    assert m.kind == "end" and m.topic == "frame/p1" and m.end_of_stream and m.body is None
+    assert wire.decode(wire.encode_end("p1", "feedback")).topic == "feedback/p1"
+
+
+def test_topic_ends_with_nul_so_prefixes_do_not_collide():
+    data = wire.encode_frame(_frame())
+    assert data.startswith(b"frame/athlete-2\x00")
+    assert not wire.encode_end("p10").startswith(b"frame/p1\x00")
+
+
+def test_unknown_major_version_is_rejected_clearly():
+    data = bytearray(wire.encode_frame(_frame()))
+    _, off = wire.split(bytes(data))
+    data[off + 4] = wire.VERSION_MAJOR + 1
+    with pytest.raises(DecodeError, match=r"protocol version 2\.0.*speaks 1\.x"):
+        wire.decode(bytes(data))
+    data[off + 4] = wire.VERSION_MAJOR
+    data[off + 5] = 99  # a newer minor version is still read
+    assert wire.decode(bytes(data)).version == (1, 99)
+
+
+def test_restamp_and_peek():
+    f = _frame()
+    data = wire.encode_frame(f)
+    out = wire.restamp(data, capture_ns=11, send_ns=22)
+    m = wire.decode(out)
+    assert (m.capture_ns, m.send_ns) == (11, 22) and _same(m.body.positions, f.positions)
+    assert wire.peek(out) == ("frame/athlete-2", "frame", f.seq, 0)
+
+
+def _corruptions() -> list[bytes]:
+    good = wire.encode_frame(_frame())
+    _, off = wire.split(good)
+    bad_magic = bytearray(good)
+    bad_magic[off:off + 4] = b"XXXX"
+    bad_type = bytearray(good)
+    bad_type[off + 6] = 200
+    wrong_count = bytearray(good)
+    struct.pack_into("<H", wrong_count, off + 10, 20)
+    bad_mask = bytearray(good)
+    struct.pack_into("<I", bad_mask, off + wire.HEADER_SIZE, 0xFFFFFFFF)
+    on_wrong_topic = b"feedback" + good[5:]
+    return [b"", b"frame/p1", b"no-nul-anywhere" * 20, good[:off + 10], good[:-1], good + b"\x00",
+            bytes(bad_magic), bytes(bad_type), bytes(wrong_count), bytes(bad_mask), on_wrong_topic,
+            wire.encode_status("x", {})[:-1] + b"\xff", b"\xff\xfe\x00" + good[off:]]
+
+
+@pytest.mark.parametrize("data", _corruptions(), ids=lambda d: f"{len(d)}B")
+def test_malformed_input_is_a_decode_error(data):
+    with pytest.raises(DecodeError):
+        wire.decode(data)
+
+
+def test_random_garbage_never_raises_anything_but_decode_error():
+    good = wire.encode_feedback(_feedback())
+    for k in range(300):
+        data = bytearray(good)
+        for _ in range(1 + k % 5):
+            data[RNG.integers(0, len(data))] = RNG.integers(0, 256)
+        cut = bytes(data[:RNG.integers(1, len(data) + 1)])
+        for d in (bytes(data), cut):
+            try:
+                wire.decode(d)
+            except DecodeError:
+                pass
