@@ -1,0 +1,73 @@
+"""``coach-live compare EXPERT LEARNER -o diff.csv``: the whole comparison of a recording, offline.
+
+The learner is streamed through the same Comparator as a live run, as fast as it goes, and the
+difference dataset written (CSV long format, or npz/json); optionally a summary (JSON) and a
+report plot (PNG).  EXPERT is a stored expert's name, an expert file, or any recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import CoachLiveError
+
+#: Learner recordings longer than this get a progress bar on stderr.
+PROGRESS_AFTER_S = 5.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("expert", help="stored expert name, expert .npz file, or any recording")
+    parser.add_argument("learner", help="learner recording (any format coach-live reads)")
+    parser.add_argument("-o", "--output", required=True, help="difference dataset to write")
+    parser.add_argument("--format", choices=("csv", "npz", "json"), default=None,
+                        help="output format (default: from the suffix of -o, else csv)")
+    parser.add_argument("--summary", default=None, metavar="JSON", help="also write a session summary")
+    parser.add_argument("--plot", default=None, metavar="PNG", help="also write a report plot")
+    parser.add_argument("--markerset", default=None, help="marker set for the learner file (default: detected)")
+    parser.add_argument("--sensitivity", type=float, default=None, metavar="M", help="arrow threshold (metres)")
+    parser.add_argument("--level", choices=("joint", "segment", "limb"), default=None, help="aggregation level")
+    parser.add_argument("--tolerance", type=float, default=None, help="tempo tolerance (default 0.15)")
+    parser.add_argument("--band", type=int, default=None, help="DTW band in expert frames (default 200)")
+    parser.add_argument("--lag", type=int, default=None, help="fixed-lag smoothing in frames (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _progress(done: int, total: int) -> None:
+    width = 30
+    fill = int(width * done / max(total, 1))
+    sys.stderr.write(f"\rcompare [{'#' * fill}{'.' * (width - fill)}] {100 * done // max(total, 1):3d}% "
+                     f"{done}/{total} frames")
+    if done >= total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..engine.config import EngineConfig
+    from ..engine.expert import resolve_expert
+    from ..engine.offline import run_compare, write_diff
+    from ..engine.report import plot, summary, write_summary
+    from ..io import load_motion
+
+    fmt = args.format or {".npz": "npz", ".json": "json"}.get(Path(args.output).suffix.lower(), "csv")
+    overrides = {k: v for k, v in (("sensitivity_m", args.sensitivity), ("level", args.level),
+                                   ("tolerance", args.tolerance), ("band", args.band), ("lag", args.lag))
+                 if v is not None}
+    cfg = EngineConfig(**overrides)
+    expert = resolve_expert(args.expert, cfg)
+    learner = load_motion(args.learner, markerset=args.markerset)
+    common = [j for j in expert.joints if j in learner.joints]
+    if len(common) < 3:
+        raise CoachLiveError(f"the learner shares only {len(common)} joints with expert '{expert.name}' "
+                             f"({', '.join(common) or 'none'}); use recordings with the same marker set")
+    show = not args.no_progress and learner.duration > PROGRESS_AFTER_S
+    feedbacks, comp = run_compare(expert, learner, cfg, _progress if show else None)
+    path = write_diff(feedbacks, args.output, fmt)
+    print(f"wrote {len(feedbacks)} frames x {len(comp.joints)} joints -> {path}")
+    if args.summary:
+        print(f"summary -> {write_summary(summary(feedbacks, comp), args.summary)}")
+    if args.plot:
+        print(f"plot -> {plot(feedbacks, args.plot, f'{Path(args.learner).name} vs {expert.name}')}")
+    return 0

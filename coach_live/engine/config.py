@@ -1,0 +1,100 @@
+"""Every tunable of the comparison engine in one dataclass, with defaults that suit 100–240 Hz capture."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping
+
+from ..config import check_keys
+from ..errors import ConfigError
+from ..model import GROUP_LEVELS
+
+
+@dataclass
+class EngineConfig:
+    """Tunables of :class:`~coach_live.engine.comparator.Comparator` and of building experts.
+
+    Distances are metres, times seconds.  The run-time controls (sensitivity, level, tolerance,
+    enabled joints) start from these values and can be changed while the comparator runs.
+    """
+
+    # normalisation (engine-core's Normalizer)
+    calibration_s: float = 0.5          #: learner window fitted once for bone lengths and placement
+    placement: str = "once"             #: "once", "per_frame" or "none"
+    retarget: bool = True               #: retarget the learner onto the expert's bone lengths
+    # frame-level alignment
+    pattern: str = "asymmetric"         #: "asymmetric" (expert advances 0..2 per frame) or "symmetric1"
+    band: int = 200                     #: expert frames searched around the current match
+    loss: str = "truncated"             #: local cost over joints: "truncated", "squared" or "euclidean"
+    truncation_m: float = 0.2           #: per-joint distance where the truncated cost saturates
+    lag: int = 0                        #: fixed-lag smoothing in frames (0 = live argmin, asymmetric only)
+    step_weights: tuple[float, float, float] = (1.5, 1.0, 1.5)  #: cost weight when the expert advances 0, 1, 2 frames
+    # temporal analysis (engine-core's TemporalAnalyzer)
+    extremum_threshold: int = 5         #: consecutive rises/falls that confirm an extremum
+    tolerance: float = 0.15             #: tempo within 1 ± tolerance is "ok"
+    # spatial feedback
+    sensitivity_m: float = 0.03         #: arrows shorter than this are hidden
+    level: str = "joint"                #: aggregation level: "joint", "segment" or "limb"
+    enabled: dict[str, bool] = field(default_factory=dict)  #: joint name → arrow shown (default True)
+    directive_min_m: float = 0.01       #: components below this are left out of the directive text
+    # repetitions
+    rest_speed_mps: float = 0.12        #: mean joint speed below which the learner is still
+    rest_s: float = 0.2                 #: stillness that counts as rest (arms repetition matching)
+    rep_accept_rms_m: float = 0.15      #: a template match with a larger RMS joint distance is no repetition
+    rep_joints: tuple[str, ...] | None = None  #: joints used for repetition matching (None = all)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first out-of-range value and what it may be."""
+        def bad(name: str, why: str) -> None:
+            raise ConfigError(f"engine setting '{name}' = {getattr(self, name)!r} is invalid; {why}")
+
+        if self.placement not in ("once", "per_frame", "none"):
+            bad("placement", "use 'once', 'per_frame' or 'none'")
+        if self.pattern not in ("asymmetric", "symmetric1"):
+            bad("pattern", "use 'asymmetric' or 'symmetric1'")
+        if self.loss not in ("truncated", "squared", "euclidean"):
+            bad("loss", "use 'truncated', 'squared' or 'euclidean'")
+        if self.level not in GROUP_LEVELS:
+            bad("level", f"use one of {', '.join(GROUP_LEVELS)}")
+        if int(self.band) < 3:
+            bad("band", "use at least 3 expert frames")
+        if int(self.lag) < 0 or (self.lag and self.pattern != "asymmetric"):
+            bad("lag", "use 0, or a positive number of frames with pattern 'asymmetric'")
+        for name in ("calibration_s", "truncation_m", "tolerance", "rest_speed_mps", "rest_s",
+                     "rep_accept_rms_m"):
+            if not float(getattr(self, name)) > 0:
+                bad(name, "use a positive number")
+        for name in ("sensitivity_m", "directive_min_m"):
+            if not float(getattr(self, name)) >= 0:
+                bad(name, "use zero or a positive number of metres")
+        if len(tuple(self.step_weights)) != 3 or min(self.step_weights) <= 0 or (
+                tuple(self.step_weights) != (1.0, 1.0, 1.0) and self.pattern != "asymmetric"):
+            bad("step_weights", "use three positive weights (expert advancing 0, 1, 2), asymmetric pattern only")
+        self.step_weights = tuple(float(w) for w in self.step_weights)
+        if int(self.extremum_threshold) < 1:
+            bad("extremum_threshold", "use at least 1 sample")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for tuples), e.g. to store inside an expert file or a summary."""
+        d = asdict(self)
+        d["step_weights"] = list(d["step_weights"])
+        if d["rep_joints"] is not None:
+            d["rep_joints"] = list(d["rep_joints"])
+        return d
+
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any], where: str = "engine config") -> "EngineConfig":
+        """Build from a TOML/JSON table; unknown keys are a ConfigError naming the closest valid key."""
+        check_keys(table, {f.name for f in fields(cls)}, where)
+        values = dict(table)
+        if "step_weights" in values:
+            values["step_weights"] = tuple(values["step_weights"])
+        if values.get("rep_joints") is not None:
+            values["rep_joints"] = tuple(values["rep_joints"])
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"{where}: {exc}; check the value types") from None

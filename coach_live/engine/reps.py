@@ -1,0 +1,288 @@
+"""Repetitions: SPRING subsequence matching against the expert template, armed by a rest detector.
+
+The source design needed recordings cut by hand; here the stream is cut automatically.
+``Spring`` is Sakurai, Faloutsos & Yamamuro's SPRING (ICDE 2007) in the vectorised column form
+of algorithms.md §2.4: symmetric1 DTW whose row 0 may start at any stream frame ("star
+padding"), with the start frame of the best path carried along every cell, and their reporting
+rule, which reports a match once no path still running could beat it.  Its distances are exact:
+the best reported match equals a brute-force search over all subsequences.
+
+``RestDetector`` says when the learner is still (mean joint speed below a threshold for
+``rest_s``).  ``RepetitionTracker`` composes the two: matches may only begin while the learner
+rests or has just left rest (so a match cannot start mid-motion), a repetition *starts* when the
+learner leaves rest, and *ends* when SPRING reports its match, with start, end, distance and a
+0–100 score.  The comparator then restarts the frame-level alignment for the next one.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .align import LocalCost
+from .stage import Stage
+
+_INF = np.inf
+
+
+class SpringMatch(NamedTuple):
+    """A reported subsequence match: stream frames ``start..end`` (inclusive) and its DTW cost."""
+
+    start: int
+    end: int
+    distance: float
+
+
+class Spring(Stage):
+    """SPRING over poses: ``update(pose)`` or ``update((pose, armed))`` → reported matches.
+
+    ``step_weights`` (w_h, w_d, w_v) multiply the local cost of a horizontal (stream advances),
+    diagonal and vertical (template advances) step; (1, 1, 1) is classic symmetric1 SPRING.
+    Weights above 1 on h/v prefer diagonal paths, which pins where a match begins when the
+    template starts with still frames (otherwise any start inside the stillness costs the same).
+
+    ``threshold`` is ε, the largest total DTW cost that counts as a match.  While ``armed`` is
+    False no new path may begin (paths already running continue).
+    """
+
+    def __init__(self, template: np.ndarray, *, threshold: float, loss: str = "truncated",
+                 truncation_m: float = 0.25, weights: np.ndarray | None = None,
+                 step_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> None:
+        self.step_weights = tuple(float(w) for w in step_weights)
+        self.cost = LocalCost(template, loss=loss, truncation_m=truncation_m, weights=weights)
+        self.n = self.cost.n_frames
+        self.threshold = float(threshold)
+        self._idx = np.arange(self.n)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t = -1
+        self._d = np.full(self.n, _INF)
+        self._s = np.zeros(self.n, dtype=np.int64)
+        self._dmin, self._ts, self._te = _INF, -1, -1
+
+    def update(self, item) -> list[SpringMatch]:
+        x, armed = item if isinstance(item, tuple) else (item, True)
+        self._t += 1
+        t = self._t
+        c = self.cost(np.asarray(x, dtype=np.float64), 0, self.n)
+        dp, sp = self._d, self._s
+        wh, wd, wv = self.step_weights
+        # b[i]: best arrival into cell i from the previous column (horizontal or diagonal step)
+        horiz = dp + wh * c
+        b = np.empty(self.n)
+        src = np.empty(self.n, dtype=np.int64)
+        diag = dp[:-1] + wd * c[1:]
+        take = diag < horiz[1:]
+        b[1:] = np.where(take, diag, horiz[1:])
+        src[1:] = np.where(take, sp[:-1], sp[1:])
+        if armed and wd * c[0] <= horiz[0]:
+            b[0], src[0] = wd * c[0], t          # a new match starts here (the star row)
+        else:
+            b[0], src[0] = horiz[0], sp[0]
+        # vertical steps inside the column: prefix sum + running minimum (algorithms.md §2.2)
+        s = np.cumsum(wv * c)
+        v = b - s
+        g = np.minimum.accumulate(v)
+        k = np.maximum.accumulate(np.where(v <= g, self._idx, 0))
+        d = s + g
+        st = src[k]
+        out: list[SpringMatch] = []
+        if self._dmin <= self.threshold and np.all((d >= self._dmin) | (st > self._te)):
+            out.append(SpringMatch(self._ts, self._te, self._dmin))
+            d[st <= self._te] = _INF
+            self._dmin = _INF
+        if d[-1] <= self.threshold and d[-1] < self._dmin:
+            self._dmin, self._ts, self._te = float(d[-1]), int(st[-1]), t
+        self._d, self._s = d, st
+        return out
+
+    def finish(self) -> list[SpringMatch]:
+        """The pending candidate, if any: the stream ended before the reporting rule confirmed it."""
+        if self._dmin <= self.threshold:
+            m = SpringMatch(self._ts, self._te, self._dmin)
+            self._dmin = _INF
+            return [m]
+        return []
+
+    def flush(self) -> SpringMatch | None:
+        """Report the pending candidate now (e.g. the learner came to rest), or None."""
+        got = self.finish()
+        if got:
+            self._d[self._s <= got[0].end] = _INF
+        return got[0] if got else None
+
+    @property
+    def pending(self) -> SpringMatch | None:
+        """The best candidate not yet reported."""
+        return SpringMatch(self._ts, self._te, self._dmin) if self._dmin <= self.threshold else None
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        rng = np.random.default_rng(3)
+        template = np.cumsum(rng.normal(scale=0.05, size=(20, 3, 3)), axis=0)
+        return [dict(template=template, threshold=0.5)]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        tpl = params["template"]
+        out = []
+        while len(out) < n:
+            out += [tpl[0] + rng.normal(scale=0.2, size=tpl.shape[1:]) for _ in range(7)]
+            out += [p + rng.normal(scale=0.005, size=p.shape) for p in tpl]
+        return out[:n]
+
+
+class RestDetector(Stage):
+    """Still or not: ``update(pose)`` → ``[at_rest]``; still = mean joint speed < ``speed_mps``
+    for ``rest_s`` seconds (joints that are NaN are left out)."""
+
+    def __init__(self, rate_hz: float, *, speed_mps: float = 0.12, rest_s: float = 0.2) -> None:
+        self.rate_hz = float(rate_hz)
+        self.speed_mps = float(speed_mps)
+        self.frames = max(1, int(round(rest_s * self.rate_hz)))
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: np.ndarray | None = None
+        self._still = 0
+        self.speed = 0.0
+
+    def update(self, item) -> list[bool]:
+        x = np.asarray(item, dtype=np.float64)
+        if self._prev is not None:
+            v = np.sqrt(((x - self._prev) ** 2).sum(axis=1))
+            v = v[np.isfinite(v)]
+            self.speed = float(v.mean()) * self.rate_hz if len(v) else 0.0
+            self._still = self._still + 1 if self.speed < self.speed_mps else 0
+        self._prev = x
+        return [self._still >= self.frames]
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        return [dict(rate_hz=100.0)]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        steps = np.where((np.arange(n) // 30) % 2 == 0, 0.0005, 0.01)
+        return list(np.cumsum(rng.normal(size=(n, 4, 3)) * steps[:, None, None], axis=0))
+
+
+class RepUpdate(NamedTuple):
+    """What the tracker says about one frame."""
+
+    started: bool                 #: a repetition starts at this frame (restart the alignment)
+    ended: list                   #: repetitions that ended: (rep_id, start_frame, end_frame, distance, score)
+    at_rest: bool
+    rep_id: int                   #: the current (or last) repetition, −1 before the first
+
+
+def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: float) -> float:
+    """0–100 from a match cost: 100 × (1 − RMS joint distance / truncation), clipped to 0..100."""
+    if not np.isfinite(distance) or frames <= 0 or weight_sum <= 0:
+        return 0.0
+    rms = float(np.sqrt(distance / (frames * weight_sum)))
+    return float(np.clip(100.0 * (1.0 - rms / truncation_m), 0.0, 100.0))
+
+
+class RepetitionTracker(Stage):
+    """Rest detector + SPRING: ``update((pose, progress))`` → ``[RepUpdate]`` (one per frame).
+
+    ``template`` is the canonical expert (N, J, 3); a match is accepted when its RMS joint
+    distance is at most ``accept_rms_m``.  Templates longer than ``max_template`` frames are
+    matched at a stride (every s-th template and stream frame, s = ⌈N / max_template⌉), which
+    bounds the per-frame cost; boundaries are then reported to within s frames.  ``progress``
+    (0..1, the alignment's position in the expert) lets a rest after a nearly complete
+    repetition close it even before SPRING has confirmed a match (then the pending candidate,
+    if any, is reported).
+    """
+
+    def __init__(self, template: np.ndarray, rate_hz: float, *, speed_mps: float = 0.12,
+                 rest_s: float = 0.2, accept_rms_m: float = 0.15, truncation_m: float = 0.25,
+                 weights: np.ndarray | None = None,
+                 step_weights: tuple[float, float, float] = (2.0, 1.0, 2.0),
+                 max_template: int = 300) -> None:
+        template = np.asarray(template, dtype=np.float64)
+        self.stride = max(1, int(np.ceil(len(template) / max_template)))
+        template = template[::self.stride]
+        w = np.ones(template.shape[1]) if weights is None else np.asarray(weights, dtype=np.float64)
+        self.weight_sum = float(w.sum())
+        self.truncation_m = float(truncation_m)
+        eps = accept_rms_m ** 2 * len(template) * self.weight_sum
+        self.spring = Spring(template, threshold=eps, truncation_m=truncation_m, weights=w,
+                             step_weights=step_weights)
+        self.rest = RestDetector(rate_hz, speed_mps=speed_mps, rest_s=rest_s)
+        self.slack = self.rest.frames            # a match may begin this long after rest ends
+        self.n_template = len(template)
+        self.reset()
+
+    def reset(self) -> None:
+        self.spring.reset()
+        self.rest.reset()
+        self._t = -1
+        self._rep = -1
+        self._active = False
+        self._was_rest = False
+        self._since_rest = 10 ** 9
+        self._seen_rest = False
+
+    def update(self, item) -> list[RepUpdate]:
+        x, progress = item
+        self._t += 1
+        at_rest = self.rest.update(x)[0]
+        leaving = self._was_rest and not at_rest
+        arriving = at_rest and not self._was_rest
+        self._since_rest = 0 if at_rest else self._since_rest + 1
+        self._seen_rest = self._seen_rest or at_rest
+        ended = []
+        if leaving and self._active and progress >= 0.9:   # next repetition begins before SPRING confirmed
+            ended += self._flush()
+        armed = self._seen_rest and self._since_rest <= self.slack and not self._active
+        if self._t % self.stride == 0:
+            ended += [self._close(m) for m in self.spring.update((x, armed))]
+        started = leaving and not self._active
+        if started:
+            self._rep += 1
+            self._active = True
+        elif arriving and self._active and progress >= 0.9 and not ended:
+            ended += self._flush()
+        self._was_rest = at_rest
+        return [RepUpdate(started, ended, at_rest, self._rep)]
+
+    def force_start(self) -> int:
+        """A repetition starts now (a user reset): returns its id."""
+        self._rep += 1
+        self._active = True
+        return self._rep
+
+    def _flush(self) -> list:
+        m = self.spring.flush()
+        return [] if m is None else [self._close(m)]
+
+    def finish(self) -> list[RepUpdate]:
+        ended = [self._close(m) for m in self.spring.finish()]
+        return [RepUpdate(False, ended, self._was_rest, self._rep)] if ended else []
+
+    def _close(self, m: SpringMatch) -> tuple[int, int, int, float, float]:
+        rep = max(self._rep, 0)
+        self._active = False
+        frames = max(self.n_template, m.end - m.start + 1)
+        return (rep, m.start * self.stride, m.end * self.stride, m.distance,
+                rep_score(m.distance, frames, self.weight_sum, self.truncation_m))
+
+    @classmethod
+    def _unit_test_params(cls) -> list[dict]:
+        rng = np.random.default_rng(5)
+        tpl = np.cumsum(rng.normal(scale=0.03, size=(25, 3, 3)), axis=0)
+        return [dict(template=tpl, rate_hz=100.0, rest_s=0.05)]
+
+    @classmethod
+    def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
+        tpl = params["template"]
+        out: list = []
+        while len(out) < n:
+            out += [(tpl[0] + rng.normal(scale=1e-4, size=tpl.shape[1:]), 0.0) for _ in range(10)]
+            out += [(p + rng.normal(scale=1e-3, size=p.shape), i / (len(tpl) - 1)) for i, p in enumerate(tpl)]
+            out += [(tpl[-1] + rng.normal(scale=1e-4, size=tpl.shape[1:]), 1.0) for _ in range(10)]
+        return out[:n]

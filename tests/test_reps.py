@@ -1,0 +1,154 @@
+"""Repetitions: SPRING against a brute-force subsequence search, the rest detector, and automatic
+cutting of a real stream rest + DJ1 + rest + DJ2 + rest + DJ3."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coach_live.engine.align import direct_cost_matrix
+from coach_live.engine.reps import RepetitionTracker, RestDetector, Spring
+
+
+def _brute_force(cost: np.ndarray, weights=(1.0, 1.0, 1.0)) -> tuple[float, int, int]:
+    """Best weighted-symmetric1 DTW over every stream subsequence (closed both ends), cell by cell."""
+    wh, wd, wv = weights
+    t_len, n = cost.shape
+    best = (np.inf, -1, -1)
+    for ts in range(t_len):
+        col = np.empty(n)
+        col[0] = wd * cost[ts, 0]
+        for i in range(1, n):
+            col[i] = col[i - 1] + wv * cost[ts, i]
+        if col[-1] < best[0]:
+            best = (col[-1], ts, ts)
+        for te in range(ts + 1, t_len):
+            new = np.empty(n)
+            new[0] = col[0] + wh * cost[te, 0]
+            for i in range(1, n):
+                new[i] = min(new[i - 1] + wv * cost[te, i], col[i] + wh * cost[te, i], col[i - 1] + wd * cost[te, i])
+            col = new
+            if col[-1] < best[0]:
+                best = (col[-1], ts, te)
+    return best
+
+
+def _planted(seed: int):
+    rng = np.random.default_rng(seed)
+    tpl = np.cumsum(rng.normal(scale=0.05, size=(20, 3, 3)), axis=0)
+    noise = [tpl[0] + rng.normal(scale=0.3, size=(3, 3)) for _ in range(35)]
+    idx = np.clip((np.arange(26) * 0.8).astype(int), 0, 19)
+    seg = [tpl[i] + rng.normal(scale=0.01, size=(3, 3)) for i in idx]
+    return tpl, np.array(noise + seg + noise[:25]), (35, 35 + len(seg) - 1)
+
+
+@pytest.mark.parametrize("weights", [(1.0, 1.0, 1.0), (2.0, 1.0, 2.0)])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_spring_equals_brute_force_subsequence_search(seed, weights):
+    tpl, stream, planted = _planted(seed)
+    cost = direct_cost_matrix(stream, tpl, truncation_m=0.25)
+    dist, ts, te = _brute_force(cost, weights)
+    sp = Spring(tpl, threshold=dist * 2, truncation_m=0.25, step_weights=weights)
+    found = []
+    for x in stream:
+        found += sp.update(x)
+    found += sp.finish()
+    assert len(found) == 1
+    assert found[0].distance == pytest.approx(dist, rel=1e-9)
+    assert (found[0].start, found[0].end) == (ts, te)
+    assert abs(ts - planted[0]) <= 2 and abs(te - planted[1]) <= 2
+
+
+def test_spring_reports_nothing_above_the_threshold():
+    tpl, stream, _ = _planted(4)
+    sp = Spring(tpl, threshold=1e-6, truncation_m=0.25)
+    assert sum((sp.update(x) for x in stream), []) + sp.finish() == []
+
+
+def test_spring_disarmed_starts_no_match():
+    tpl, stream, _ = _planted(5)
+    sp = Spring(tpl, threshold=10.0, truncation_m=0.25)
+    assert sum((sp.update((x, False)) for x in stream), []) + sp.finish() == []
+
+
+def test_rest_detector_needs_stillness_for_rest_s():
+    det = RestDetector(100.0, speed_mps=0.1, rest_s=0.2)
+    still = [np.zeros((3, 3))] * 30
+    moving = [np.full((3, 3), 0.01 * k) for k in range(30)]       # 1 m/s
+    flags = [det.update(x)[0] for x in still + moving + still]
+    assert not any(flags[:20]) and all(flags[21:30])                # 20 still steps = 0.2 s
+    assert not any(flags[31:60])
+    assert flags[-1] and not flags[75]
+
+
+def _rest_and_reps(shared):
+    from coach_live.io import load_motion
+    from _engine_util import blend, concat, hold
+
+    ms = [load_motion(shared(f"optical/opencap-subject4/DJ{i}.trc")) for i in (1, 2, 3)]
+    parts, bounds, n, prev = [], [], 0, None
+    for m in ms:
+        p = m.positions
+        if prev is not None:                      # walk back onto the box, then stand still
+            parts.append(blend(prev, p[0], 60))
+            n += 60
+        parts.append(hold(p[0], 100))
+        n += 100
+        parts.append(p)
+        bounds.append((n, n + len(p) - 1))
+        n += len(p)
+        prev = p[-1]
+    parts += [blend(prev, ms[0].positions[0], 60), hold(ms[0].positions[0], 100)]
+    return ms, concat(parts, ms[0]), bounds
+
+
+def test_three_drop_jumps_are_found_in_a_stream(shared):
+    from coach_live.engine.config import EngineConfig
+    from coach_live.engine.expert import Expert
+    from coach_live.engine.offline import run_compare
+
+    ms, stream, bounds = _rest_and_reps(shared)
+    expert = Expert.build(ms[0], "dj1")
+    feedback, comp = run_compare(expert, stream, EngineConfig())
+    reps = comp.repetitions
+    assert len(reps) == 3
+    rate = expert.rate_hz
+    got = [(round(r.start_s * rate), round(r.end_s * rate)) for r in reps]
+    # ends: the jumps end in motion, the match ends there
+    for (gs, ge), (ps, pe) in zip(got, bounds):
+        assert abs(ge - pe) <= 5, (got, bounds)
+    # starts: the trials begin standing still, so a start is only defined up to that stillness;
+    # DJ1 (the template itself) must start exactly, the others inside their still lead-in
+    assert abs(got[0][0] - bounds[0][0]) <= 5, (got, bounds)
+    for (gs, _), (ps, _) in zip(got[1:], bounds[1:]):
+        assert abs(gs - ps) <= 25, (got, bounds)
+    assert reps[0].score > 90 and all(0 <= r.score <= 100 for r in reps)
+    kinds = [(ev.kind, ev.rep_id) for f in feedback for ev in f.events]
+    assert kinds == [("start", 0), ("end", 0), ("start", 1), ("end", 1), ("start", 2), ("end", 2)]
+    # each new repetition restarted the alignment near the expert's start
+    assert [s for s, _ in comp.segments[1:]] and len(comp.segments) == 3
+    for start, _ in comp.segments[1:]:
+        assert feedback[start].expert_frame <= expert.lead_in + 2
+
+
+def test_rest_only_stream_has_no_repetition(shared):
+    from coach_live.engine.config import EngineConfig
+    from coach_live.engine.expert import Expert
+    from coach_live.engine.offline import run_compare
+    from _engine_util import concat, hold
+
+    ms, _, _ = _rest_and_reps(shared)
+    expert = Expert.build(ms[0], "dj1")
+    _, comp = run_compare(expert, concat([hold(ms[1].positions[0], 400)], ms[1]), EngineConfig())
+    assert comp.repetitions == []
+
+
+def test_tracker_reset_reproduces():
+    params = RepetitionTracker._unit_test_params()[0]
+    items = RepetitionTracker._conformance_inputs(params, 200, np.random.default_rng(0))
+    tr = RepetitionTracker(**params)
+    first = [tr.update(i)[0] for i in items]
+    tr.reset()
+    second = [tr.update(i)[0] for i in items]
+    assert [(u.started, u.rep_id, len(u.ended)) for u in first] == [(u.started, u.rep_id, len(u.ended)) for u in second]
+    assert sum(len(u.ended) for u in first) >= 2
