@@ -1,0 +1,122 @@
+"""``coach-live view``: show live feedback, a recorded session, or an offline comparison."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ..errors import CoachLiveError
+
+LEVELS = ("joint", "segment", "limb")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size '{text}' is not WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (64 <= w <= 8192 and 64 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"size '{text}' is out of range; use 64..8192 pixels per side")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from ..runtime.bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT
+
+    parser.add_argument("--feedback", default=FEEDBACK_ENDPOINT, metavar="EP",
+                        help=f"engine feedback endpoint to subscribe to (default {FEEDBACK_ENDPOINT})")
+    parser.add_argument("--control", default=CONTROL_ENDPOINT, metavar="EP",
+                        help=f"engine control endpoint for sensitivity/level/joint changes (default {CONTROL_ENDPOINT})")
+    parser.add_argument("--performer", metavar="ID", help="show this performer only (default: any)")
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--session", metavar="FILE", help="play a recorded session file instead of live data")
+    src.add_argument("--compare", nargs=2, metavar=("EXPERT", "LEARNER"),
+                     help="compare LEARNER (a recording) with EXPERT (stored name or file) and play the result")
+    parser.add_argument("--headless", action="store_true", help="render offscreen (no window); needs --snapshot")
+    parser.add_argument("--snapshot", metavar="PNG", help="write one frame to this PNG file")
+    parser.add_argument("--at", type=float, default=None, metavar="SECONDS",
+                        help="time of the snapshot in a recording (default: the middle); live: wait this long")
+    parser.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="window/image size")
+    parser.add_argument("--level", choices=LEVELS, default="joint", help="arrow aggregation level")
+    parser.add_argument("--sensitivity", type=float, default=0.03, metavar="M",
+                        help="smallest difference drawn as an arrow, metres (default 0.03)")
+    parser.add_argument("--layout", choices=("stacked", "side"), default="stacked",
+                        help="expert above learner, or side by side")
+
+
+def _source(args: argparse.Namespace):
+    from ..viewer.sources import LiveSource, Timeline, compare_feedbacks, session_feedbacks
+
+    if args.session:
+        return Timeline(session_feedbacks(args.session, args.performer), "recorded")
+    if args.compare:
+        return Timeline(compare_feedbacks(*args.compare), "compare")
+    return LiveSource(args.feedback, args.performer, control=args.control)
+
+
+def _apply_view_options(state, args: argparse.Namespace) -> None:
+    if args.sensitivity < 0:
+        raise CoachLiveError(f"--sensitivity {args.sensitivity} is negative; give metres >= 0, e.g. 0.05")
+    state.level, state.sensitivity, state.layout = args.level, args.sensitivity, args.layout
+
+
+def headless_snapshot(source, args: argparse.Namespace) -> str:
+    """Render one frame offscreen from ``source`` and write it to ``args.snapshot``."""
+    from ..viewer.headless import OffscreenViewer, save_png
+    from ..viewer.hud import HudInfo
+    from ..viewer.sources import Timeline
+
+    viewer = OffscreenViewer(args.size, samples=4)
+    _apply_view_options(viewer.state, args)
+    info = HudInfo()
+    try:
+        if isinstance(source, Timeline):
+            source.paused = True
+            source.scrub(source.duration / 2 if args.at is None else args.at)
+            fb = source.poll(time.monotonic())
+        else:
+            deadline = time.monotonic() + (5.0 if args.at is None else args.at)
+            fb = None
+            while time.monotonic() < deadline:
+                fb = source.poll() or fb
+                time.sleep(0.01)
+        source.fill(info)
+        if fb is not None:
+            info.directive, info.rep_id, info.score = fb.directive, fb.rep_id, fb.score
+        save_png(viewer.draw(fb, info), args.snapshot)
+    finally:
+        viewer.release()
+    return args.snapshot
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.headless and not args.snapshot:
+        raise CoachLiveError("--headless needs --snapshot FILE.png (there is no window to show)")
+    source = _source(args)
+    try:
+        if args.headless:
+            print(f"wrote {headless_snapshot(source, args)}")
+            return 0
+        from ..viewer.app import ViewerApp
+
+        app = ViewerApp(source, args.size)
+        _apply_view_options(app.state, args)
+        send = getattr(source, "send_control", None)
+        if send is not None:  # the engine filters and words its directive with the same settings
+            send({"cmd": "set_level", "value": app.state.level})
+            send({"cmd": "set_sensitivity", "value": app.state.sensitivity})
+        if args.snapshot:  # a window run that also leaves one picture: first frames, then save
+            for _ in range(3):
+                app.glfw.poll_events()
+                app.draw_frame()
+            from PIL import Image
+            import numpy as np
+
+            w, h = app.size()
+            img = np.frombuffer(app.ctx.screen.read(components=3, alignment=1), np.uint8).reshape(h, w, 3)[::-1]
+            Image.fromarray(img).save(args.snapshot)
+        return app.run()
+    finally:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()

@@ -1,0 +1,116 @@
+"""User input: the on-screen control panel (level buttons, sensitivity slider) and the keys.
+
+Window-system independent: the glfw loop (``app.py``) translates its events into calls here,
+and tests can call the same functions with synthetic positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..model import GROUP_LEVELS
+from .camera import OrbitCamera
+from .scene import ViewState
+
+Rect = tuple[float, float, float, float]  # x, y (top-left), w, h in window pixels
+
+PANEL_H = 40
+SENSITIVITY_MAX = 0.5  # metres at the slider's right end
+SENSITIVITY_STEP = 0.01
+
+
+def _inside(r: Rect, x: float, y: float) -> bool:
+    return r[0] <= x <= r[0] + r[2] and r[1] <= y <= r[1] + r[3]
+
+
+@dataclass
+class Panel:
+    """Layout of the bottom control panel for a window of ``width`` x ``height`` pixels."""
+
+    width: int
+    height: int
+
+    @property
+    def area(self) -> Rect:
+        return (0.0, float(self.height - PANEL_H), float(self.width), float(PANEL_H))
+
+    def level_buttons(self) -> dict[str, Rect]:
+        y = self.height - PANEL_H + 8
+        out, x = {}, 10.0
+        for level in GROUP_LEVELS:
+            w = 12.0 + 9.0 * len(level)
+            out[level] = (x, float(y), w, 24.0)
+            x += w + 6
+        return out
+
+    def slider_track(self) -> Rect:
+        x0 = 330.0
+        w = max(80.0, self.width - x0 - 230.0)
+        return (x0, float(self.height - PANEL_H / 2 - 3), w, 6.0)
+
+    def slider_hit(self) -> Rect:
+        x, y, w, h = self.slider_track()
+        return (x - 8, y - 12, w + 16, h + 24)
+
+    def knob_x(self, sensitivity: float) -> float:
+        x, _, w, _ = self.slider_track()
+        return x + w * min(max(sensitivity / SENSITIVITY_MAX, 0.0), 1.0)
+
+    def value_at(self, px: float) -> float:
+        x, _, w, _ = self.slider_track()
+        return round(min(max((px - x) / w, 0.0), 1.0) * SENSITIVITY_MAX, 3)
+
+    def timeline_track(self) -> Rect:
+        """The scrub bar of recorded sources, just above the panel."""
+        return (10.0, float(self.height - PANEL_H - 12), float(self.width - 20), 6.0)
+
+    def timeline_fraction(self, px: float) -> float:
+        x, _, w, _ = self.timeline_track()
+        return min(max((px - x) / w, 0.0), 1.0)
+
+    def hit(self, x: float, y: float, timeline: bool = False) -> str | None:
+        """What a click at (x, y) lands on: ``"slider"``, ``"level:<name>"``, ``"timeline"``
+        (recorded sources only), ``"panel"`` or None."""
+        if timeline:
+            tx, ty, tw, th = self.timeline_track()
+            if _inside((tx - 4, ty - 6, tw + 8, th + 12), x, y):
+                return "timeline"
+        if _inside(self.slider_hit(), x, y):
+            return "slider"
+        for level, r in self.level_buttons().items():
+            if _inside(r, x, y):
+                return f"level:{level}"
+        if _inside(self.area, x, y):
+            return "panel"
+        return None
+
+
+#: Keys the viewer understands (names as :func:`handle_key` takes them) → action names.
+KEYMAP = {
+    "L": "level", "[": "sens_down", "]": "sens_up", "SPACE": "pause", "R": "reset_view",
+    "S": "screenshot", "?": "help", "/": "help", "F": "follow", "V": "layout", "G": "ghost",
+    ",": "step_back", ".": "step_forward", "-": "slower", "=": "faster", "ESCAPE": "quit",
+}
+
+
+def handle_key(key: str, state: ViewState, camera: OrbitCamera) -> str | None:
+    """Apply a key to the view state and camera; returns the action name (the caller handles
+    the ones that reach outside: pause, screenshot, stepping, speed, quit), or None."""
+    action = KEYMAP.get(key)
+    if action == "level":
+        state.cycle_level()
+    elif action == "sens_down":
+        state.sensitivity = round(max(0.0, state.sensitivity - SENSITIVITY_STEP), 3)
+    elif action == "sens_up":
+        state.sensitivity = round(min(SENSITIVITY_MAX, state.sensitivity + SENSITIVITY_STEP), 3)
+    elif action == "reset_view":
+        camera.reset()
+    elif action == "help":
+        state.show_help = not state.show_help
+    elif action == "follow":
+        camera.follow = not camera.follow
+    elif action == "layout":
+        state.layout = "side" if state.layout == "stacked" else "stacked"
+    elif action == "ghost":
+        state.show_ghost = not state.show_ghost
+    return action

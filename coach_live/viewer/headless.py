@@ -1,0 +1,64 @@
+"""Offscreen rendering (moderngl standalone EGL): snapshots and pixel tests, no display needed.
+
+Never create this context in a process that also opens a glfw window: Mesa refuses to mix an
+EGL standalone context with a GLX window context in one process (see docs/viewer.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import moderngl
+import numpy as np
+from PIL import Image
+
+from ..errors import CoachLiveError
+from ..model import Feedback
+from .camera import OrbitCamera
+from .hud import HudInfo
+from .renderer import Renderer
+from .scene import ViewState, build_scene
+
+
+class HeadlessError(CoachLiveError):
+    """No offscreen GL context could be created."""
+
+
+class OffscreenViewer:
+    """A renderer bound to an offscreen framebuffer of a fixed size; ``draw`` returns RGB pixels."""
+
+    def __init__(self, size: tuple[int, int] = (1280, 720), samples: int = 0):
+        try:
+            self.ctx = moderngl.create_context(standalone=True, backend="egl")
+        except Exception as exc:  # moderngl raises plain Exceptions for context failures
+            raise HeadlessError(f"cannot create an offscreen OpenGL context ({exc}); install Mesa EGL "
+                                "(Debian: libegl1 libegl-mesa0 libgl1-mesa-dri)") from None
+        self.size = size
+        self.samples = samples
+        self.fbo = self.ctx.simple_framebuffer(size, samples=samples)
+        self.resolve = self.ctx.simple_framebuffer(size) if samples else self.fbo
+        self.renderer = Renderer(self.ctx)
+        self.state = ViewState()
+        self.camera = OrbitCamera()
+
+    def draw(self, feedback: Feedback | None, info: HudInfo | None = None) -> np.ndarray:
+        """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top."""
+        self.fbo.use()
+        scene = build_scene(feedback, self.state) if feedback is not None else None
+        self.renderer.render(self.size, scene, self.state, self.camera, info or HudInfo())
+        if self.samples:
+            self.ctx.copy_framebuffer(self.resolve, self.fbo)
+        raw = self.resolve.read(components=3, alignment=1)
+        img = np.frombuffer(raw, dtype=np.uint8).reshape(self.size[1], self.size[0], 3)
+        return img[::-1].copy()
+
+    def release(self) -> None:
+        self.ctx.release()
+
+
+def save_png(pixels: np.ndarray, path: str | Path) -> Path:
+    """Write (H, W, 3) uint8 pixels as PNG, creating the parent folder."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(pixels).save(p)
+    return p

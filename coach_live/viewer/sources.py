@@ -1,0 +1,282 @@
+"""Where the viewer's Feedback comes from: live (ZeroMQ), a recorded session, or an offline compare.
+
+Every source offers the same small interface to the window loop and to headless snapshots:
+``poll(now)`` returns the Feedback to show (or None), ``info`` is the HUD's view of the source
+(connection state, latency, dropped frames), and recorded sources add a :class:`Timeline` for
+pause, step, scrub and speed.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import CoachLiveError
+from ..model import Feedback
+from .hud import HudInfo
+
+#: Seconds without feedback after which the picture is declared stale (and why).
+STALE_S = 1.5
+
+
+class Timeline:
+    """A recorded list of Feedback played against a clock: pause, step, scrub, speed."""
+
+    def __init__(self, feedbacks: Sequence[Feedback], mode: str):
+        if not feedbacks:
+            raise CoachLiveError(f"the {mode} holds no feedback frames; check the performer id or the input files")
+        self.feedbacks = list(feedbacks)
+        self.times = np.array([fb.time_s for fb in self.feedbacks], dtype=np.float64)
+        self.start = float(self.times[0])
+        self.duration = float(self.times[-1] - self.start)
+        self.t = self.start
+        self.speed = 1.0
+        self.paused = False
+        self.loop = True
+        self.mode = mode
+        self._last_wall: float | None = None
+        #: (time, rep id, score) of every repetition end in the recording, in time order
+        self.rep_ends = [(fb.time_s, ev.rep_id, ev.score) for fb in self.feedbacks for ev in fb.events
+                         if ev.kind == "end"]
+
+    @property
+    def timeline(self) -> "Timeline":
+        """The play controls (the window loop looks for this attribute)."""
+        return self
+
+    def index(self) -> int:
+        return int(np.clip(np.searchsorted(self.times, self.t + 1e-9, side="right") - 1, 0, len(self.times) - 1))
+
+    def advance(self, now: float) -> None:
+        """Move the play head by the wall time since the last call (× speed) unless paused."""
+        if self._last_wall is not None and not self.paused:
+            self.t += (now - self._last_wall) * self.speed
+            end = self.start + self.duration
+            if self.t > end:
+                self.t = self.start + ((self.t - self.start) % max(self.duration, 1e-9)) if self.loop else end
+        self._last_wall = now
+
+    def step(self, frames: int) -> None:
+        self.paused = True
+        self.t = float(self.times[int(np.clip(self.index() + frames, 0, len(self.times) - 1))])
+
+    def scrub(self, seconds: float) -> None:
+        """Jump to ``seconds`` from the start (clamped to the recording)."""
+        self.t = self.start + float(np.clip(seconds, 0.0, self.duration))
+
+    def faster(self, factor: float) -> None:
+        self.speed = float(np.clip(self.speed * factor, 1 / 16, 16))
+
+    def poll(self, now: float) -> Feedback:
+        self.advance(now)
+        return self.feedbacks[self.index()]
+
+    def fill(self, info: HudInfo) -> None:
+        info.mode, info.paused, info.speed = self.mode, self.paused, self.speed
+        info.time_s, info.duration_s = self.t - self.start, self.duration
+        info.connection = ""
+        done = [(rep, score) for t, rep, score in self.rep_ends if t <= self.t]
+        info.last_rep = done[-1] if done else None
+
+
+def session_feedbacks(path: str | Path, performer: str | None = None) -> list[Feedback]:
+    """The feedback messages of a recorded session file (the first performer's, unless named)."""
+    from .. import wire
+    from ..io.session import SessionReader
+
+    out: list[Feedback] = []
+    for _t, data in SessionReader.open(path).records():
+        try:
+            msg = wire.decode(data)
+        except CoachLiveError:
+            continue
+        if msg.kind != "feedback":
+            continue
+        if performer is None:
+            performer = msg.name
+        if msg.name == performer:
+            out.append(msg.body)
+    if not out:
+        raise CoachLiveError(f"session '{path}' holds no feedback{f' for performer {performer!r}' if performer else ''}; "
+                             "record the engine's feedback endpoint (coach-live record) or run 'coach-live compare'")
+    return out
+
+
+def compare_feedbacks(expert: str, learner: str) -> list[Feedback]:
+    """Offline comparison of a learner recording with an expert (a stored name, an expert file,
+    or a recording to build one from)."""
+    from ..engine.expert import resolve_expert
+    from ..engine.offline import compare_motion
+    from ..io import load_motion
+
+    return compare_motion(resolve_expert(expert), load_motion(learner))
+
+
+def _control_key(command: dict) -> tuple:
+    """Commands with the same key supersede each other (the newest wins)."""
+    return command.get("cmd"), command.get("joint"), command.get("performer")
+
+
+class ControlClient:
+    """Sends run-time controls (JSON) to the engine's REP socket from a background thread,
+    so a slow or absent engine never stalls the picture.  ``state`` says how the last went."""
+
+    def __init__(self, endpoint: str, timeout_s: float = 0.5):
+        self.endpoint = endpoint
+        self.timeout_s = timeout_s
+        self.state = ""
+        self._q: queue.Queue[dict | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="viewer-control", daemon=True)
+        self._thread.start()
+
+    def send(self, command: dict) -> None:
+        self._q.put(command)
+
+    def _run(self) -> None:
+        import zmq
+
+        ctx = zmq.Context.instance()
+        sock = None
+        pending: dict[tuple, dict] = {}
+        while True:
+            if not pending:
+                first = self._q.get()
+                if first is None:
+                    break
+                pending[_control_key(first)] = first
+            stop = False
+            while True:  # coalesce a burst (a slider drag) into the newest value per setting
+                try:
+                    more = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if more is None:
+                    stop = True
+                    break
+                pending.pop(_control_key(more), None)
+                pending[_control_key(more)] = more
+            if stop:
+                break
+            cmd = pending.pop(next(iter(pending)))
+            if sock is None:
+                sock = ctx.socket(zmq.REQ)
+                sock.setsockopt(zmq.LINGER, 0)
+                sock.connect(self.endpoint)
+            sock.send(json.dumps(cmd).encode())
+            if sock.poll(int(self.timeout_s * 1000)):
+                try:
+                    reply = json.loads(sock.recv())
+                    ok, why = bool(reply.get("ok", True)), str(reply.get("error", ""))
+                except (ValueError, AttributeError):
+                    ok, why = False, "unreadable reply"
+                self.state = "" if ok else f"engine refused {cmd.get('cmd')}: {why}"
+            else:  # REQ is stuck after an unanswered request: start a fresh socket
+                sock.close(0)
+                sock = None
+                self.state = f"engine control {self.endpoint} not answering"
+        if sock is not None:
+            sock.close(0)
+
+    def close(self) -> None:
+        self._q.put(None)
+        self._thread.join(timeout=1.0)
+
+
+class LiveSource:
+    """Newest Feedback from the engine (a CONFLATE subscriber), plus status/events for the HUD."""
+
+    def __init__(self, endpoint: str, performer: str | None = None, control: str | None = None, keys=None):
+        self.endpoint = endpoint
+        self.performer = performer
+        self.keys = keys
+        topic = f"feedback/{performer}" if performer else "feedback/"
+        self.feedback = self._subscriber((topic,), conflate=True)
+        self.side = self._subscriber(("status/", "event/"), conflate=False)
+        self.control = ControlClient(control) if control else None
+        self.started = time.monotonic()
+        self.last_fb_wall: float | None = None
+        self.last_status_wall: float | None = None
+        self.current: Feedback | None = None
+        self.arrival_ns = 0
+        self.latencies_ms: deque[float] = deque(maxlen=2000)
+        self.skipped = 0
+        self.received = 0
+        self.engine_status: dict = {}
+        self._last_seq: int | None = None
+        self.last_rep: tuple[int, float] | None = None
+
+    def _subscriber(self, topics: tuple[str, ...], conflate: bool):
+        from ..runtime.bus import Subscriber
+
+        return Subscriber(self.endpoint, topics, conflate=conflate, keys=self.keys)
+
+    def poll(self, now: float | None = None) -> Feedback | None:
+        now = time.monotonic() if now is None else now
+        while (msg := self.side.recv(0.0)) is not None:
+            if msg.kind == "status":
+                self.last_status_wall = now
+                if isinstance(msg.body, dict) and msg.name == "engine":
+                    self.engine_status = msg.body
+            elif msg.kind == "event" and msg.body.kind == "end":
+                self.last_rep = (msg.body.rep_id, msg.body.score if msg.body.score is not None else float("nan"))
+        msg = self.feedback.recv(0.0)
+        if msg is not None and msg.kind == "feedback":
+            fb: Feedback = msg.body
+            if self.performer is None:
+                # lock onto the first performer seen, so that several performers on one conflating
+                # socket do not flicker; a conflating socket ignores later subscription changes,
+                # so it is opened afresh for that performer's topic
+                self.performer = fb.performer_id
+                self.feedback.close()
+                self.feedback = self._subscriber((f"feedback/{self.performer}",), conflate=True)
+            self.arrival_ns = time.monotonic_ns()
+            if fb.capture_ns > 0:
+                self.latencies_ms.append((self.arrival_ns - fb.capture_ns) / 1e6)
+            if self._last_seq is not None and fb.seq > self._last_seq + 1:
+                self.skipped += fb.seq - self._last_seq - 1
+            self._last_seq = fb.seq
+            self.received += 1
+            self.current, self.last_fb_wall = fb, now
+        return self.current
+
+    def connection_state(self, now: float) -> str:
+        """'' when feedback is fresh, else a sentence saying why the picture is not moving."""
+        if self.last_fb_wall is not None and now - self.last_fb_wall < STALE_S:
+            return ""
+        status_fresh = self.last_status_wall is not None and now - self.last_status_wall < 3.0
+        if self.last_fb_wall is None:
+            if status_fresh:
+                return "engine running, waiting for learner frames (is a driver running?)"
+            return f"waiting for data on {self.endpoint} (is 'coach-live engine' running?)"
+        if status_fresh:
+            return f"no feedback for {now - self.last_fb_wall:.0f} s: the learner stream stopped"
+        return f"engine not running (nothing from it for {now - self.last_fb_wall:.0f} s)"
+
+    def fill(self, info: HudInfo) -> None:
+        now = time.monotonic()
+        info.mode = "live"
+        info.connection = self.connection_state(now)
+        st = self.engine_status
+        info.dropped = int(sum(st.get(k, 0) or 0 for k in ("lost", "dropped", "late")))
+        info.skipped = self.skipped
+        info.last_rep = self.last_rep
+        info.latency_ms = float(self.latencies_ms[-1]) if self.latencies_ms else float("nan")
+        if self.control is not None and self.control.state:
+            info.notice = self.control.state
+
+    def send_control(self, command: dict) -> None:
+        if self.control is not None:
+            self.control.send(command)
+
+    def close(self) -> None:
+        if self.control is not None:
+            self.control.close()
+        self.feedback.close()
+        self.side.close()

@@ -1,0 +1,224 @@
+"""Viewer sources: the recorded timeline, session files, the live subscriber and the control client
+(real files, real ZeroMQ sockets on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from _viewer_util import feedback, green_mask, real_pose
+from coach_live import wire
+from coach_live.errors import CoachLiveError
+
+
+def _feedbacks(n: int = 12):
+    joints, expert = real_pose()
+    out = []
+    for k in range(n):
+        learner = expert.copy()
+        learner[joints.index("r_wrist")] += np.array([-0.02 * k, 0.0, 0.0])
+        out.append(feedback(joints, expert, learner, seq=k))
+    return out
+
+
+def _endpoint(tmp_path, name: str) -> str:
+    return f"ipc://{tmp_path / name}"
+
+
+def test_timeline_pause_step_scrub_speed_and_loop():
+    from coach_live.viewer.sources import Timeline
+
+    from coach_live.model import RepetitionEvent
+    from coach_live.viewer.hud import HudInfo, status_lines
+
+    fbs = _feedbacks()
+    fbs[5].events = [RepetitionEvent("p1", 0, "end", fbs[5].time_s, 0.0, fbs[5].time_s, 0.1, 77.5)]
+    tl = Timeline(fbs, "recorded")
+    assert tl.poll(100.0) is fbs[0]
+    info = HudInfo()
+    tl.fill(info)
+    assert info.last_rep is None
+    assert tl.poll(100.0 + 3.5 / 120) is fbs[3]
+    tl.faster(2.0)
+    assert tl.poll(100.0 + 5.5 / 120) is fbs[7]          # 2/120 s of wall time at 2x = 4 frames
+    tl.paused = True
+    assert tl.poll(200.0) is fbs[7]
+    tl.fill(info)
+    assert info.last_rep == (0, 77.5) and "last rep 0: 77.5" in status_lines(info)[0]
+    tl.step(-2)
+    assert tl.poll(201.0) is fbs[5]
+    tl.scrub(10.0 / 120)
+    assert tl.poll(202.0) is fbs[10]
+    tl.paused, tl.speed = False, 1.0
+    assert tl.poll(202.0 + 2.5 / 120) is fbs[1]           # past the end: loops to the start
+    with pytest.raises(CoachLiveError):
+        Timeline([], "session")
+
+
+def test_session_file_plays_in_headless_view(tmp_path):
+    from coach_live.cli import view
+    from coach_live.io.session import SessionWriter
+
+    path = tmp_path / "run.session"
+    with SessionWriter(path) as w:
+        w.write(1, wire.encode_status("engine", {"frames": 1}))
+        w.write(2, b"not a message")
+        for k, fb in enumerate(_feedbacks()):
+            w.write(10 + k, wire.encode_feedback(fb))
+    from coach_live.viewer.sources import session_feedbacks
+
+    fbs = session_feedbacks(path)
+    assert [fb.seq for fb in fbs] == list(range(12))
+    parser = argparse.ArgumentParser()
+    view.add_arguments(parser)
+    out = tmp_path / "snap.png"
+    args = parser.parse_args(["--session", str(path), "--headless", "--snapshot", str(out), "--at", "0.09",
+                              "--size", "640x480"])
+    assert view.run(args) == 0
+    from PIL import Image
+
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape == (480, 640, 3)
+    assert green_mask(img[: 480 - 40]).sum() > 30        # frame 10: the wrist is 0.2 m off, arrow shown
+    with pytest.raises(CoachLiveError, match="no feedback"):
+        session_feedbacks(path, performer="nobody")
+
+
+def test_live_source_newest_feedback_and_connection_states(tmp_path):
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.sources import STALE_S, LiveSource
+
+    ep = _endpoint(tmp_path, "feedback")
+    pub = Publisher(ep, bind=True)
+    src = LiveSource(ep, "p1")
+    try:
+        now = time.monotonic()
+        assert src.poll(now) is None
+        assert "waiting for data" in src.connection_state(now)
+        fbs = _feedbacks(3)
+        got = None
+        for _ in range(200):                               # until the subscription has joined
+            fbs[0].capture_ns = time.monotonic_ns()
+            pub.send_feedback(fbs[0])
+            time.sleep(0.01)
+            if (got := src.poll()) is not None:
+                break
+        assert got is not None and got.seq == 0
+        for fb in fbs[1:]:
+            pub.send_feedback(fb)
+        for _ in range(200):
+            if src.poll() is not None and src.current.seq == 2:
+                break
+            time.sleep(0.01)
+        assert src.current.seq == 2 and src.latencies_ms and src.latencies_ms[0] >= 0
+        seen = src.last_fb_wall
+        assert src.connection_state(seen) == ""
+        assert "engine not running" in src.connection_state(seen + STALE_S + 1)
+        pub.send_status("engine", {"frames": 3})
+        for _ in range(200):
+            src.poll(seen + STALE_S + 1)
+            if src.last_status_wall is not None:
+                break
+            time.sleep(0.01)
+        assert "stopped" in src.connection_state(seen + STALE_S + 1.5)
+        from coach_live.model import RepetitionEvent
+
+        pub.send_event(RepetitionEvent("p1", 3, "end", 1.0, 0.0, 1.0, 0.2, 64.0))
+        for _ in range(200):
+            src.poll()
+            if src.last_rep is not None:
+                break
+            time.sleep(0.01)
+        assert src.last_rep == (3, 64.0)
+    finally:
+        src.close()
+        pub.close()
+
+
+def test_control_client_sends_json_and_reports_a_silent_engine(tmp_path):
+    from coach_live.viewer.sources import ControlClient
+
+    ep = _endpoint(tmp_path, "control")
+    rep = zmq.Context.instance().socket(zmq.REP)
+    rep.bind(ep)
+    got = []
+
+    def serve() -> None:
+        if rep.poll(5000):
+            got.append(json.loads(rep.recv()))
+            rep.send(json.dumps({"ok": True}).encode())
+
+    t = threading.Thread(target=serve)
+    t.start()
+    client = ControlClient(ep, timeout_s=2.0)
+    client.send({"cmd": "set_sensitivity", "value": 0.1})
+    t.join()
+    assert got == [{"cmd": "set_sensitivity", "value": 0.1}]
+    rep.close(0)
+    client.timeout_s = 0.2
+    client.send({"cmd": "set_level", "value": "limb"})
+    for _ in range(100):
+        if "not answering" in client.state:
+            break
+        time.sleep(0.05)
+    assert "not answering" in client.state
+    client.close()
+
+
+def test_compare_mode_headless_snapshot_from_real_recordings(tmp_path):
+    """``view --compare EXPERT LEARNER --headless``: the offline engine's result, rendered."""
+    pytest.importorskip("coach_live.engine.offline")
+    from coach_live.cli import view
+    from coach_live.cli.demo import first_strike
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.paths import bundled_data_dir
+
+    trial = bundled_data_dir() / "cmu_02_05.c3d"
+    m = load_motion(trial)
+    start, stop = first_strike(m.times, m.joint("r_hand"), m.rate_hz)
+    expert_file = tmp_path / "strike.npz"
+    Expert.build(m, "strike", start=start, stop=stop).save(expert_file)
+    parser = argparse.ArgumentParser()
+    view.add_arguments(parser)
+    out = tmp_path / "compare.png"
+    args = parser.parse_args(["--compare", str(expert_file), str(trial), "--headless", "--snapshot", str(out),
+                              "--at", "1.2", "--size", "480x360", "--level", "limb"])
+    assert view.run(args) == 0
+    from PIL import Image
+
+    img = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    body = (np.abs(img - np.array([204, 196, 184])).max(axis=2) < 60).sum()  # lit mannequin pixels
+    assert body > 200
+
+
+def test_live_source_locks_onto_the_first_performer_and_keeps_updating(tmp_path):
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.sources import LiveSource
+
+    ep = _endpoint(tmp_path, "feedback")
+    pub = Publisher(ep, bind=True)
+    src = LiveSource(ep)
+    fb = _feedbacks(1)[0]
+    try:
+        seen = []
+        for k in range(400):
+            fb.performer_id, fb.seq = ("p1", k) if src.performer is None or k % 2 else ("p2", k)
+            pub.send_feedback(fb)
+            time.sleep(0.003)
+            got = src.poll()
+            if got is not None:
+                seen.append((got.performer_id, got.seq))
+            if len({s for _, s in seen}) > 20:
+                break
+        assert src.performer == "p1"
+        assert {p for p, _ in seen} == {"p1"} and len({s for _, s in seen}) > 20, seen[-5:]
+    finally:
+        src.close()
+        pub.close()
