@@ -1,0 +1,142 @@
+"""Xsens MTi (Xbus, MTData2) driver: serial ports → fused orientations → joint-centre frames.
+
+``coach-live drive xbus --port [SEGMENT=]PATH [--port ...] [--bus PATH=SEG,SEG,...] [--suit TOML]
+[--performer ID] [--frames EP]`` configures each MTi (quaternion, acceleration, rate of turn, magnetic field,
+packet counter, sample time fine), calibrates from the first seconds held in the suit's pose,
+and publishes ``frame/<performer>`` and ``status/xbus``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..conformance import ConformanceRig, SharedFile
+    from .driver import XbusDriver
+
+_PRECISIONS = {"float32": 0, "fp1220": 1, "fp1632": 2, "float64": 3}
+_COORDS = {"enu": 0x0, "ned": 0x4, "nwu": 0x8}
+#: Segments given to ports named without one, in this order.
+_DEFAULT_ORDER = ("pelvis", "trunk", "r_thigh", "l_thigh", "r_shank", "l_shank", "r_foot", "l_foot", "head",
+                  "r_clavicle", "l_clavicle", "r_upper_arm", "l_upper_arm", "r_forearm", "l_forearm",
+                  "r_hand", "l_hand")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--port", action="append", default=[], metavar="[SEGMENT=]PATH",
+                        help="serial port of one MTi, optionally with its segment (repeat per sensor; "
+                             "unnamed ports take pelvis, trunk, r_thigh, l_thigh, ... in turn); "
+                             "default: the ports in the suit config")
+    parser.add_argument("--bus", action="append", default=[], metavar="PATH=SEG,SEG,...",
+                        help="several sensors on one port, bus ids 1, 2, ... in the order given")
+    parser.add_argument("--suit", default=None, help="suit config TOML (sensor → segment, lengths)")
+    parser.add_argument("--performer", default=None, help="performer id in the topic (default: suit's, or p1)")
+    parser.add_argument("--frames", default="tcp://127.0.0.1:5560",
+                        help="ZeroMQ endpoint to publish frames on (default tcp://127.0.0.1:5560)")
+    parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
+    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--precision", choices=sorted(_PRECISIONS), default="float32",
+                        help="MTData2 precision to request (default float32)")
+    parser.add_argument("--coords", choices=sorted(_COORDS), default="enu",
+                        help="orientation coordinate system to request (default enu)")
+    parser.add_argument("--raw", action="store_true",
+                        help="ask for raw signals only and fuse on the host (no device quaternion)")
+
+
+def build_driver(args: argparse.Namespace) -> "XbusDriver":
+    """The driver described by the CLI arguments (also used by tests)."""
+    from coach_live.errors import ConfigError
+    from coach_live.inertial.body import SEGMENTS
+    from coach_live.inertial.suit import SensorSpec, Suit, load_suit
+
+    from .device import MtiDevice
+    from .driver import XbusDriver
+
+    suit = load_suit(args.suit) if args.suit else Suit(name="cli")
+    if args.port or args.bus:
+        suit.sensors = {}
+        for spec in args.bus:
+            path, sep, segs = spec.rpartition("=")
+            if not sep or not path or not segs:
+                raise ConfigError(f"--bus {spec}: write PATH=SEGMENT,SEGMENT,...")
+            for k, seg in enumerate(segs.split(",")):
+                if seg not in SEGMENTS:
+                    raise ConfigError(f"--bus {spec}: unknown segment '{seg}'; use one of {', '.join(SEGMENTS)}")
+                suit.sensors[seg] = SensorSpec(seg, seg, port=path, bus_id=k + 1)
+        unnamed = iter(s for s in _DEFAULT_ORDER if not any(p.startswith(f"{s}=") for p in args.port))
+        for spec in args.port:
+            seg, sep, path = spec.partition("=")
+            if not sep:
+                seg, path = next(unnamed, "pelvis"), spec
+            if seg not in SEGMENTS:
+                raise ConfigError(f"--port {spec}: unknown segment '{seg}'; use one of {', '.join(SEGMENTS)}")
+            suit.sensors[seg] = SensorSpec(seg, seg, port=path)
+    if not suit.sensors:
+        raise ConfigError("no sensors: give --port [SEGMENT=]PATH, --bus PATH=SEG,SEG or a --suit config with ports")
+    noport = [s for s, spec in suit.sensors.items() if not spec.port]
+    if noport:
+        raise ConfigError(f"segment(s) {', '.join(noport)} have no serial port; add port = \"...\" "
+                          "to their [sensors.<segment>] table or pass --port SEGMENT=PATH")
+    order = ["pelvis"] + [s for s in suit.sensors if s != "pelvis"] if "pelvis" in suit.sensors else list(suit.sensors)
+    ports: dict[str, list[str]] = {}
+    for seg in order:
+        ports.setdefault(suit.sensors[seg].port, []).append(seg)
+    devices = []
+    for port, segs in ports.items():
+        bus = None
+        if len(segs) > 1:  # several sensors on one port: a bus
+            bus = {suit.sensors[s].bus_id or k + 1: suit.sensors[s].id for k, s in enumerate(segs)}
+            if len(bus) < len(segs):
+                raise ConfigError(f"sensors on '{port}' share a bus id; give each a distinct bus_id")
+        devices.append(MtiDevice(port, suit.sensors[segs[0]].id, bus=bus, baudrate=args.baud,
+                                 precision=_PRECISIONS[args.precision], coords=_COORDS[args.coords],
+                                 quaternion=not args.raw))
+    return XbusDriver(devices, suit.body(), args.performer or suit.performer, filter=suit.filter,
+                      gain=suit.gain, pose=suit.pose, calibration_s=suit.calibration_s)
+
+
+def run(args: argparse.Namespace) -> int:
+    from coach_live.runtime.bus import Publisher
+
+    from coach_live.errors import DeviceError
+
+    driver = build_driver(args)
+    driver.connect()
+    if not any(d.connected for d in driver.devices):
+        driver.close()
+        raise DeviceError(driver.devices[0].last_error or "no MTi answered")
+    pub = Publisher(args.frames, bind=args.bind)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
+          f"frame/{driver.performer_id} on {args.frames}", flush=True)
+    try:
+        driver.run(pub.send_frame, lambda st: pub.send_status("xbus", st), stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pub.close()
+    return 0
+
+
+def conformance_setup(shared_file: "SharedFile", tmp_dir: Path) -> "ConformanceRig":
+    """The driver conformance rig: BROAD trial 02 from a virtual MTi on a pty, fused on the host."""
+    from coach_live.inertial.body import Body, template_offsets
+    from simulators.xbus.recordings import load_broad
+    from simulators.xbus.virtual import VirtualMti
+
+    from ..conformance import ConformanceRig
+    from .device import MtiDevice
+    from .driver import XbusDriver
+
+    sim = VirtualMti(load_broad(shared_file("imu/broad/02_undisturbed_slow_rotation_B.hdf5")),
+                     link=str(tmp_dir / "mti"), loop=True)
+    sim.start()
+    driver = XbusDriver([MtiDevice(sim.path, "pelvis", quaternion=False)],
+                        Body(template_offsets(), {"pelvis": "pelvis"}), "p1", calibration_s=0.2)
+    driver.connect()
+    return ConformanceRig(driver, "p1", inject_malformed=sim.corrupt_next, pause=sim.pause, close=sim.stop)

@@ -1,0 +1,202 @@
+"""The Xbus driver: several MTis (one port each, or a bus) → fused orientations → joint centres.
+
+Samples of all sensors are put in time order on a common time base (see
+:meth:`XbusDriver._align`); one frame is produced per sample of the reference (first) sensor once
+every other connected sensor has reached that time (or lags by more than ``max_wait_s``, so one
+stalled sensor cannot stop the stream).  The first ``calibration_s`` of data is the calibration
+pose; frames start after it.  Frame times are on the common base (0 = start of measurement).
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from collections import deque
+
+import numpy as np
+
+from coach_live.errors import ConfigError, DeviceError
+from coach_live.inertial.body import Body
+from coach_live.inertial.fusion import OrientationFilter
+from coach_live.model import Frame, ImuSample
+
+from ..base import Driver
+from .device import MtiDevice
+
+
+class XbusDriver(Driver):
+    """Frames of one performer from MTi devices; ``body`` maps segments to the devices' sensor ids."""
+
+    name = "xbus"
+    source_kind = "inertial"
+
+    def __init__(self, devices: list[MtiDevice], body: Body, performer_id: str = "p1", *,
+                 filter: str = "madgwick", gain: float | None = None, pose: str = "npose",
+                 calibration_s: float = 2.0, max_wait_s: float = 0.1) -> None:
+        super().__init__()
+        if not devices:
+            raise ValueError("an Xbus driver needs at least one device")
+        self.devices = devices
+        self.body = body
+        self.performer_id = performer_id
+        self.pose = pose
+        self.calibration_s = calibration_s
+        self.max_wait_s = max_wait_s
+        self._device_of = {sid: d for d in devices for sid in d.sensor_ids}
+        missing = sorted(set(body.sensors.values()) - set(self._device_of))
+        if missing:
+            raise ConfigError(f"the body model expects sensor(s) {', '.join(missing)} that no port provides; "
+                              f"ports provide {', '.join(self._device_of)}")
+        self.filters = {sid: OrientationFilter(filter, gain) for sid in self._device_of}
+        self.queues: dict[str, deque[tuple[float, ImuSample]]] = {sid: deque() for sid in self._device_of}
+        self.latest: dict[str, float] = {}  # common-time-base time of each sensor's last fused sample
+        self._offsets: dict[str, float] = {}
+        self._last_raw: dict[str, float] = {}
+        self.ref = devices[0].sensor_ids[0]
+        self._t_start: float | None = None
+        self._seq = 0
+        self._seen = {"checksum": 0, "decode": 0, "lost": 0, "reconnects": 0}
+        # joints that lose their measurement while a sensor is unplugged
+        by_sensor = {sid: seg for seg, sid in body.sensors.items()}
+        self._sensor_joints = {}
+        for sid in self._device_of:
+            mask = np.zeros(len(body.joints), dtype=bool)
+            seg = by_sensor.get(sid)
+            for j in (body.offsets.get(seg, {}) if seg else {}):
+                mask[body.joints.index(j)] = True
+            self._sensor_joints[sid] = mask
+
+    def connect(self) -> None:
+        """Configure every device, then start them all together so their streams begin aligned
+        (devices that fail are retried while reading)."""
+        for d in self.devices:
+            try:
+                d.connect(measure=False)
+            except DeviceError as exc:
+                d.last_error = str(exc)
+        for d in self.devices:
+            d.start()
+
+    def _wait(self, timeout_s: float) -> None:
+        fds = [d.fileno() for d in self.devices if d.connected]
+        if not fds or len(fds) < len(self.devices):
+            timeout_s = min(timeout_s, 0.02)
+        try:
+            select.select(fds, [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.01))
+
+    def _update_stats(self) -> None:
+        now = {"checksum": sum(d.checksum_errors for d in self.devices),
+               "decode": sum(d.decode_errors for d in self.devices),
+               "lost": sum(d.lost for d in self.devices),
+               "reconnects": sum(d.reconnects for d in self.devices)}
+        self.stats.malformed += now["checksum"] - self._seen["checksum"] + now["decode"] - self._seen["decode"]
+        self.stats.lost += now["lost"] - self._seen["lost"]
+        self.stats.reconnects += now["reconnects"] - self._seen["reconnects"]
+        self._seen = now
+        errs = [d.last_error for d in self.devices if d.last_error]
+        if errs:
+            self.stats.last_error = errs[-1]
+
+    def _read_internal(self, timeout_s: float) -> list[Frame]:
+        deadline = time.monotonic() + timeout_s
+        frames: list[Frame] = []
+        while True:
+            for d in self.devices:
+                for s in d.read():
+                    self.queues[s.sensor_id].append((self._align(s.sensor_id, s.time_s), s))
+            if not self._device_of[self.ref].connected:  # no reference clock: keep the others current
+                for sid in self.queues:
+                    if sid != self.ref:
+                        self._feed(sid, float("inf"))
+            frames += self._assemble()
+            if frames or time.monotonic() >= deadline:
+                break
+            self._wait(max(0.0, deadline - time.monotonic()))
+        self._update_stats()
+        return frames
+
+    def _align(self, sid: str, t: float) -> float:
+        """A sensor's device time on the suit's common time base.
+
+        Separate MTis have separate clocks; started together (:meth:`connect`), each stream's first
+        sample marks time zero.  A clock that jumps (a device rebooted while unplugged) is
+        re-anchored to the reference sensor's latest time.
+        """
+        off = self._offsets.get(sid)
+        last = self._last_raw.get(sid)
+        if off is None or (last is not None and not 0 <= t - last < 1.0):
+            base = self.latest.get(self.ref, 0.0) if sid != self.ref and self.ref in self._offsets else 0.0
+            off = self._offsets[sid] = t - base
+        self._last_raw[sid] = t
+        return t - off
+
+    def _feed(self, sid: str, until: float) -> None:
+        q = self.queues[sid]
+        while q and q[0][0] <= until + 1e-6:
+            t, s = q.popleft()
+            self.filters[sid].update(s)
+            self.latest[sid] = t
+
+    def _assemble(self) -> list[Frame]:
+        out: list[Frame] = []
+        refq = self.queues[self.ref]
+        while refq:
+            t = refq[0][0]
+            waiting = False
+            for sid, d in self._device_of.items():
+                if sid == self.ref or not d.connected:
+                    continue
+                q = self.queues[sid]
+                have = q[-1][0] if q else self.latest.get(sid, -1e18)
+                if have < t - 1e-6 and refq[-1][0] - t < self.max_wait_s:
+                    waiting = True
+            if waiting:
+                break
+            _, sample = refq.popleft()
+            self.filters[self.ref].update(sample)
+            self.latest[self.ref] = t
+            for sid in self.queues:
+                if sid != self.ref:
+                    self._feed(sid, t)
+            frame = self._frame(sample, t)
+            if frame is not None:
+                out.append(frame)
+        return out
+
+    def _frame(self, sample: ImuSample, t: float) -> Frame | None:
+        quats = {sid: f.q for sid, f in self.filters.items() if f.q is not None}
+        if len(quats) < len(self.filters):
+            return None
+        if self._t_start is None:
+            self._t_start = t
+        if not self.body.calibrated:
+            if t - self._t_start < self.calibration_s - 1e-9:
+                return None
+            self.body.calibrate(quats, self.pose)
+            return None
+        pos = self.body.solve(quats)
+        self._seq += 1
+        est = self.body.estimated.copy()
+        for sid, d in self._device_of.items():
+            if not d.connected:  # held at its last orientation until it is back
+                est |= self._sensor_joints[sid]
+        return Frame(self.performer_id, self._seq - 1, t, sample.capture_ns, self.body.joints,
+                     pos, np.ones(len(pos), dtype=bool), source=self.source_kind, estimated=est)
+
+    def reset_heading(self, segments: list[str] | None = None) -> None:
+        """Heading reset on demand (the performer faces the calibration direction)."""
+        self.body.reset_heading({sid: f.q for sid, f in self.filters.items()}, segments)
+
+    def status(self) -> dict:
+        st = super().status()
+        st["ports"] = {d.port: {"sensors": d.sensor_ids, "connected": d.connected, "messages": d.messages,
+                                "checksum_errors": d.checksum_errors, "garbage_bytes": d.garbage_bytes,
+                                "lost": d.lost, "reconnects": d.reconnects} for d in self.devices}
+        st["calibrated"] = self.body.calibrated
+        return st
+
+    def close(self) -> None:
+        for d in self.devices:
+            d.close()

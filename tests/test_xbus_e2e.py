@@ -1,0 +1,272 @@
+"""Driver ↔ virtual MTi over real ptys: handshake, precisions, unplug/replug, garbage, bad checksums."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from conftest import shared_file
+from drivers.xbus import protocol as xp
+from drivers.xbus.device import MtiDevice, output_configuration
+from drivers.xbus.driver import XbusDriver
+from coach_live.errors import DeviceError
+from coach_live.inertial.body import Body, template_offsets
+from simulators.imu_synth import ImuRecording
+from simulators.xbus.recordings import load_broad
+from simulators.xbus.virtual import VirtualMti
+
+
+def _recording(n: int = 2000, rate: float = 100.0, seed: int = 1) -> ImuRecording:
+    """A slowly turning sensor with consistent quaternion, gyro and gravity (deterministic)."""
+    t = np.arange(n) / rate
+    ang = 0.5 * np.sin(0.7 * t)
+    quat = np.stack([np.cos(ang / 2), np.zeros(n), np.zeros(n), np.sin(ang / 2)], 1)
+    gyr = np.stack([np.zeros(n), np.zeros(n), 0.35 * np.cos(0.7 * t)], 1)
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + np.random.default_rng(seed).normal(0, 0.01, (n, 3))
+    mag = np.stack([20 * np.sin(ang), 20 * np.cos(ang), -40 * np.ones(n)], 1)
+    return ImuRecording("pelvis", t, acc, gyr, mag, quat)
+
+
+def _collect(dev: MtiDevice, seconds: float) -> list:
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        out += dev.read()
+        time.sleep(0.003)
+    return out
+
+
+@pytest.fixture
+def sim(tmp_path):
+    v = VirtualMti(_recording(), link=str(tmp_path / "mti0"), speed=2.0)
+    v.start()
+    yield v
+    v.stop()
+
+
+def test_handshake_sequence_and_decoded_samples(sim):
+    dev = MtiDevice(sim.path, "pelvis")
+    dev.connect()
+    try:
+        assert sim.requests[:4] == [xp.MID_GOTO_CONFIG, xp.MID_REQ_DID, xp.MID_SET_OUTPUT_CONFIGURATION,
+                                    xp.MID_GOTO_MEASUREMENT]
+        assert dev.device_id == 0x037003F8
+        assert sim.output == output_configuration()
+        samples = _collect(dev, 0.4)
+    finally:
+        dev.close()
+    assert len(samples) > 20
+    rec = sim.rec
+    for s in samples:
+        k = s.counter
+        assert s.time_s == pytest.approx(rec.times[k], abs=1e-4)
+        assert np.allclose(s.acc, rec.acc[k], atol=1e-5)
+        assert np.allclose(s.gyr, rec.gyr[k], atol=1e-6)
+        assert np.allclose(s.mag, rec.mag[k], atol=1e-4)
+        assert np.allclose(s.quat, rec.quat[k], atol=1e-6)
+    assert dev.lost == 0 and dev.checksum_errors == 0
+
+
+@pytest.mark.parametrize("precision", [xp.PREC_FP1220, xp.PREC_FP1632, xp.PREC_FLOAT64])
+@pytest.mark.parametrize("coords", [xp.COORD_ENU, xp.COORD_NED, xp.COORD_NWU])
+def test_precisions_and_coordinate_systems_round_trip(sim, precision, coords):
+    dev = MtiDevice(sim.path, "pelvis", precision=precision, coords=coords)
+    dev.connect()
+    try:
+        samples = _collect(dev, 0.25)
+    finally:
+        dev.close()
+    assert samples
+    tol = 2e-6 if precision == xp.PREC_FP1220 else 1e-9
+    for s in samples:
+        assert np.allclose(s.quat, sim.rec.quat[s.counter], atol=tol)  # back in ENU whatever was asked
+        assert np.allclose(s.gyr, sim.rec.gyr[s.counter], atol=tol)
+
+
+def test_no_device_is_a_clear_error(tmp_path):
+    with pytest.raises(DeviceError, match="cannot open serial port"):
+        MtiDevice(str(tmp_path / "absent")).connect()
+    master, slave = os.openpty()  # a port where nobody answers
+    try:
+        dev = MtiDevice(os.ttyname(slave), ack_timeout_s=0.05, retries=2)
+        with pytest.raises(DeviceError, match="did not acknowledge"):
+            dev.connect()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def _driver(sim: VirtualMti) -> XbusDriver:
+    body = Body(template_offsets(), {"pelvis": "pelvis"})
+    return XbusDriver([MtiDevice(sim.path, "pelvis", retry_s=0.05)], body, calibration_s=0.2)
+
+
+def _frames_for(driver: XbusDriver, seconds: float) -> list:
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        out += driver.read(0.05)
+    return out
+
+
+def test_unplug_and_replug_within_a_second(sim):
+    driver = _driver(sim)
+    driver.connect()
+    try:
+        before = _frames_for(driver, 0.5)
+        assert before
+        sim.unplug()
+        _frames_for(driver, 0.2)
+        assert not driver.devices[0].connected
+        sim.replug()
+        t0 = time.monotonic()
+        after = []
+        while not after and time.monotonic() - t0 < 1.0:
+            after = driver.read(0.05)
+        assert after, "no frames within 1 s of replugging"
+        assert time.monotonic() - t0 < 1.0
+        assert driver.stats.reconnects == 1
+        assert after[0].seq > before[-1].seq and after[0].time_s > before[-1].time_s
+        assert sim.path in driver.status()["last_error"]  # the unplug was reported, naming the port
+    finally:
+        driver.close()
+
+
+def test_garbage_and_bad_checksums_are_counted_and_frames_keep_flowing(sim):
+    driver = _driver(sim)
+    driver.connect()
+    try:
+        _frames_for(driver, 0.4)
+        n0 = driver.stats.frames
+        sim.inject(b"\x00\x13\x11noise\xfa\xff")
+        sim.corrupt_next(3)
+        sim.inject(os.urandom(64).replace(b"\xfa", b"\x00"))
+        frames = _frames_for(driver, 0.6)
+        st = driver.status()
+    finally:
+        driver.close()
+    assert len(frames) > 20 and driver.stats.frames > n0
+    assert st["malformed"] >= 3 and st["lost"] >= 3
+    assert st["ports"][sim.path]["garbage_bytes"] >= 64
+    assert all(np.isfinite(f.positions).all() for f in frames)
+
+
+def test_real_imu_recording_streams_through_pty(tmp_path):
+    rec = load_broad(shared_file("imu/broad/02_undisturbed_slow_rotation_B.hdf5"))
+    sim = VirtualMti(rec, link=str(tmp_path / "broad"), speed=1.0)
+    sim.start()
+    try:
+        dev = MtiDevice(sim.path, "broad", quaternion=False)
+        dev.connect()
+        samples = _collect(dev, 0.3)
+        dev.close()
+    finally:
+        sim.stop()
+    assert samples and samples[0].counter == 0 and samples[0].quat is None
+    # BROAD's first sample, through float32 on the wire
+    assert np.allclose(samples[0].acc, [0.08702, 0.11293, 9.85026], atol=1e-5)
+    assert np.allclose(samples[0].gyr, [0.0031957, 0.0031957, 0.0], atol=1e-7)
+
+
+def test_pyserial_sees_a_binary_transparent_port(sim):
+    """All 256 byte values survive the pty in both directions (raw mode)."""
+    port = serial.Serial(sim.path, 115200, timeout=0.5)
+    try:
+        port.write(xp.encode_message(xp.MID_GOTO_CONFIG))
+        payload = bytes(range(256))
+        port.write(xp.encode_message(xp.MID_SET_OUTPUT_CONFIGURATION, payload[:252]))
+        parser = xp.XbusParser()
+        msgs = []
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end and not any(m.mid == 0xC1 for m in msgs):
+            msgs += parser.feed(port.read(512))
+    finally:
+        port.close()
+    ack = [m for m in msgs if m.mid == 0xC1][0]
+    assert ack.data == payload[:252]
+
+
+def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_path):
+    a = VirtualMti(_recording(), link=str(tmp_path / "a"), speed=2.0)
+    rec_b = _recording(seed=2)
+    rec_b.sensor_id = "r_thigh"
+    b = VirtualMti(rec_b, link=str(tmp_path / "b"), speed=2.0)
+    a.start()
+    b.start()
+    body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
+    driver = XbusDriver([MtiDevice(a.path, "pelvis", retry_s=0.05), MtiDevice(b.path, "r_thigh", retry_s=0.05)],
+                        body, calibration_s=0.2)
+    knee = body.joints.index("r_knee")
+    try:
+        driver.connect()
+        before = _frames_for(driver, 0.5)
+        assert before and not before[-1].estimated[knee]
+        b.unplug()
+        during = _frames_for(driver, 0.5)
+        assert len(during) > 20 and during[-1].estimated[knee]
+        b.replug()
+        after = _frames_for(driver, 0.8)
+        assert after and not after[-1].estimated[knee]
+        assert driver.stats.reconnects == 1
+    finally:
+        driver.close()
+        a.stop()
+        b.stop()
+
+
+def test_xsens_text_export_streams_with_its_device_quaternion(tmp_path):
+    from simulators.xbus.recordings import load_recordings
+    (rec,) = load_recordings(shared_file("imu/scikit-kinematics/data_xsens.txt"))
+    assert rec.rate_hz == pytest.approx(50.0) and len(rec.times) == 953
+    assert rec.gyr[0, 2] == pytest.approx(0.05086)
+    sim = VirtualMti(rec, link=str(tmp_path / "txt"), speed=4.0)
+    sim.start()
+    try:
+        dev = MtiDevice(sim.path, "x")
+        dev.connect()
+        samples = _collect(dev, 0.3)
+        dev.close()
+    finally:
+        sim.stop()
+    assert samples[0].counter == 0
+    assert np.allclose(samples[0].quat, [0.567189, 0.769786, 0.003829, 0.292765], atol=1e-6)
+    assert np.allclose(samples[0].gyr, [0.059158, -0.030138, 0.050860], atol=1e-6)
+
+
+def test_several_sensors_on_one_port_as_a_bus(tmp_path):
+    recs = []
+    for k, seg in enumerate(("pelvis", "r_thigh", "l_thigh")):
+        r = _recording(seed=k)
+        r.sensor_id = seg
+        recs.append(r)
+    sim = VirtualMti(recs, link=str(tmp_path / "bus"), speed=2.0)
+    sim.start()
+    bus = {1: "pelvis", 2: "r_thigh", 3: "l_thigh"}
+    body = Body(template_offsets(), {s: s for s in bus.values()})
+    dev = MtiDevice(sim.path, "pelvis", bus=bus)
+    driver = XbusDriver([dev], body, calibration_s=0.2)
+    try:
+        driver.connect()
+        frames = _frames_for(driver, 0.6)
+    finally:
+        driver.close()
+        sim.stop()
+    assert len(frames) > 20 and driver.stats.lost == 0 and driver.stats.malformed == 0
+    assert set(driver.latest) == set(bus.values())
+    assert not frames[-1].estimated[body.joints.index("l_knee")]
+    # a bus id nobody configured is counted, not crashed on
+    dev2 = MtiDevice("unused", "x", bus={1: "pelvis"})
+    dev2._pending = [xp.Message(7, xp.MID_MTDATA2, xp.encode_mtdata2([(0x1020, 1)]))]
+    dev2.serial = serial.serial_for_url("loop://", timeout=0)
+    assert dev2.read() == [] and dev2.decode_errors == 1 and "bus id 0x07" in dev2.last_error
+
+
+def test_body_sensors_without_a_port_are_a_config_error():
+    from coach_live.errors import ConfigError
+    body = Body(template_offsets(), {"pelvis": "pelvis", "trunk": "trunk"})
+    with pytest.raises(ConfigError, match="trunk"):
+        XbusDriver([MtiDevice("/dev/null-x", "pelvis")], body)
