@@ -57,6 +57,8 @@ _EVENT_KINDS = {"start": 0, "end": 1}
 _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
 _ARROW = struct.Struct("<6dB")
 _MAX_TOPIC = 128
+#: Appended to decode errors of messages that have the right header but a body we cannot read.
+_FORMAT_HINT = "; the sender and receiver disagree on the format: run the same coach_live version everywhere"
 
 
 @dataclass
@@ -122,14 +124,14 @@ def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int,
 def _f64(a: np.ndarray, shape: tuple[int, ...]) -> bytes:
     arr = np.ascontiguousarray(a, dtype="<f8")
     if arr.shape != shape:
-        raise ValueError(f"array has shape {arr.shape}, expected {shape}")
+        raise ValueError(f"array has shape {arr.shape}, expected {shape}; give one row per joint of the message")
     return arr.tobytes()
 
 
 def _u8(a: np.ndarray | None, n: int, dtype: str = "u1") -> bytes:
     arr = np.ascontiguousarray(a, dtype=dtype)
     if arr.shape != (n,):
-        raise ValueError(f"array has shape {arr.shape}, expected {(n,)}")
+        raise ValueError(f"array has shape {arr.shape}, expected {(n,)}; give one value per joint of the message")
     return arr.tobytes()
 
 
@@ -262,11 +264,12 @@ class _Reader:
         try:
             return str(self.take(length), "utf-8")
         except UnicodeDecodeError:
-            raise DecodeError(f"{self.what} holds text that is not UTF-8") from None
+            raise DecodeError(f"{self.what} holds text that is not UTF-8{_FORMAT_HINT}") from None
 
     def done(self) -> None:
         if self.pos != len(self.buf):
-            raise DecodeError(f"{self.what} payload has {len(self.buf) - self.pos} unexpected trailing bytes")
+            raise DecodeError(f"{self.what} payload has {len(self.buf) - self.pos} unexpected trailing "
+                              f"bytes{_FORMAT_HINT}")
 
 
 def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
@@ -276,17 +279,18 @@ def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
     else:
         (mask,) = struct.unpack("<I", r.take(4))
         if mask >> len(JOINTS):
-            raise DecodeError(f"{r.what} joint mask {mask:#x} names joints beyond the {len(JOINTS)} known")
+            raise DecodeError(f"{r.what} joint mask {mask:#x} names joints beyond the {len(JOINTS)} "
+                              f"known{_FORMAT_HINT}")
         joints = tuple(j for j in JOINTS if mask & _JOINT_BIT[j])
     if len(joints) != count:
-        raise DecodeError(f"{r.what} lists {len(joints)} joints but its header says {count}")
+        raise DecodeError(f"{r.what} lists {len(joints)} joints but its header says {count}{_FORMAT_HINT}")
     return joints
 
 
 def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
     rep_id, kind, time_s, start_s, present, end_s, distance, score = r.unpack(_EVENT)
     if kind not in _EVENT_KIND_NAMES:
-        raise DecodeError(f"{r.what} has unknown repetition event kind {kind}")
+        raise DecodeError(f"{r.what} has unknown repetition event kind {kind}{_FORMAT_HINT}")
     return RepetitionEvent(performer_id=performer_id, rep_id=rep_id, kind=_EVENT_KIND_NAMES[kind],
                            time_s=time_s, start_s=start_s, end_s=end_s if present & 1 else None,
                            distance=distance if present & 2 else None,
@@ -312,7 +316,7 @@ def split(data: bytes) -> tuple[str, int]:
     try:
         return data[:end].decode(), end + 1
     except UnicodeDecodeError:
-        raise DecodeError("message topic is not UTF-8") from None
+        raise DecodeError("message topic is not UTF-8; is the sender a coach_live process?") from None
 
 
 def peek(data: bytes) -> tuple[str, str, int, int]:
@@ -322,7 +326,8 @@ def peek(data: bytes) -> tuple[str, str, int, int]:
         raise DecodeError(f"message on '{topic}' is shorter than its {HEADER_SIZE}-byte header")
     magic, major, _minor, mtype, _source, flags, _count, seq = struct.unpack_from("<4sBBBBHHq", data, off)
     if magic != MAGIC or major != VERSION_MAJOR or mtype not in _TYPE_NAMES:
-        raise DecodeError(f"message on '{topic}' is not a coach_live {VERSION_MAJOR}.x message")
+        raise DecodeError(f"message on '{topic}' is not a coach_live {VERSION_MAJOR}.x message; is the "
+                          "sender a coach_live process of the same version?")
     return topic, _TYPE_NAMES[mtype], seq, flags
 
 
@@ -330,7 +335,7 @@ def restamp(data: bytes, *, capture_ns: int | None = None, send_ns: int | None =
     """The same message with new capture/send timestamps (a replay stamps with this host's clock)."""
     _, off = split(data)
     if len(data) < off + HEADER_SIZE:
-        raise DecodeError("message is shorter than its header")
+        raise DecodeError("message is shorter than its header; is the sender a coach_live process?")
     buf = bytearray(data)
     if capture_ns is not None:
         struct.pack_into("<q", buf, off + _CAPTURE_AT, capture_ns)
@@ -359,7 +364,7 @@ def decode(data: bytes) -> Message:
                           "on every machine")
     kind = _TYPE_NAMES.get(mtype)
     if kind is None:
-        raise DecodeError(f"message on '{topic}' has unknown type {mtype}")
+        raise DecodeError(f"message on '{topic}' has unknown type {mtype}{_FORMAT_HINT}")
     family, _, name = topic.partition("/")
     expected = ("frame", "feedback") if kind == "end" else (_TOPIC_FAMILY[kind],)
     if family not in expected or not name:

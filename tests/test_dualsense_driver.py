@@ -11,7 +11,7 @@ from conftest import shared_file
 from coach_live.errors import DeviceError
 from drivers.dualsense import protocol as p
 from drivers.dualsense.driver import DualSenseDriver, DualSenseSession
-from drivers.hid_transport import SocketTransport
+from drivers.hid_socket import SocketTransport
 from simulators.dualsense.device import CALIBRATION, SimulatedDualSense
 from simulators.joycon.hidsim import serve
 from simulators.joycon.recording import load_imu_recording

@@ -9,8 +9,8 @@ import pytest
 
 from conftest import shared_file
 from coach_live.errors import DeviceError
-from drivers.hid_transport import (HidapiTransport, HidTransport, SocketTransport,
-                                   enumerate_devices, parse_tcp_endpoint, serve_transport)
+from drivers.hid_socket import SocketTransport, parse_tcp_endpoint, serve_transport
+from drivers.hid_transport import HidapiTransport, HidTransport, enumerate_devices
 from simulators.dualsense.device import SimulatedDualSense
 from simulators.joycon.device import SimulatedJoyCon
 from simulators.joycon.recording import load_imu_recording

@@ -16,7 +16,8 @@ import pytest
 from conftest import shared_file
 from coach_live.errors import DeviceError
 from coach_live.model import Frame
-from drivers.hid_transport import SocketTransport, run_imu_driver
+from drivers.hid_imu import run_imu_driver
+from drivers.hid_socket import SocketTransport
 from drivers.joycon import protocol as p
 from drivers.joycon.driver import JoyConDriver, JoyConSession
 from simulators.joycon.device import FACTORY_CALIBRATION, SimulatedJoyCon
@@ -223,7 +224,7 @@ def test_suit_publishes_frames_over_zeromq(recording, tmp_path):
     suit.write_text('[suit]\nname = "one-joycon"\ncalibration_s = 0.3\n\n'
                     '[sensors.pelvis]\nhid_serial = "SIM-JC-0001"\nid = "jc_pelvis"\n')
     args = types.SimpleNamespace(suit=str(suit), serial=None, sensor_id=None, performer="ath1",
-                                 frames="", count=0)
+                                 frames="", count=0, config=None)
     assert _sensor_id(args) == "jc_pelvis"
     sub = Subscriber("tcp://127.0.0.1:0", topics=("frame/",), bind=True)
     args.frames = sub.endpoint

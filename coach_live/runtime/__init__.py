@@ -1,6 +1,7 @@
 """The live runtime: ZeroMQ sockets (:mod:`.bus`), CurveZMQ (:mod:`.security`), counters
 (:mod:`.stats`) and one module per process: the engine (:mod:`.engine_proc`), the recorder
-(:mod:`.recorder`), replay (:mod:`.replay`), the broker (:mod:`.broker`) and the tap (:mod:`.tap`).
+(:mod:`.recorder`), replay (:mod:`.replay`), the broker (:mod:`.broker`) and the tap (:mod:`.tap`);
+the engine's control client is :mod:`.control`.
 Message layout: :mod:`coach_live.wire` and ``docs/protocol.md``."""
 
 from __future__ import annotations

@@ -44,7 +44,8 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
                 options: Iterable[tuple[int, int]] = ()) -> zmq.Socket:
     """A socket with ``options`` and CURVE applied, bound or connected to every endpoint.
 
-    Binding a non-loopback endpoint without keys raises :class:`~.security.SecurityError`.
+    Binding or connecting to a non-loopback endpoint without keys raises
+    :class:`~.security.SecurityError`.
     """
     eps = [endpoints] if isinstance(endpoints, str) else list(endpoints)
     sock = context().socket(kind)
@@ -62,6 +63,7 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
                         f"cannot bind {ep}: {exc.strerror}; is another coach-live process using "
                         "it? choose another endpoint with the command's flags") from None
             else:
+                security.check_connect(ep, keys)
                 sock.connect(ep)
     except BaseException:
         sock.close(0)

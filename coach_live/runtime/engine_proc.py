@@ -173,7 +173,9 @@ class EngineProcess:
             return
         if msg.kind not in ("frame", "end", "hello"):
             self.malformed += 1
-            self.last_error = f"unexpected {msg.kind} message on '{msg.topic}' at the frame socket"
+            self.last_error = (f"unexpected {msg.kind} message on '{msg.topic}' at the frame socket; only "
+                               "drivers and replay (frame/, hello/) may publish there: point other "
+                               "publishers at another endpoint")
             return
         if self.mirror:
             self.pub.send_raw(data)
@@ -232,7 +234,9 @@ class EngineProcess:
             return list(self.performers.values())
         perf = self._performer(str(pid))
         if perf is None:
-            raise CoachLiveError(f"unknown performer '{pid}' and no default expert")
+            raise CoachLiveError(f"unknown performer '{pid}' and no default expert; load one for it "
+                                 f"first ({{\"cmd\": \"load_expert\", \"expert\": NAME, \"performer\": \"{pid}\"}}) "
+                                 "or start the engine with --expert")
         return [perf]
 
     def _cmd_hello(self, req: dict) -> dict:

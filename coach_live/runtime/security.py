@@ -1,7 +1,7 @@
 """CurveZMQ for coach_live sockets, and the rule that keeps unencrypted sockets on loopback.
 
-Policy: a socket may *bind* a non-loopback address only with CurveZMQ keys; without them the
-process refuses to start (:class:`SecurityError`).  The binding side is the CURVE server (it holds
+Policy: a socket may bind or connect to a non-loopback address only with CurveZMQ keys; without
+them the process refuses to start (:class:`SecurityError`).  The binding side is the CURVE server (it holds
 the server secret key); connecting sides are clients that know the server's public key and hold
 their own key pair.  When the server is given an ``authorized_clients`` folder, a ZAP handler
 admits only the client public keys found there; otherwise any client that knows the server key is
@@ -107,6 +107,16 @@ def check_bind(endpoint: str, keys: CurveKeys | None) -> None:
             f"refusing to bind {endpoint} without encryption: only 127.0.0.1 (or ipc://) may be "
             "bound without CurveZMQ keys; run 'coach-live keys generate DIR' and set "
             "[security] keys_dir in the session config (--config), or bind 127.0.0.1")
+
+
+def check_connect(endpoint: str, keys: CurveKeys | None) -> None:
+    """Refuse to connect to a non-loopback endpoint without CurveZMQ keys (the same rule as binding:
+    frames and control commands never cross a network unencrypted)."""
+    if keys is None and not is_loopback(endpoint):
+        raise SecurityError(
+            f"refusing to connect to {endpoint} without encryption: only 127.0.0.1 (or ipc://) may be "
+            "used without CurveZMQ keys; run 'coach-live keys generate DIR' and set "
+            "[security] keys_dir in the session config (--config), or connect to 127.0.0.1")
 
 
 _auth_lock = threading.Lock()

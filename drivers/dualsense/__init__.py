@@ -1,26 +1,31 @@
 """Sony DualSense over USB HID: IMU samples at 250 Hz in SI units.
 
 ``coach-live drive dualsense [--serial S] [--device tcp://127.0.0.1:PORT] [--performer ID]
-[--frames EP] [--suit TOML]`` opens the first DualSense (or Edge) that hidapi finds (vendor
-0x054C), or a simulator started with ``coach-live simulate dualsense RECORDING``, reads the IMU
-calibration (feature report 0x05) and streams input report 0x01.  With ``--suit`` the samples go
-through the inertial body model and frames are published; without it they are printed as CSV.
+[--frames EP] [--config SESSION.toml] [--suit TOML]`` opens the first DualSense (or Edge) that
+hidapi finds (vendor 0x054C), or a simulator started with ``coach-live simulate dualsense
+RECORDING``, reads the IMU calibration (feature report 0x05) and streams input report 0x01.  With ``--suit`` the samples go
+through the inertial body model and frames are published (endpoint and CurveZMQ keys from the
+session config; without keys only on loopback); without it they are printed as CSV.
 Bluetooth report 0x31 is not decoded yet: connect the controller by USB.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from coach_live.errors import DeviceError
-from drivers.hid_transport import (HidapiTransport, HidTransport, SocketTransport,
-                                   add_imu_driver_arguments, run_imu_driver,
-                                   suit_sensor_id)
+from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
+from drivers.hid_imu import (SuitFrames, add_imu_driver_arguments, frames_publisher, run_imu_driver,
+                             suit_sensor_id)
+from drivers.hid_socket import SocketTransport
+from drivers.hid_transport import HidapiTransport, HidTransport
 
 from . import protocol
 from .driver import DualSenseDriver, DualSenseSession
 
-__all__ = ["DualSenseDriver", "DualSenseSession", "protocol", "add_arguments", "run", "open_transport"]
+__all__ = ["DualSenseDriver", "DualSenseSession", "protocol", "add_arguments", "run", "open_transport",
+           "conformance_setup"]
 
 
 def open_transport(serial: str | None = None, device: str | None = None) -> HidTransport:
@@ -46,6 +51,26 @@ def _sensor_id(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    driver = DualSenseDriver(lambda: open_transport(args.serial, args.device),
-                             sensor_id=_sensor_id(args))
-    return run_imu_driver(driver, args)
+    # before the controller is opened: a bad endpoint, config or missing keys stop here
+    publisher = frames_publisher(args) if args.suit else None
+    try:
+        driver = DualSenseDriver(lambda: open_transport(args.serial, args.device),
+                                 sensor_id=_sensor_id(args))
+    except BaseException:
+        if publisher is not None:
+            publisher.close()
+        raise
+    return run_imu_driver(driver, args, publisher=publisher)
+
+
+def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
+    """The driver conformance suite's rig: a simulated DualSense over loopback TCP, one-sensor suit."""
+    from simulators.dualsense.device import SimulatedDualSense
+    from simulators.joycon.recording import load_imu_recording
+
+    recording = load_imu_recording(shared_file("imu/scikit-kinematics/data_xsens.txt"))
+    suit = one_sensor_suit(tmp_dir, "SIM-DS-0001", "ds")
+    return hid_rig(lambda: SimulatedDualSense(recording, realtime=True),
+                   lambda ep: DualSenseDriver(lambda: SocketTransport(ep), sensor_id="ds",
+                                              consumer=SuitFrames(str(suit), "ds", "conformance")),
+                   bad_report=bytes([0x01]) + bytes(20))  # an input report cut short

@@ -13,7 +13,8 @@ from typing import Callable
 from coach_live.errors import DecodeError, DeviceError
 from coach_live.model import Frame, ImuSample
 from drivers.base import Driver, DriverStats
-from drivers.hid_transport import HidImuDriver, HidTransport
+from drivers.hid_imu import HidImuDriver
+from drivers.hid_transport import HidTransport
 
 SampleConsumer = Callable[[list[ImuSample]], list[Frame]]
 

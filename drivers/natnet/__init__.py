@@ -1,9 +1,11 @@
 """OptiTrack NatNet (Motive) driver: labelled markers or a skeleton → joint-centre frames.
 
 ``coach-live drive natnet --server HOST [--markerset NAME] [--performer ID] [--frames EP]
-[--multicast]`` connects to Motive (unicast by default), decodes NatNet 2.5–4.2 and publishes
-``hello/<performer>`` (joint names, at start and on change), ``frame/<performer>``,
-``status/natnet`` once a second and ``end`` on exit, on the frames endpoint.
+[--config SESSION.toml] [--multicast]`` connects to Motive (unicast by default), decodes NatNet
+2.5–4.2 and publishes ``hello/<performer>`` (joint names, at start and on change),
+``frame/<performer>``, ``status/natnet`` once a second and ``end`` on exit, on the frames
+endpoint.  The session config gives the default frames endpoint and the CurveZMQ keys; without
+keys the frames endpoint must be on loopback.
 """
 
 from __future__ import annotations
@@ -11,6 +13,11 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from drivers.conformance import ConformanceRig, SharedFile
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,8 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--markerset", default=None,
                         help="marker-set config (name or path); default: chosen from the labels")
     parser.add_argument("--performer", default="p1", help="performer id in the topic (default p1)")
-    parser.add_argument("--frames", default="tcp://127.0.0.1:5560",
-                        help="ZeroMQ endpoint to publish frames on (default tcp://127.0.0.1:5560)")
+    parser.add_argument("--frames", default=None, metavar="EP",
+                        help="ZeroMQ endpoint to publish frames on (default: the session config's, "
+                             "else tcp://127.0.0.1:5560)")
+    parser.add_argument("--config", metavar="SESSION.toml",
+                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
     parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
     parser.add_argument("--multicast", action="store_true",
                         help="receive Motive's multicast stream instead of unicast")
@@ -35,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import CoachLiveError
     from coach_live.runtime.bus import Publisher
+    from coach_live.runtime.session_config import load_session_config
 
     from .driver import NatNetDriver
     from .protocol import parse_version
@@ -43,15 +54,22 @@ def run(args: argparse.Namespace) -> int:
         bitstream = parse_version(args.bitstream) if args.bitstream else None
     except CoachLiveError as exc:
         raise CoachLiveError(f"--bitstream: {exc}") from None
-    driver = NatNetDriver(args.server, command_port=args.command_port, data_port=args.data_port,
-                          markerset=args.markerset, performer_id=args.performer, multicast=args.multicast,
-                          multicast_group=args.multicast_group, bitstream=bitstream, source=args.source,
-                          local=args.local)
-    pub = Publisher(args.frames, bind=args.bind)
+    cfg = load_session_config(args.config)
+    frames = args.frames or cfg.endpoints["frames"]
+    # before Motive is contacted: a bad endpoint or missing keys stop here
+    pub = Publisher(frames, bind=args.bind, keys=cfg.server_keys() if args.bind else cfg.client_keys())
+    try:
+        driver = NatNetDriver(args.server, command_port=args.command_port, data_port=args.data_port,
+                              markerset=args.markerset, performer_id=args.performer,
+                              multicast=args.multicast, multicast_group=args.multicast_group,
+                              bitstream=bitstream, source=args.source, local=args.local)
+    except BaseException:
+        pub.close()
+        raise
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"natnet: reading {args.server}:{args.command_port}, publishing frame/{args.performer} on "
-          f"{args.frames}", flush=True)
+          f"{frames}", flush=True)
     announced: list[tuple[str, ...]] = []
 
     def sink(frame) -> None:
@@ -69,3 +87,28 @@ def run(args: argparse.Namespace) -> int:
             pub.send_end(args.performer)
         pub.close()
     return 0
+
+
+def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
+    """The driver conformance suite's rig: the NatNet simulator looping a drop jump on loopback UDP."""
+    import socket
+
+    from drivers.conformance import ConformanceRig
+    from simulators.natnet.recording import load_recording
+    from simulators.natnet.server import NatNetServer
+
+    from .driver import NatNetDriver
+
+    recording = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    server = NatNetServer(recording, command_port=0, data_port=0, loop=True).start()
+    driver = NatNetDriver("127.0.0.1", command_port=server.command_port, performer_id="conformance")
+
+    def inject(n: int) -> None:                    # datagrams no NatNet version can decode
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as evil:
+            for _ in range(n):
+                evil.sendto(b"\x07\x00\xff\xff", driver.client._sock.getsockname())
+
+    def pause() -> None:
+        server.faults.drop = 1.0
+
+    return ConformanceRig(driver, "conformance", inject, pause, server.close)

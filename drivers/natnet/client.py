@@ -93,7 +93,8 @@ class NatNetClient:
         try:
             self._sock.sendto(pkt, self.server)
         except OSError as exc:          # e.g. ICMP port unreachable while Motive is down
-            self.stats.last_error = f"send to {self.server[0]}:{self.server[1]} failed: {exc.strerror}"
+            self.stats.last_error = (f"send to {self.server[0]}:{self.server[1]} failed: {exc.strerror}; "
+                                     "check --server and --command-port and that Motive is reachable")
 
     def send_command(self, command: str) -> None:
         """Send a REQUEST (``TimelinePlay``, ``Bitstream,4.1`` ...); the RESPONSE is not awaited."""
@@ -171,7 +172,7 @@ class NatNetClient:
     def poll(self, timeout_s: float = 0.1) -> list[ReceivedFrame]:
         """Do due sends, wait at most ``timeout_s`` for packets, and return the frames received."""
         if self._closed:
-            raise DeviceError("NatNet client is closed")
+            raise DeviceError("NatNet client is closed; create a new driver to read again")
         out: list[ReceivedFrame] = []
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:

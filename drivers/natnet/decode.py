@@ -268,7 +268,8 @@ def _decode_description(b: _Buf, kind: int, version: Version) -> Description:
             size = _F.unpack_from(b.data, b.need(4))[0]
             mks.append(AssetMarkerDescription(mname, mid, pos, size, _h.unpack_from(b.data, b.need(2))[0]))
         return AssetDescription(name, atype, aid, rbs, mks)
-    raise DecodeError(f"NatNet MODELDEF has unknown dataset type {kind}")
+    raise DecodeError(f"NatNet MODELDEF has unknown dataset type {kind}; the server may speak a newer "
+                      "NatNet: ask for a supported bitstream with --bitstream")
 
 
 def decode_modeldef(b: _Buf, version: Version) -> ModelDef:
@@ -328,7 +329,7 @@ def decode(data: bytes, version: Version = (3, 0)) -> Message:
                         DISCONNECTBYTIMEOUT, UNRECOGNIZED_REQUEST):
             body = None
         else:
-            raise DecodeError(f"unknown NatNet message id {msg_id}")
+            raise DecodeError(f"unknown NatNet message id {msg_id}; is the sender a NatNet server (Motive)?")
         return Message(msg_id, body)
     except DecodeError:
         raise

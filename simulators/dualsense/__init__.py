@@ -4,7 +4,7 @@
 (:class:`~simulators.dualsense.device.SimulatedDualSense`: report 0x01 at 250 Hz, calibration
 feature report 0x05) on ``tcp://127.0.0.1:PORT`` and prints that endpoint; run
 ``coach-live drive dualsense --device tcp://127.0.0.1:PORT`` against it.  As with the Joy-Con
-simulator, the device crosses processes through :class:`drivers.hid_transport.SocketTransport`,
+simulator, the device crosses processes through :class:`drivers.hid_socket.SocketTransport`,
 and a driver in the same process takes the device object itself as its transport.
 """
 

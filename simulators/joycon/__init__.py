@@ -6,7 +6,7 @@ SPI flash with calibration, subcommand replies, 0x30 reports every 15 ms with th
 200 Hz) on ``tcp://127.0.0.1:PORT`` and prints that endpoint; run
 ``coach-live drive joycon --device tcp://127.0.0.1:PORT`` against it.  No process can create a
 real HID device here, so the device crosses processes through
-:class:`drivers.hid_transport.SocketTransport`; in one process (tests) a driver takes the
+:class:`drivers.hid_socket.SocketTransport`; in one process (tests) a driver takes the
 simulated device object itself as its transport.  Each new connection gets a freshly plugged
 device that starts the recording from the beginning.
 """

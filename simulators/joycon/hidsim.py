@@ -11,7 +11,7 @@ same either way.  A reader that falls more than ``queue_limit`` reports behind l
 as with a kernel hidraw buffer, and the gap shows in the device's counters.
 
 The simulators serve a device to another process with :func:`serve` (one TCP client at a time on
-``tcp://127.0.0.1:PORT``, see :func:`drivers.hid_transport.serve_transport`), or to a driver in the
+``tcp://127.0.0.1:PORT``, see :func:`drivers.hid_socket.serve_transport`), or to a driver in the
 same process by passing the device object as the driver's transport.
 """
 
@@ -25,7 +25,7 @@ import time
 from typing import Callable
 
 from coach_live.errors import DeviceError
-from drivers.hid_transport import serve_transport
+from drivers.hid_socket import serve_transport
 
 
 class SimulatedHidDevice:

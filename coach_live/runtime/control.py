@@ -1,0 +1,69 @@
+"""A client for the engine's control socket (REQ/REP, JSON; commands in ``docs/protocol.md``).
+
+The engine binds its control REP socket as the CURVE server when the session config names keys;
+:class:`ControlClient` is the matching REQ side, with the client keys of the same config
+(``keys=cfg.client_keys()``).  A client whose key is not authorised, or who has no keys at all,
+is never answered (ZeroMQ drops the handshake), so :meth:`ControlClient.request` reports that as
+a timeout naming the likely causes.
+"""
+
+from __future__ import annotations
+
+import json
+
+import zmq
+
+from ..errors import CoachLiveError
+from .bus import CONTROL_ENDPOINT, open_socket
+from .security import CurveKeys
+
+
+class ControlError(CoachLiveError):
+    """The engine did not answer a control request, or answered something that is not JSON."""
+
+
+class ControlClient:
+    """Sends JSON requests to an engine's control endpoint, one at a time."""
+
+    def __init__(self, endpoint: str = CONTROL_ENDPOINT, keys: CurveKeys | None = None) -> None:
+        self.endpoint = endpoint
+        self._keys = keys
+        self._sock = self._open()
+
+    def _open(self) -> zmq.Socket:
+        return open_socket(zmq.REQ, self.endpoint, bind=False, keys=self._keys, options=[(zmq.LINGER, 0)])
+
+    def request(self, request: dict, timeout_s: float = 5.0) -> dict:
+        """Send ``request`` (e.g. ``{"cmd": "stats"}``) and return the engine's reply.
+
+        The reply is ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``, as the engine
+        sends it.  No reply within ``timeout_s`` raises :class:`ControlError`; the socket is then
+        reopened, so the client stays usable (a REQ socket that lost its reply cannot send again).
+        """
+        self._sock.send(json.dumps(request).encode())
+        if not self._sock.poll(max(int(timeout_s * 1000), 0), zmq.POLLIN):
+            self._sock.close(0)
+            self._sock = self._open()
+            raise ControlError(
+                f"no control reply from {self.endpoint} within {timeout_s:g} s; check that the engine "
+                "runs there and, with CurveZMQ, that this machine's client key is in the engine's "
+                "authorized_clients folder and the session config (--config) names the same keys")
+        raw = self._sock.recv()
+        try:
+            reply = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ControlError(f"the control reply from {self.endpoint} is not JSON ({exc}); is "
+                               "that endpoint an engine's control socket?") from None
+        if not isinstance(reply, dict):
+            raise ControlError(f"the control reply from {self.endpoint} is not a JSON object; is "
+                               "that endpoint an engine's control socket?")
+        return reply
+
+    def close(self) -> None:
+        self._sock.close(0)
+
+    def __enter__(self) -> "ControlClient":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,249 @@
+"""What the HID IMU drivers (Joy-Con, DualSense) share on top of the transport.
+
+:class:`HidImuDriver` (reconnection and statistics around a protocol session), :class:`SuitFrames`
+(one controller's samples → frames through a suit's body model) and the command-line options and
+loop (:func:`add_imu_driver_arguments`, :func:`run_imu_driver`).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import TYPE_CHECKING, Callable, Protocol, TextIO
+
+from coach_live.errors import DeviceError
+from drivers.hid_transport import HidTransport
+
+if TYPE_CHECKING:
+    import argparse
+
+    from coach_live.model import Frame, ImuSample
+    from coach_live.runtime.bus import Publisher
+    from drivers.base import DriverStats
+
+    SampleConsumer = Callable[[list[ImuSample]], list[Frame]]
+
+class ImuSession(Protocol):
+    """One open device: handshake done in :meth:`setup`, then samples from :meth:`read_samples`."""
+
+    def setup(self) -> None: ...
+
+    def read_samples(self, timeout_s: float) -> "list[ImuSample]": ...
+
+
+class HidImuDriver:
+    """Mixin for :class:`drivers.base.Driver` subclasses that read one IMU over a HID transport.
+
+    ``open_transport()`` opens (or reopens) the device; ``make_session(transport, stats)`` wraps
+    it in the protocol session.  When the device fails (unplugged, stopped answering) the error is
+    counted in ``stats`` and reopening is tried every ``reconnect_period_s``; a successful reopen
+    counts one ``reconnect``.  Samples go to ``consumer`` (in production the inertial body model,
+    which turns sensor readings into joint-centre frames); without one, no frames are produced
+    and :meth:`read_samples` is the way to get the readings.
+    """
+
+    reconnect_period_s = 0.5
+
+    def _init_hid(self, open_transport: Callable[[], HidTransport],
+                  make_session: "Callable[[HidTransport, DriverStats], ImuSession]",
+                  consumer: "SampleConsumer | None" = None) -> None:
+        self._open_transport = open_transport
+        self._make_session = make_session
+        self.consumer = consumer
+        self.transport: HidTransport | None = None
+        self.session: ImuSession | None = None
+        self.samples = 0
+        self._next_attempt = 0.0
+        self._connected_once = False
+        self._connect()
+
+    def _connect(self) -> bool:
+        """Open and set up the device; on failure count the error and return False."""
+        self._next_attempt = time.monotonic() + self.reconnect_period_s
+        transport = None
+        try:
+            transport = self._open_transport()
+            session = self._make_session(transport, self.stats)
+            session.setup()
+        except DeviceError as exc:
+            if transport is not None:
+                _close_quietly(transport)
+            if not self._connected_once:
+                raise
+            self.note_error(str(exc))
+            return False
+        if self._connected_once:
+            self.stats.reconnects += 1
+        self._connected_once = True
+        self.transport, self.session = transport, session
+        return True
+
+    def read_samples(self, timeout_s: float = 0.1) -> "list[ImuSample]":
+        """IMU samples (:class:`~coach_live.model.ImuSample`) received within ``timeout_s``."""
+        if self.session is None:
+            if time.monotonic() < self._next_attempt or not self._connect():
+                time.sleep(min(timeout_s, max(0.0, self._next_attempt - time.monotonic())))
+                return []
+        try:
+            samples = self.session.read_samples(timeout_s)
+        except DeviceError as exc:
+            self.note_error(str(exc))
+            self.close()
+            self._next_attempt = time.monotonic() + self.reconnect_period_s
+            return []
+        self.samples += len(samples)
+        return samples
+
+    def _read_internal(self, timeout_s: float) -> "list[Frame]":
+        samples = self.read_samples(timeout_s)
+        return self.consumer(samples) if self.consumer is not None and samples else []
+
+    def status(self) -> dict:
+        return {**super().status(), "samples": self.samples, "connected": self.session is not None}
+
+    def close(self) -> None:
+        transport, self.transport, self.session = self.transport, None, None  # safe from another thread
+        if transport is not None:
+            _close_quietly(transport)
+
+
+def _close_quietly(transport: HidTransport) -> None:
+    try:
+        transport.close()
+    except (OSError, DeviceError):
+        pass
+
+
+# --------------------------------------------------------------------------------------------
+# Command line shared by the HID IMU drivers
+
+def add_imu_driver_arguments(parser: "argparse.ArgumentParser") -> None:
+    """Options common to ``coach-live drive joycon|dualsense``."""
+    parser.add_argument("--serial", help="open the controller with this HID serial number (default: the first found)")
+    parser.add_argument("--device", metavar="tcp://HOST:PORT",
+                        help="use a simulated controller served by 'coach-live simulate' instead of hidapi")
+    parser.add_argument("--performer", default="p1", help="performer id of the published frames (default p1)")
+    parser.add_argument("--frames", default=None, metavar="EP",
+                        help="endpoint to publish frame/<performer> on (default: the session config's, "
+                             "else tcp://127.0.0.1:5560)")
+    parser.add_argument("--config", metavar="SESSION.toml",
+                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
+    parser.add_argument("--suit", metavar="TOML",
+                        help="suit config placing this controller on a body segment; frames are "
+                             "published only with a suit (without one the samples are printed)")
+    parser.add_argument("--sensor-id", help="sensor id in the samples (default: the driver name)")
+    parser.add_argument("--count", type=int, default=0,
+                        help="without --suit: stop after this many samples (default 0: run until Ctrl-C)")
+
+
+def suit_sensor_id(suit_path: str, serial: str | None, default: str) -> str:
+    """The sensor id a suit gives this controller: the sensor whose ``hid_serial`` is ``serial``,
+    else the suit's only HID sensor."""
+    from coach_live.errors import ConfigError
+    from coach_live.inertial.suit import load_suit
+
+    suit = load_suit(suit_path)
+    hid = [s for s in suit.sensors.values() if s.hid_serial is not None]
+    match = [s for s in hid if serial and s.hid_serial == serial]
+    if not match and len(hid) == 1 and not serial:
+        match = hid
+    if len(match) != 1:
+        raise ConfigError(f"suit '{suit_path}' must place exactly one HID sensor for this controller "
+                          f"(found {len(hid)} with hid_serial); add hid_serial = \"{serial or 'SERIAL'}\" "
+                          "to its [sensors.<segment>] table and pass --serial")
+    return match[0].id or default
+
+
+class SuitFrames:
+    """Samples of one controller → joint-centre frames through a suit's body model.
+
+    The first ``calibration_s`` of samples is the calibration pose (no frames); then every sample
+    gives one frame.  Segments without a sensor are held to their parent and marked estimated.
+    """
+
+    def __init__(self, suit_path: str, sensor_id: str, performer_id: str) -> None:
+        from coach_live.inertial.fusion import OrientationFilter
+        from coach_live.inertial.suit import load_suit
+
+        self.suit = load_suit(suit_path)
+        self.body = self.suit.body()
+        self.sensor_id = sensor_id
+        self.performer_id = performer_id
+        self.filter = OrientationFilter(self.suit.filter, self.suit.gain)
+        self._t0: float | None = None
+        self._seq = 0
+
+    def __call__(self, samples: "list[ImuSample]") -> "list[Frame]":
+        import numpy as np
+
+        from coach_live.model import Frame
+
+        frames = []
+        for s in samples:
+            if s.sensor_id != self.sensor_id:
+                continue
+            q = self.filter.update(s)
+            self._t0 = s.time_s if self._t0 is None else self._t0
+            if not self.body.calibrated:
+                if s.time_s - self._t0 >= self.suit.calibration_s:
+                    self.body.calibrate({self.sensor_id: q}, self.suit.pose)
+                continue
+            pos = self.body.solve({self.sensor_id: q})
+            frames.append(Frame(self.performer_id, self._seq, s.time_s, s.capture_ns, self.body.joints, pos,
+                                np.ones(len(self.body.joints), bool), source="inertial",
+                                estimated=self.body.estimated.copy()))
+            self._seq += 1
+        return frames
+
+
+def frames_publisher(args: "argparse.Namespace") -> "Publisher":
+    """The publisher for ``--frames`` (default: the ``--config`` session's frames endpoint), with
+    that session's CurveZMQ client keys; refuses a non-loopback endpoint without keys."""
+    from coach_live.runtime.bus import Publisher
+    from coach_live.runtime.session_config import load_session_config
+
+    cfg = load_session_config(args.config)
+    return Publisher(args.frames or cfg.endpoints["frames"], keys=cfg.client_keys())
+
+
+def run_imu_driver(driver: HidImuDriver, args: "argparse.Namespace", out: TextIO | None = None,
+                   stop: threading.Event | None = None, publisher: "Publisher | None" = None) -> int:
+    """Run ``driver`` from the command line: publish frames with a suit, else print samples as CSV.
+
+    With a suit, frames go to ``publisher`` (default: :func:`frames_publisher`), which is closed
+    at the end.  ``stop`` ends the frame-publishing loop (Ctrl-C does too).
+    """
+    out = out or sys.stdout
+    if args.suit:
+        return _publish_frames(driver, args, stop or threading.Event(), publisher or frames_publisher(args))
+    print("sensor,time_s,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z", file=out, flush=True)
+    n = 0
+    try:
+        while not args.count or n < args.count:
+            for s in driver.read_samples(0.1):
+                print(f"{s.sensor_id},{s.time_s:.4f}," + ",".join(f"{v:.5f}" for v in (*s.acc, *s.gyr)),
+                      file=out)
+                n += 1
+                if args.count and n >= args.count:
+                    break
+            out.flush()
+    finally:
+        driver.close()
+    return 0
+
+
+def _publish_frames(driver: HidImuDriver, args: "argparse.Namespace", stop: threading.Event,
+                    publisher: "Publisher") -> int:
+    driver.consumer = SuitFrames(args.suit, driver_sensor_id(driver), args.performer)
+    with publisher as pub:
+        try:
+            driver.run(pub.send_frame, lambda st: pub.send_status(f"drive-{driver.name}", st), stop)
+        except KeyboardInterrupt:
+            stop.set()
+    return 0
+
+
+def driver_sensor_id(driver: HidImuDriver) -> str:
+    """The sensor id the driver's session stamps on its samples."""
+    return getattr(driver.session, "sensor_id", driver.name) if driver.session else driver.name
