@@ -117,6 +117,7 @@ class _Tree:
                 j = int(parents[j])
             self.root[c] = j
         self.has_parent = parents >= 0
+        self.roots = np.flatnonzero(~self.has_parent)
         self.parent = np.where(self.has_parent, parents, np.arange(n))
         self.bone_len = np.zeros(n)
         self.bone_len[self.has_parent] = lengths
@@ -134,7 +135,7 @@ def retarget(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray,
     d = positions - positions[:, tr.parent]
     n = np.sqrt(np.einsum("tjk,tjk->tj", d, d))
     if tr.all_finite and valid.all() and (n[:, tr.has_parent] > 0).all():     # the common case, fewer steps
-        n[:, ~tr.has_parent] = 1.0
+        n[:, tr.roots] = 1.0
         v = d * (tr.bone_len / n)[..., None]
         return positions[:, tr.root] + np.einsum("cb,tbk->tck", tr.path, v), valid.copy()
     bone = valid & valid[:, tr.parent] & (n > 0) & np.isfinite(tr.bone_len) & tr.has_parent
@@ -255,6 +256,22 @@ class _Kernel:
                 translation = self.ref.root_position - rotation @ root_mean
         return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation)
 
+    def apply_one(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``apply`` on one frame (J, 3), (J,): the same numbers (the same operations on 2-D arrays,
+        which a live stream pays for every frame), falling back to ``apply`` off the common case
+        (a joint missing, a zero-length bone, placement other than once)."""
+        tr = self.tree
+        if self.placement == "once" and self.retarget_bones and tr.all_finite and valid.all():
+            d = pos - pos[tr.parent]
+            n = np.sqrt(np.einsum("jk,jk->j", d, d))
+            n[tr.roots] = 1.0                            # roots have no bone (d = 0): any divisor
+            if n.min() > 0:                              # False for a zero-length bone or NaN
+                v = d * (tr.bone_len / n)[:, None]
+                shaped = pos[tr.root] + np.einsum("cb,bk->ck", tr.path, v)
+                return shaped @ cal.rotation.T + cal.translation, valid.copy()
+        out, ok = self.apply(cal, pos[None], valid[None])
+        return out[0], ok[0]
+
     def apply(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         shaped, ok = self._shape(pos, valid)
         if self.placement == "once":
@@ -295,6 +312,7 @@ class Normalizer(Stage):
         self.retarget = retarget
         self._kernel = _Kernel(reference, placement, retarget)
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._same: object = None          # the last joints tuple seen equal to the reference's
         self.reset()
 
     def reset(self) -> None:
@@ -304,7 +322,14 @@ class Normalizer(Stage):
 
     def _gather(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The frame's positions/valid in the reference's joint order (missing joints invalid)."""
-        key = tuple(frame.joints)
+        key = frame.joints
+        if key is self._same or (isinstance(key, tuple) and key == self.reference.joints):   # no gather needed
+            self._same = key
+            pos = np.array(frame.positions, dtype=np.float64)
+            if np.isfinite(pos).all():
+                return pos, np.array(frame.valid, dtype=bool)
+            return pos, np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(pos), axis=1)
+        key = tuple(key)
         if key not in self._index_cache:
             lookup = {j: i for i, j in enumerate(key)}
             idx = np.array([lookup.get(j, -1) for j in self.reference.joints], dtype=np.int64)
@@ -315,12 +340,19 @@ class Normalizer(Stage):
         return pos, valid
 
     def _emit(self, frame: Frame, pos: np.ndarray, valid: np.ndarray) -> Frame:
-        out, ok = self._kernel.apply(self.calibration, pos[None], valid[None])
+        out, ok = self._kernel.apply_one(self.calibration, pos, valid)
         est = None
         if frame.estimated is not None:
-            idx, present = self._index_cache[tuple(frame.joints)]
-            est = np.asarray(frame.estimated, dtype=bool)[idx] & present
-        return replace(frame, joints=self.reference.joints, positions=out[0], valid=ok[0], estimated=est)
+            est = self._estimated(frame)
+        return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
+                     out, ok, frame.source, est)
+
+    def _estimated(self, frame: Frame) -> np.ndarray:
+        """The frame's ``estimated`` flags in the reference's joint order (missing joints: not estimated)."""
+        if frame.joints is self._same or tuple(frame.joints) == self.reference.joints:   # same order
+            return np.array(frame.estimated, dtype=bool)
+        idx, present = self._index_cache[tuple(frame.joints)]
+        return np.asarray(frame.estimated, dtype=bool)[idx] & present
 
     def _calibrate_and_release(self) -> list[Frame]:
         pos = np.array([p for _, p, _ in self._buffer])
@@ -361,8 +393,7 @@ class Normalizer(Stage):
         out, ok = self._kernel.apply(cal, pos, valid)
         res = []
         for k, f in enumerate(items):
-            idx, present = self._index_cache[tuple(f.joints)]
-            est = None if f.estimated is None else np.asarray(f.estimated, dtype=bool)[idx] & present
+            est = None if f.estimated is None else self._estimated(f)
             res.append(replace(f, joints=self.reference.joints, positions=out[k], valid=ok[k], estimated=est))
         return res
 

@@ -208,3 +208,32 @@ def test_hamner_proportioned_copy_comes_back_to_the_expert(dj1):
     assert np.abs(copy.positions - canon.positions).max() > 0.02
     back = normalize_motion(copy, expert)
     assert np.abs(back.positions - canon.positions).max() < 1e-9
+
+
+@pytest.mark.parametrize("placement", ["once", "per_frame", "none"])
+def test_held_and_blended_poses_raise_no_numpy_warnings(dj1, placement):
+    """Still poses (zero-speed holds, a bone squeezed to zero length, joints missing) and cosine
+    blends between poses go through the stream and the batch without a RuntimeWarning."""
+    import warnings
+
+    p = dj1.positions
+    held = np.repeat(p[:1], 60, axis=0)
+    ramp = (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, 40)))[:, None, None]
+    blended = p[:1] + ramp * (p[-1:] - p[:1])
+    pos = np.concatenate([held, blended, held]).copy()
+    c = dj1.joints.index("r_wrist")
+    pos[:, c] = pos[:, Skeleton(dj1.joints).parent_indices()[c]]       # a zero-length bone throughout
+    valid = np.ones(pos.shape[:2], bool)
+    valid[70:90, dj1.joints.index("l_knee")] = False
+    pos[~valid] = np.nan
+    learner = Motion(times=np.arange(len(pos)) / dj1.rate_hz, positions=pos, valid=valid, joints=dj1.joints,
+                     rate_hz=dj1.rate_hz)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        whole = normalize_motion(learner, dj1, placement=placement)
+        norm = Normalizer(expert_reference(dj1), placement=placement)
+        streamed = [f for fr in learner.frames() for f in norm.update(fr)] + norm.finish()
+    assert len(streamed) == len(pos)
+    np.testing.assert_array_equal(np.array([f.valid for f in streamed]), whole.valid)
+    assert not whole.valid[:, c].any()                 # no direction for the squeezed bone
+    assert whole.valid[:, dj1.joints.index("r_elbow")].all()

@@ -102,6 +102,15 @@ def _rest_and_reps(shared):
     return ms, concat(parts, ms[0]), bounds
 
 
+def _leaves_rest(positions: np.ndarray, rate_hz: float, speed_mps: float) -> int:
+    """Ground truth for a trial alone: the first frame whose mean joint speed (horizontal root
+    motion removed, as repetition matching sees the body) reaches the rest threshold."""
+    feature = positions - positions[:, :1] * np.array([1.0, 0.0, 1.0])
+    speed = np.linalg.norm(np.diff(feature, axis=0), axis=2).mean(axis=1) * rate_hz
+    assert (speed >= speed_mps).any()
+    return int(np.argmax(speed >= speed_mps)) + 1
+
+
 def test_three_drop_jumps_are_found_in_a_stream(shared):
     from coach_live.engine.config import EngineConfig
     from coach_live.engine.expert import Expert
@@ -109,19 +118,20 @@ def test_three_drop_jumps_are_found_in_a_stream(shared):
 
     ms, stream, bounds = _rest_and_reps(shared)
     expert = Expert.build(ms[0], "dj1")
-    feedback, comp = run_compare(expert, stream, EngineConfig())
+    cfg = EngineConfig()
+    feedback, comp = run_compare(expert, stream, cfg)
     reps = comp.repetitions
     assert len(reps) == 3
     rate = expert.rate_hz
     got = [(round(r.start_s * rate), round(r.end_s * rate)) for r in reps]
-    # ends: the jumps end in motion, the match ends there
-    for (gs, ge), (ps, pe) in zip(got, bounds):
-        assert abs(ge - pe) <= 5, (got, bounds)
-    # starts: the trials begin standing still, so a start is only defined up to that stillness;
-    # DJ1 (the template itself) must start exactly, the others inside their still lead-in
-    assert abs(got[0][0] - bounds[0][0]) <= 5, (got, bounds)
-    for (gs, _), (ps, _) in zip(got[1:], bounds[1:]):
-        assert abs(gs - ps) <= 25, (got, bounds)
+    # a repetition starts where the learner leaves rest and ends where the match ends; the truth
+    # comes from each trial alone: where it was planted plus its own still lead-in, and its last frame
+    truth = [(ps + _leaves_rest(m.positions, rate, cfg.rest_speed_mps), pe) for m, (ps, pe) in zip(ms, bounds)]
+    for (gs, ge), (ts, te) in zip(got, truth):
+        assert abs(gs - ts) <= 5 and abs(ge - te) <= 5, (got, truth)
+    # the repetition's start event comes at its start
+    starts = [round(ev.time_s * rate) for f in feedback for ev in f.events if ev.kind == "start"]
+    assert [abs(s - gs) <= 1 for s, (gs, _) in zip(starts, got)] == [True] * 3, (starts, got)
     assert reps[0].score > 90 and all(0 <= r.score <= 100 for r in reps)
     kinds = [(ev.kind, ev.rep_id) for f in feedback for ev in f.events]
     assert kinds == [("start", 0), ("end", 0), ("start", 1), ("end", 1), ("start", 2), ("end", 2)]
@@ -152,3 +162,24 @@ def test_tracker_reset_reproduces():
     second = [tr.update(i)[0] for i in items]
     assert [(u.started, u.rep_id, len(u.ended)) for u in first] == [(u.started, u.rep_id, len(u.ended)) for u in second]
     assert sum(len(u.ended) for u in first) >= 2
+
+
+def test_repetition_starts_where_the_learner_leaves_rest():
+    """A template that begins standing still: SPRING's own start floats inside the stillness, the
+    reported start is the first frame whose speed reaches the rest threshold (computed here from
+    the stream itself), whatever the length of the still lead-in before it."""
+    rng = np.random.default_rng(11)
+    moves = np.cumsum(rng.normal(scale=0.02, size=(40, 4, 3)), axis=0)
+    tpl = np.concatenate([np.repeat(moves[:1], 15, axis=0), moves])     # 15 still frames, then motion
+    for lead in (30, 45, 70):
+        stream = np.concatenate([np.repeat(tpl[:1], lead, axis=0), tpl, np.repeat(tpl[-1:], 40, axis=0)])
+        tr = RepetitionTracker(tpl, 100.0, speed_mps=0.12, rest_s=0.1)
+        ups = [tr.update((x, 0.0))[0] for x in stream]
+        ended = [e for u in ups for e in u.ended] + [e for u in tr.finish() for e in u.ended]
+        assert len(ended) == 1
+        _, start, end, _, score = ended[0]
+        speed = np.linalg.norm(np.diff(stream, axis=0), axis=2).mean(axis=1) * 100.0
+        truth = int(np.argmax(speed >= 0.12)) + 1
+        assert start == truth, (lead, start, truth)
+        assert abs(end - (lead + len(tpl) - 1)) <= 2 and score > 90
+        assert [k for k, u in enumerate(ups) if u.started] == [truth]

@@ -72,15 +72,21 @@ class Aggregator(Stage):
         self.names, self.matrix, self.live = names, mat, live
 
     # --- stream ----------------------------------------------------------------------------
-    def arrays(self, learner: np.ndarray, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def arrays(self, learner: np.ndarray, diff: np.ndarray, *,
+               finite: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(origins (G,3), vectors (G,3), visible (G,), lengths (G,)) without building Arrow objects.
-        NaN joints (not measured this frame) count as no difference at the learner's origin."""
-        if not (np.isfinite(learner).all() and np.isfinite(diff).all()):
+        NaN joints (not measured this frame) count as no difference at the learner's origin;
+        ``finite=True`` says the caller knows both arrays are finite (skips the check)."""
+        if not finite and not (np.isfinite(learner).all() and np.isfinite(diff).all()):
             learner, diff = np.nan_to_num(learner), np.nan_to_num(diff)
         origin = self.matrix @ learner
         vector = self.matrix @ diff
         length = np.sqrt(np.einsum("gk,gk->g", vector, vector))
-        return origin, vector, self.live & (length >= self.sensitivity_m) & (length > 0), length
+        visible = length >= self.sensitivity_m
+        visible &= self.live
+        if not self.sensitivity_m > 0:                 # a zero threshold still hides zero-length arrows
+            visible &= length > 0
+        return origin, vector, visible, length
 
     def update(self, item) -> list[list[Arrow]]:
         origin, vector, visible, _ = self.arrays(*item)

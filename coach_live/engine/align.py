@@ -120,7 +120,7 @@ def _asymmetric(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, c: np.ndarray,
     else:
         wc = w0 * c
         q0, q2 = p0 + wc, (p2 + wc if w2 == w0 else p2 + w2 * c)
-        q1 = p1 + w1 * c
+        q1 = p1 + c if w1 == 1.0 else p1 + w1 * c       # 1.0 · c is c exactly
     if not pointers:
         best = np.minimum(q0, q1)
         np.minimum(best, q2, out=best)
@@ -238,9 +238,9 @@ class OnlineAligner(Stage):
             else:
                 col = column_symmetric1(d[lo + 2:hi + 2], c, min(d[lo + 2], d[lo + 1]))
                 bp = None
-        i = int(np.argmin(col))
+        i = int(col.argmin())
         mn = float(col[i])
-        if np.isfinite(mn):
+        if mn < _INF:
             col -= mn
             self._offset += mn
         d, self._spare = self._spare, self._d       # reuse the column two frames back

@@ -58,6 +58,9 @@ class Comparator:
         if cfg.rep_joints is not None:
             rep_w = np.array([1.0 if name in cfg.rep_joints else 0.0 for name in self.joints])
         self._root = 0                          # chest (or the first joint): horizontal reference
+        self._horizontal = np.array([1.0, 0.0, 1.0])
+        self._all_joints = np.ones(j, dtype=bool)   # shared 'every joint valid' flags (never written)
+        self._all_joints.flags.writeable = False
         self.reps = RepetitionTracker(self._rep_feature(self._expert_pos), expert.rate_hz,
                                       speed_mps=cfg.rest_speed_mps, rest_s=cfg.rest_s,
                                       accept_rms_m=cfg.rep_accept_rms_m, weights=rep_w)
@@ -168,7 +171,7 @@ class Comparator:
         j = len(self.joints)
         for k, t_k, y, v in items:
             pose = y.reshape(j, 3)
-            valid = v.reshape(j, 3).all(axis=1)
+            valid = self._all_joints if v.all() else v.reshape(j, 3).all(axis=1)
             time_s = float(t_k) - (self._t_first or 0.0)
             self._last_time = time_s
             ru = self.reps.update((self._rep_feature(pose), self._progress))[0]
@@ -182,7 +185,7 @@ class Comparator:
     def _rep_feature(self, pos: np.ndarray) -> np.ndarray:
         """Poses for repetition matching: horizontal root position removed, so where in the room a
         repetition happens does not matter (its vertical path, e.g. a jump, still does)."""
-        root = pos[..., self._root:self._root + 1, :] * np.array([1.0, 0.0, 1.0])
+        root = pos[..., self._root:self._root + 1, :] * self._horizontal
         return pos - root
 
     def _restart(self, k: int) -> list[Feedback]:
@@ -217,7 +220,7 @@ class Comparator:
         e = self._expert_pos[i]
         diff = e - pose
         dist = np.sqrt(np.einsum("jk,jk->j", diff, diff))
-        complete = bool(valid.all())
+        complete = valid is self._all_joints or bool(valid.all())
         tempo, timing = self.temporal.update((k, pose if complete else np.where(valid[:, None], pose, e), i))[0]
         self._progress = i / self._last
         if complete:
@@ -231,10 +234,11 @@ class Comparator:
             rms = math.sqrt(self._sq_sum / self._sq_n)
             score = min(100.0, max(0.0, 100.0 * (1.0 - rms / self.reps.truncation_m)))
         agg = self.aggregator
-        origin, vector, visible, length = agg.arrays(pose, diff)
-        arrows = [Arrow(n, o, v, s) for n, o, v, s in zip(agg.names, origin, vector, visible.tolist())]
+        origin, vector, visible, length = agg.arrays(pose, diff, finite=complete)
+        shown = visible.tolist()
+        arrows = list(map(Arrow, agg.names, origin, vector, shown))
         text = ""
-        if visible.any():
+        if True in shown:
             g = int(np.argmax(np.where(visible, length, -1.0)))
             text = say(agg.names[g], vector[g], self.body.axes(pose), min_m=self.config.directive_min_m)
         events, self._events = self._events, []

@@ -10,11 +10,14 @@ the type table (rows/columns V, P, S, E).  Recurrence (symmetric1):
 Online (:class:`OnlineEventDTW`), each confirmed learner event adds one column over the expert's
 events, computed with the prefix-sum / running-minimum form (algorithms.md §2.2), so column t
 equals column t of the offline matrix exactly; the live match of the newest learner event is
-``argmin_j D(t, j)`` (open end).  Event sequences are tens of events per repetition, so this is
-cheap.
+``argmin_j D(t, j)`` (open end).  Event sequences are tens of events per repetition, so the
+online column is a plain float loop (the same operations in the same order as the numpy form
+of the offline :func:`event_dtw`, hence the same numbers, at a fraction of the call overhead).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -42,9 +45,11 @@ def _column(prev: np.ndarray | None, c: np.ndarray) -> np.ndarray:
         return s
     a = np.empty_like(prev)
     a[0] = prev[0]
-    a[1:] = np.minimum(prev[1:], prev[:-1])
-    s_shift = np.concatenate([[0.0], s[:-1]])
-    return s + np.minimum.accumulate(a - s_shift)
+    np.minimum(prev[1:], prev[:-1], out=a[1:])
+    a[1:] -= s[:-1]                      # a − (s shifted down by one, 0 in front)
+    np.minimum.accumulate(a, out=a)
+    s += a
+    return s
 
 
 def event_dtw(learner: tuple[np.ndarray, np.ndarray, np.ndarray], expert: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -92,18 +97,57 @@ class OnlineEventDTW(Stage):
         self.times = np.asarray(times, dtype=np.float64)
         self.weights = TABLE_4_1 if weights is None else np.asarray(weights, dtype=np.float64)
         self.time_scale = float(time_scale)
+        # per learner event kind: the type weight of every expert event, as plain floats
+        self._rows = [self.weights[k, self.kinds].tolist() for k in range(len(self.weights))]
+        self._values = self.values.tolist()
+        self._times = self.times.tolist()
         self.reset()
 
     def reset(self) -> None:
-        self._col: np.ndarray | None = None
+        self._col: list[float] | None = None
 
     def update(self, item: tuple[int, float, float]) -> list[tuple[int, np.ndarray]]:
         if len(self.kinds) == 0:
             return [(-1, np.empty(0))]
-        kind, value, time = item
-        c = event_cost(kind, value, time, self.kinds, self.values, self.times, self.weights, self.time_scale)
-        self._col = _column(self._col, c)
-        return [(int(np.argmin(self._col)), self._col.copy())]
+        j = self.match(*item)
+        return [(j, np.array(self._col))]
+
+    def match(self, kind: int, value: float, time: float) -> int:
+        """Add one learner event; the expert event it matches (−1 when the expert has none).
+
+        Plain float arithmetic over the expert's few events (tens per repetition): the same
+        operations, in the same order, as :func:`event_cost` and :func:`_column` (so the same
+        numbers), without a dozen numpy calls on ten-element arrays per event.
+        """
+        if not self._values:
+            return -1
+        w = self._rows[int(kind)]
+        ts = self.time_scale
+        cost = []
+        for v, t, wk in zip(self._values, self._times, w):
+            dv, dt = v - value, t - time
+            if ts != 1.0:
+                dt *= ts
+            cost.append(math.sqrt(dv * dv + dt * dt) * wk)
+        prev = self._col
+        col = []
+        acc = 0.0
+        if prev is None:
+            for c in cost:
+                acc += c
+                col.append(acc)
+        else:
+            g = prev[0]
+            for i, c in enumerate(cost):
+                if i:
+                    a = prev[i] if prev[i] < prev[i - 1] else prev[i - 1]
+                    a -= acc                       # acc is the prefix sum up to i − 1 here
+                    if a < g:
+                        g = a
+                acc += c
+                col.append(acc + g)
+        self._col = col
+        return col.index(min(col))
 
     def batch(self, items: list) -> list[tuple[int, np.ndarray]]:
         if not items:

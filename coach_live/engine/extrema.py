@@ -61,18 +61,51 @@ class ExtremumTracker(Stage):
         self._fall_at = np.zeros(d, dtype=np.int64)
         self._fall_val = np.zeros(d)
         self._trend = np.zeros(d, dtype=np.int8)
+        self._not_rising = np.ones(d, dtype=bool)      # trend != 1: a rise may still be confirmed
+        self._not_falling = np.ones(d, dtype=bool)     # trend != -1
+        self._all_seen = d == 0                        # every signal has had a valid sample
 
-    def update(self, item: tuple[np.ndarray, np.ndarray]) -> list[Event]:
+    def update(self, item: tuple[np.ndarray, np.ndarray | None]) -> list[Event]:
+        """One sample of every signal; ``valid`` None means "every finite value"."""
         x, valid = item
         x = np.asarray(x, dtype=np.float64).reshape(self.n_signals)
-        ok = np.asarray(valid, dtype=bool).reshape(self.n_signals) & np.isfinite(x)
+        ok = np.isfinite(x)
+        if valid is not None:
+            ok &= np.asarray(valid, dtype=bool).reshape(self.n_signals)
         i = self._i
         self._i += 1
+        if self._all_seen and ok.all():
+            return self._update_all(x, i)
         has_prev = self._prev_i >= 0
         first = ok & ~has_prev
         seen = ok & has_prev
         up = seen & (x > self._prev)
         down = seen & (x < self._prev)
+        rise_ok, fall_ok = self._runs(x, up, down)
+        np.copyto(self._prev, x, where=ok)
+        np.copyto(self._prev_i, i, where=ok)
+        self._all_seen = bool((self._prev_i >= 0).all())
+        if rise_ok is None:
+            if not first.any():
+                return []
+            rise_ok = fall_ok = np.zeros(self.n_signals, dtype=bool)
+        return self._events(x, i, first, rise_ok, fall_ok)
+
+    def _update_all(self, x: np.ndarray, i: int) -> list[Event]:
+        """The common case: every signal has a previous sample and this one is valid."""
+        up = x > self._prev
+        down = x < self._prev
+        rise_ok, fall_ok = self._runs(x, up, down)
+        self._prev[:] = x
+        self._prev_i.fill(i)
+        if rise_ok is None:
+            return []
+        return self._events(x, i, None, rise_ok, fall_ok)
+
+    def _runs(self, x: np.ndarray, up: np.ndarray,
+              down: np.ndarray) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """Advance the rise/fall runs by one sample; which signals confirm a rising/falling trend
+        ((None, None) when none does: the usual case, decided before the value checks)."""
         start_rise = up & (self._rises == 0)
         start_fall = down & (self._falls == 0)
         np.copyto(self._rise_at, self._prev_i, where=start_rise)
@@ -84,25 +117,39 @@ class ExtremumTracker(Stage):
         self._falls *= ~up
         self._falls += down
         n = self.threshold
-        rise_ok = up & (self._rises >= n) & (self._trend != 1) & (x - self._rise_val >= self.min_delta)
-        fall_ok = down & (self._falls >= n) & (self._trend != -1) & (self._fall_val - x >= self.min_delta)
-        np.copyto(self._prev, x, where=ok)
-        np.copyto(self._prev_i, i, where=ok)
-        if not (first.any() or rise_ok.any() or fall_ok.any()):
-            return []
+        rise_ok = self._rises >= n                   # a rise is only counted on an up step
+        rise_ok &= self._not_rising
+        fall_ok = self._falls >= n
+        fall_ok &= self._not_falling
+        if not (rise_ok.any() or fall_ok.any()):
+            return None, None
+        rise_ok &= up
+        rise_ok &= x - self._rise_val >= self.min_delta
+        fall_ok &= down
+        fall_ok &= self._fall_val - x >= self.min_delta
+        return rise_ok, fall_ok
+
+    def _events(self, x: np.ndarray, i: int, first: np.ndarray | None, rise_ok: np.ndarray,
+                fall_ok: np.ndarray) -> list[Event]:
         events: list[Event] = []
-        for s in np.flatnonzero(first | rise_ok | fall_ok):
-            if first[s]:
-                events.append(Event(int(s), i, START, float(x[s]), i))
+        hits = rise_ok | fall_ok if first is None else first | rise_ok | fall_ok
+        for s in np.flatnonzero(hits).tolist():
+            if first is not None and first[s]:
+                events.append(Event(s, i, START, float(x[s]), i))
             elif rise_ok[s]:
                 if self._trend[s] == -1:
-                    events.append(Event(int(s), int(self._rise_at[s]), VALLEY, float(self._rise_val[s]), i))
-                self._trend[s] = 1
+                    events.append(Event(s, int(self._rise_at[s]), VALLEY, float(self._rise_val[s]), i))
+                self._set_trend(s, 1)
             else:
                 if self._trend[s] == 1:
-                    events.append(Event(int(s), int(self._fall_at[s]), PEAK, float(self._fall_val[s]), i))
-                self._trend[s] = -1
+                    events.append(Event(s, int(self._fall_at[s]), PEAK, float(self._fall_val[s]), i))
+                self._set_trend(s, -1)
         return events
+
+    def _set_trend(self, s: int, trend: int) -> None:
+        self._trend[s] = trend
+        self._not_rising[s] = trend != 1
+        self._not_falling[s] = trend != -1
 
     def finish(self) -> list[Event]:
         return [Event(int(s), int(self._prev_i[s]), END, float(self._prev[s]), self._i)

@@ -12,10 +12,21 @@ the best reported match equals a brute-force search over all subsequences.
 rests or has just left rest (so a match cannot start mid-motion), a repetition *starts* when the
 learner leaves rest, and *ends* when SPRING reports its match, with start, end, distance and a
 0–100 score.  The comparator then restarts the frame-level alignment for the next one.
+
+Boundaries.  SPRING's own start is not a usable boundary when the template begins standing
+still: any start inside the learner's stillness matches the template's still lead-in about as
+well.  The reported start is therefore where the learner *leaves rest* for this match: the first
+frame whose mean joint speed reaches the rest threshold after a rest of at least ``rest_s`` —
+the leaving that precedes the match when the match began just after it (inside the arming
+slack), else the first leaving after the match start (the match began during the rest).  The
+reported end is SPRING's match end.  With no rest seen near the match (e.g. a forced start) the
+SPRING start is kept.
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from typing import NamedTuple
 
 import numpy as np
@@ -69,18 +80,16 @@ class Spring(Stage):
         c = self.cost(np.asarray(x, dtype=np.float64), 0, self.n)
         dp, sp = self._d, self._s
         wh, wd, wv = self.step_weights
-        # b[i]: best arrival into cell i from the previous column (horizontal or diagonal step)
-        horiz = dp + wh * c
-        b = np.empty(self.n)
-        src = np.empty(self.n, dtype=np.int64)
-        diag = dp[:-1] + wd * c[1:]
-        take = diag < horiz[1:]
-        b[1:] = np.where(take, diag, horiz[1:])
-        src[1:] = np.where(take, sp[:-1], sp[1:])
-        if armed and wd * c[0] <= horiz[0]:
-            b[0], src[0] = wd * c[0], t          # a new match starts here (the star row)
-        else:
-            b[0], src[0] = horiz[0], sp[0]
+        # b[i]: best arrival into cell i from the previous column (horizontal, or diagonal where better)
+        b = dp + wh * c
+        wdc = c if wd == 1.0 else wd * c         # 1.0 · c is c exactly
+        diag = dp[:-1] + wdc[1:]
+        take = diag < b[1:]
+        src = sp.copy()
+        np.copyto(b[1:], diag, where=take)
+        np.copyto(src[1:], sp[:-1], where=take)
+        if armed and wdc[0] <= b[0]:
+            b[0], src[0] = wdc[0], t             # a new match starts here (the star row)
         # vertical steps inside the column: prefix sum + running minimum (algorithms.md §2.2)
         s = np.cumsum(wv * c)
         v = b - s
@@ -153,8 +162,12 @@ class RestDetector(Stage):
         x = np.asarray(item, dtype=np.float64)
         if self._prev is not None:
             v = np.sqrt(((x - self._prev) ** 2).sum(axis=1))
-            v = v[np.isfinite(v)]
-            self.speed = float(v.mean()) * self.rate_hz if len(v) else 0.0
+            total = float(v.sum())
+            if math.isfinite(total):                  # no NaN joint: the mean of all (as v.mean())
+                self.speed = total / len(v) * self.rate_hz if len(v) else 0.0
+            else:
+                v = v[np.isfinite(v)]
+                self.speed = float(v.mean()) * self.rate_hz if len(v) else 0.0
             self._still = self._still + 1 if self.speed < self.speed_mps else 0
         self._prev = x
         return [self._still >= self.frames]
@@ -226,6 +239,8 @@ class RepetitionTracker(Stage):
         self._was_rest = False
         self._since_rest = 10 ** 9
         self._seen_rest = False
+        self._leaves: deque[int] = deque(maxlen=64)    # recent frames where the learner left rest
+        self._arrives: deque[int] = deque(maxlen=64)   # ... and where it came to rest
 
     def update(self, item) -> list[RepUpdate]:
         x, progress = item
@@ -235,6 +250,10 @@ class RepetitionTracker(Stage):
         arriving = at_rest and not self._was_rest
         self._since_rest = 0 if at_rest else self._since_rest + 1
         self._seen_rest = self._seen_rest or at_rest
+        if leaving:
+            self._leaves.append(self._t)
+        elif arriving:
+            self._arrives.append(self._t)
         ended = []
         if leaving and self._active and progress >= 0.9:   # next repetition begins before SPRING confirmed
             ended += self._flush()
@@ -264,11 +283,22 @@ class RepetitionTracker(Stage):
         ended = [self._close(m) for m in self.spring.finish()]
         return [RepUpdate(False, ended, self._was_rest, self._rep)] if ended else []
 
+    def start_of(self, start: int, end: int) -> int:
+        """The repetition start for a match over frames ``start..end``: where the learner left
+        rest for it (see the module docstring), or ``start`` when no such leaving is known."""
+        left = [f for f in self._leaves if f <= start]
+        came = [f for f in self._arrives if f <= start]
+        if left and (not came or left[-1] > came[-1]):     # moving at the match start: it left just before
+            return left[-1]
+        later = [f for f in self._leaves if start < f <= end]
+        return later[0] if later else start
+
     def _close(self, m: SpringMatch) -> tuple[int, int, int, float, float]:
         rep = max(self._rep, 0)
         self._active = False
         frames = max(self.n_template, m.end - m.start + 1)
-        return (rep, m.start * self.stride, m.end * self.stride, m.distance,
+        start, end = m.start * self.stride, m.end * self.stride
+        return (rep, self.start_of(start, end), end, m.distance,
                 rep_score(m.distance, frames, self.weight_sum, self.truncation_m))
 
     @classmethod

@@ -21,6 +21,8 @@ curve; marking long gaps invalid is the caller's choice.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.interpolate import BSpline
 from scipy.signal import lfilter
@@ -69,6 +71,8 @@ class BSplineResampler(Stage):
         self._t0 = 0.0
         self._k = 0                        # next output index
         self.dropped = 0
+        self._all_valid = np.ones(self.n_channels, dtype=bool)   # shared 'every channel valid' flags
+        self._all_valid.flags.writeable = False
 
     # -- helpers -------------------------------------------------------------------------
     def _time(self, k: int) -> float:
@@ -82,7 +86,12 @@ class BSplineResampler(Stage):
 
     def _knot(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         (a, va), (b, vb), (c, vc) = self._point(i - 1), self._point(i), self._point(i + 1)
-        return _KNOT_TAPS[0] * a + _KNOT_TAPS[1] * b + _KNOT_TAPS[2] * c, va & vb & vc
+        y = _KNOT_TAPS[0] * a
+        y += _KNOT_TAPS[1] * b
+        y += _KNOT_TAPS[2] * c
+        if va is vb is vc is self._all_valid:        # every channel valid: nothing to AND
+            return y, va
+        return y, va & vb & vc
 
     def _emit(self, last_knot: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         """Outputs up to parameter ``u = last_knot`` (every control point they weight is present)."""
@@ -99,21 +108,25 @@ class BSplineResampler(Stage):
                 i = first + j
                 s = (tk - self._t[j]) / (self._t[j + 1] - self._t[j])
             u = i + s
-            near = round(u) if np.isfinite(u) else -1
-            if np.isfinite(u) and abs(u - near) <= KNOT_SNAP:
+            finite = math.isfinite(u)
+            near = round(u) if finite else -1
+            if finite and abs(u - near) <= KNOT_SNAP:
                 if near > last_knot:
                     return out
                 y, v = self._knot(near)
             else:
-                if not np.isfinite(u) or np.floor(u) + 1 > last_knot:
+                if not finite or math.floor(u) + 1 > last_knot:
                     return out
-                seg = int(np.floor(u))
+                seg = math.floor(u)
                 w = _segment_weights(u - seg)
                 pts = [self._point(seg - 1 + m) for m in range(4)]
                 y = w[0] * pts[0][0] + w[1] * pts[1][0] + w[2] * pts[2][0] + w[3] * pts[3][0]
                 v = pts[0][1] & pts[1][1] & pts[2][1] & pts[3][1]
-            y = np.where(v, y, np.nan)
-            out.append((self._k, tk, y, v.copy()))
+            if v is self._all_valid:
+                v = v.copy()
+            else:
+                y = np.where(v, y, np.nan)
+            out.append((self._k, tk, y, v))
             self._k += 1
 
     # -- Stage protocol ------------------------------------------------------------------
@@ -128,8 +141,12 @@ class BSplineResampler(Stage):
         if self._n == 0:
             self._t0 = t
         self._t.append(t)
-        self._x.append(np.where(v, x, 0.0))
-        self._v.append(v)
+        if v.all():                                  # shared flag: knots of valid samples skip the ANDs
+            self._x.append(np.array(x))
+            self._v.append(self._all_valid)
+        else:
+            self._x.append(np.where(v, x, 0.0))
+            self._v.append(v)
         self._n += 1
         if len(self._t) > 4:
             del self._t[0], self._x[0], self._v[0]

@@ -14,14 +14,14 @@ import numpy as np
 
 from ..model import TIMING_FAST, TIMING_OK, TIMING_SLOW
 
+assert (TIMING_FAST, TIMING_SLOW, TIMING_OK) == (1, -1, 0), "classify() relies on these codes"
+
 
 def classify(tempo: np.ndarray, tolerance: float) -> np.ndarray:
     """``TIMING_FAST`` above ``1 + tolerance``, ``TIMING_SLOW`` below ``1 − tolerance``, else OK (int8)."""
     tempo = np.asarray(tempo, dtype=np.float64)
-    out = np.full(tempo.shape, TIMING_OK, dtype=np.int8)
-    out[tempo > 1.0 + tolerance] = TIMING_FAST
-    out[tempo < 1.0 - tolerance] = TIMING_SLOW
-    return out
+    # the codes are +1 / -1 / 0, so the verdict is (faster) − (slower); NaN is neither
+    return np.subtract(tempo > 1.0 + tolerance, tempo < 1.0 - tolerance, dtype=np.int8)
 
 
 class PathTempo:
@@ -34,6 +34,7 @@ class PathTempo:
         m = np.arange(self.max_frames + 1, dtype=np.float64)   # window of m frames: x = -(m-1) .. 0
         self._sx = -m * (m - 1) / 2.0
         self._sxx = (m - 1) * m * (2 * m - 1) / 6.0
+        self._den = m * self._sxx - self._sx * self._sx     # the least-squares denominator per m
         self._x_back = -np.arange(self.max_frames, dtype=np.float64)   # x of the newest, next newest, ...
         self.reset()
 
@@ -52,6 +53,11 @@ class PathTempo:
         self._count = min(self._count + 1, w)
         self._last = int(learner_frame)
 
+    @property
+    def ready(self) -> bool:
+        """Two frames or more recorded: every slope is finite."""
+        return self._count >= 2
+
     def _newest_first(self) -> np.ndarray:
         return self._buf[self._pos:self._pos + self.max_frames][::-1]
 
@@ -60,7 +66,7 @@ class PathTempo:
         back = self._last - int(learner_frame)
         if not 0 <= back < self._count:
             return None
-        return float(self._newest_first()[back])
+        return float(self._buf[self._pos + self.max_frames - 1 - back])     # _newest_first()[back]
 
     def slopes(self, now: int, segment_start: np.ndarray) -> np.ndarray:
         """Slope d(expert)/d(learner) per joint over ``[start_j, now]`` (NaN with < 2 frames)."""
@@ -69,7 +75,8 @@ class PathTempo:
         m = np.minimum(np.maximum(now - segment_start + 1, self.min_frames),
                        min(self.max_frames, self._count))
         e = self._newest_first()
-        sum_e = np.cumsum(e)[m - 1]
-        sum_xe = np.cumsum(self._x_back * e)[m - 1]
-        sx, sxx = self._sx[m], self._sxx[m]
-        return (m * sum_xe - sx * sum_e) / (m * sxx - sx * sx)
+        last = m - 1
+        sum_e = np.cumsum(e)[last]
+        sum_xe = np.cumsum(self._x_back * e)[last]
+        sx = self._sx[m]
+        return (m * sum_xe - sx * sum_e) / self._den[m]

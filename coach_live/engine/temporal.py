@@ -93,6 +93,7 @@ class TemporalAnalyzer(Stage):
         self.still_speed = float(still_speed)
         self.anchor_tol = anchor_tol_s * self.rate_hz
         self._activity = np.asarray(profile["activity"], dtype=np.float64)
+        self._moving = self._activity >= self.still_speed     # (T, J): the expert joint moves there
         offsets = np.asarray(profile["offsets"])
         if len(offsets) != self.n_joints * 3 + 1:
             raise ValueError(f"timing profile has {len(offsets) - 1} signals, expected {self.n_joints * 3}")
@@ -104,6 +105,8 @@ class TemporalAnalyzer(Stage):
         self._dtw = [OnlineEventDTW(self._expert_kind[s], values[offsets[s]:offsets[s + 1]],
                                     self._expert_index[s] / self.rate_hz, self.weights, time_scale)
                      for s in range(self.n_joints * 3)]
+        self._kind_list = [k.tolist() for k in self._expert_kind]      # plain ints for the per-event checks
+        self._index_list = [i.tolist() for i in self._expert_index]
         self._tracker = ExtremumTracker(self.n_joints * 3, self.threshold, self.min_delta)
         # the path must still hold a learner frame when its event is confirmed (threshold later, or more)
         hold = int(round(max(max_segment_s * self.rate_hz, 4 * self.threshold + 2)))
@@ -127,12 +130,12 @@ class TemporalAnalyzer(Stage):
 
     def _on_event(self, ev) -> None:
         s = ev.signal
-        j, _ = self._dtw[s].update((ev.kind, ev.value, ev.index / self.rate_hz))[0]
+        j = self._dtw[s].match(ev.kind, ev.value, ev.index / self.rate_hz)
         if ev.kind == START or j < 0:
             return
         path_e = self._path.expert_at(ev.index)
-        if (self._expert_kind[s][j] == ev.kind and path_e is not None
-                and abs(self._expert_index[s][j] - path_e) <= self.anchor_tol):
+        if (self._kind_list[s][j] == ev.kind and path_e is not None
+                and abs(self._index_list[s][j] - path_e) <= self.anchor_tol):
             joint = s // 3
             self._anchor[joint] = max(self._anchor[joint], ev.index)
             self.anchors += 1
@@ -146,15 +149,17 @@ class TemporalAnalyzer(Stage):
         now = int(k) - self._k0
         self._path.push(now, float(expert_frame))
         x = np.asarray(learner, dtype=np.float64).reshape(self.n_joints * 3)
-        for ev in self._tracker.update((x, np.isfinite(x))):
+        for ev in self._tracker.update((x, None)):
             self._on_event(ev)
         start = np.maximum(self._anchor, now - self._max_frames + 1)
         tempo = self._path.slopes(now, start)
-        if len(self._activity):
-            moving = self._activity[min(max(int(expert_frame), 0), len(self._activity) - 1)] >= self.still_speed
+        if len(self._moving):
+            moving = self._moving[min(max(int(expert_frame), 0), len(self._moving) - 1)]
         else:
             moving = np.zeros(self.n_joints, dtype=bool)
-        tempo = np.where(moving & np.isfinite(tempo), tempo, 1.0)
+        if not self._path.ready:                     # fewer than two frames: no slope yet (NaN)
+            moving = moving & np.isfinite(tempo)
+        tempo = np.where(moving, tempo, 1.0)
         return [(tempo, classify(tempo, self.tolerance))]
 
     @classmethod
