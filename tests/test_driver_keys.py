@@ -13,6 +13,8 @@ from coach_live.runtime.security import SecurityError, check_bind, check_connect
 from conftest import shared_file
 from simulators.natnet.recording import load_recording
 from simulators.natnet.server import NatNetServer
+from simulators.xbus.recordings import load_broad
+from simulators.xbus.virtual import VirtualMti
 from _runtime_util import finish, free_tcp, start, stop
 
 
@@ -47,6 +49,56 @@ def test_hid_drivers_refuse_remote_frames_endpoint_before_opening_the_device(kin
     err = _one_line_error(start("drive", kind, "--suit", str(suit), "--config", str(cfg)))
     # no controller is attached here: the endpoint is checked before the device is looked for
     assert err.endswith(_refusal(check_connect, "tcp://192.168.7.7:5560"))
+
+
+def test_xbus_driver_refuses_remote_frames_endpoint_before_opening_the_port(tmp_path):
+    cfg = tmp_path / "session.toml"
+    cfg.write_text('[endpoints]\nframes = "tcp://192.168.7.7:5560"\n')
+    # the port does not exist: the endpoint is refused before the port is looked at
+    err = _one_line_error(start("drive", "xbus", "--port", str(tmp_path / "no-tty"), "--config", str(cfg)))
+    assert err.endswith(_refusal(check_connect, "tcp://192.168.7.7:5560"))
+    ep = "tcp://0.0.0.0:55998"
+    err = _one_line_error(start("drive", "xbus", "--port", str(tmp_path / "no-tty"), "--bind", "--frames", ep))
+    assert err.endswith(_refusal(check_bind, ep))
+
+
+def _receive(sub, topic: str, n: int, timeout_s: float = 30.0) -> dict[str, int]:
+    """Count messages per topic until ``n`` of ``topic`` have arrived."""
+    seen: dict[str, int] = {}
+    deadline = time.monotonic() + timeout_s
+    while seen.get(topic, 0) < n:
+        assert time.monotonic() < deadline, f"{topic} did not arrive (got {seen})"
+        msg = sub.recv(0.5)
+        if msg is not None:
+            seen[msg.topic] = seen.get(msg.topic, 0) + 1
+    return seen
+
+
+def test_xbus_driver_publishes_with_the_session_keys(tmp_path):
+    """As for NatNet: a keyed Xbus driver reaches a CURVE-server subscriber, an unkeyed one does not."""
+    generate_keys(tmp_path / "keys", ("suit",))
+    frames = free_tcp()
+    cfg = tmp_path / "session.toml"
+    cfg.write_text(f'[endpoints]\nframes = "{frames}"\n[security]\nkeys_dir = "keys"\nclient = "suit"\n')
+    sub = Subscriber(frames, ("frame/", "hello/"), bind=True, keys=load_keys(tmp_path / "keys", "server"))
+    rec = load_broad(shared_file("imu/broad/02_undisturbed_slow_rotation_B.hdf5"))
+    sims = [VirtualMti(rec, link=str(tmp_path / name), loop=True) for name in ("keyed", "plain")]
+    for sim in sims:
+        sim.start()
+    common = ("drive", "xbus", "--raw")      # frames start after the 2 s calibration pose
+    keyed = start(*common, "--port", f"pelvis={sims[0].path}", "--config", str(cfg), "--performer", "keyed")
+    plain = start(*common, "--port", f"pelvis={sims[1].path}", "--frames", frames, "--performer", "plain")
+    try:
+        seen = _receive(sub, "frame/keyed", 50)
+        assert seen.get("hello/keyed") == 1
+        assert plain.poll() is None              # the plain driver runs, but nothing of it arrives
+        assert not any(t.endswith("/plain") for t in seen)
+    finally:
+        outs = [stop(p) for p in (keyed, plain)]
+        for sim in sims:
+            sim.stop()
+        sub.close()
+    assert all("Traceback" not in err for _, err in outs), outs
 
 
 def test_natnet_driver_publishes_with_the_session_keys(tmp_path):

@@ -47,3 +47,16 @@ def test_keys_dir_is_relative_to_the_config_and_checked(tmp_path):
     ex.write_bytes(b"")
     p.write_text("[performers.p1]\nexpert = 'dj1.npz'\n[performers.p2]\nexpert = 'DJ2'\n")
     assert load_session_config(p).performers == {"p1": str(ex), "p2": "DJ2"}
+
+
+def test_performer_placement_is_parsed_and_checked(tmp_path):
+    p = tmp_path / "lab.toml"
+    p.write_text("[performers.p1]\nexpert = 'DJ2'\nplacement = 'once'\n[performers.p2]\nplacement = 'per_frame'\n")
+    cfg = load_session_config(p)
+    assert cfg.placements == {"p1": "once", "p2": "per_frame"} and cfg.performers == {"p1": "DJ2"}
+    p.write_text("[performers.p1]\nplacement = 'each'\n")
+    with pytest.raises(ConfigError, match="placement 'each' in \\[performers.p1\\].*once, per_frame, none"):
+        load_session_config(p)
+    p.write_text("[performers.p1]\n")
+    with pytest.raises(ConfigError, match="has no 'expert'"):
+        load_session_config(p)

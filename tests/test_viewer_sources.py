@@ -222,3 +222,75 @@ def test_live_source_locks_onto_the_first_performer_and_keeps_updating(tmp_path)
     finally:
         src.close()
         pub.close()
+
+
+def test_keyed_viewer_receives_from_a_keyed_engine_and_an_unkeyed_one_waits(tmp_path):
+    """A real engine with CurveZMQ server keys: the viewer source with the session's client keys
+    gets feedback and its control requests take effect; one without keys gets nothing (its HUD
+    says it is waiting for data) and its control requests go unanswered."""
+    from conftest import shared_file
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.runtime.bus import Publisher
+    from coach_live.runtime.engine_proc import EngineProcess
+    from coach_live.runtime.security import generate_keys, load_keys
+    from coach_live.viewer.sources import LiveSource
+
+    generate_keys(tmp_path / "keys", ("viewer",))
+    server, client = load_keys(tmp_path / "keys", "server"), load_keys(tmp_path / "keys", "client", "viewer")
+    motion = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
+    expert = Expert.build(motion, "dj1").save(tmp_path / "dj1.npz")
+    eps = {k: _endpoint(tmp_path, k) for k in ("frames", "feedback", "control")}
+    engine = EngineProcess(str(expert), frames=eps["frames"], feedback=eps["feedback"],
+                           control=eps["control"], server_keys=server, mirror_frames=False)
+    halt = threading.Event()
+    thread = threading.Thread(target=engine.run, args=(halt,))
+    thread.start()
+    keyed = LiveSource(eps["feedback"], "p1", control=eps["control"], keys=client)
+    plain = LiveSource(eps["feedback"], "p1", control=eps["control"])
+    driver = Publisher(eps["frames"], keys=client)
+    try:
+        assert driver.wait_subscribed("frame/", 10.0)
+        frames = list(motion.frames("p1"))
+        for k, f in enumerate(frames):                      # paced like a driver, both viewers polled
+            f.capture_ns = time.monotonic_ns()
+            driver.send_frame(f)
+            if k % 5 == 0:
+                keyed.poll(), plain.poll()
+                time.sleep(0.002)
+        deadline = time.monotonic() + 20
+        while keyed.received == 0 and time.monotonic() < deadline:
+            keyed.poll(), plain.poll()
+            time.sleep(0.01)
+        assert keyed.received > 0 and keyed.current.performer_id == "p1"
+        assert keyed.connection_state(time.monotonic()) == ""
+        plain.poll()
+        assert plain.received == 0 and plain.current is None
+        assert "waiting for data" in plain.connection_state(time.monotonic())
+        keyed.send_control({"cmd": "set_sensitivity", "value": 0.2})
+        plain.send_control({"cmd": "set_level", "value": "limb"})
+        deadline = time.monotonic() + 20
+        while (engine.settings.get("sensitivity") != 0.2 or "not answering" not in plain.control.state) \
+                and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert engine.settings.get("sensitivity") == 0.2 and keyed.control.state == ""
+        assert "not answering" in plain.control.state and "level" not in engine.settings
+    finally:
+        for s in (keyed, plain, driver):
+            s.close()
+        halt.set()
+        thread.join(10)
+
+
+def test_view_config_endpoints_without_keys_are_refused_in_one_line(tmp_path):
+    from _runtime_util import finish, start
+    from coach_live.runtime.security import SecurityError, check_connect
+
+    cfg = tmp_path / "session.toml"
+    cfg.write_text('[endpoints]\nfeedback = "tcp://10.1.2.3:5561"\n')
+    proc = start("view", "--config", str(cfg), "--headless", "--snapshot", str(tmp_path / "x.png"))
+    out, err = finish(proc)
+    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    with pytest.raises(SecurityError) as want:
+        check_connect("tcp://10.1.2.3:5561", None)
+    assert err.strip().endswith(str(want.value))

@@ -260,8 +260,8 @@ def test_several_sensors_on_one_port_as_a_bus(tmp_path):
     assert not frames[-1].estimated[body.joints.index("l_knee")]
     # a bus id nobody configured is counted, not crashed on
     dev2 = MtiDevice("unused", "x", bus={1: "pelvis"})
-    dev2._pending = [xp.Message(7, xp.MID_MTDATA2, xp.encode_mtdata2([(0x1020, 1)]))]
     dev2.serial = serial.serial_for_url("loop://", timeout=0)
+    dev2.serial.write(xp.encode_message(xp.MID_MTDATA2, xp.encode_mtdata2([(0x1020, 1)]), bid=7))
     assert dev2.read() == [] and dev2.decode_errors == 1 and "bus id 0x07" in dev2.last_error
 
 

@@ -29,7 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     engine = EngineProcess(
-        args.expert or cfg.expert, performers=cfg.performers, config=cfg.engine_config(),
+        args.expert or cfg.expert, performers=cfg.performers, placements=cfg.placements,
+        config=cfg.engine_config(),
         frames=args.frames or cfg.endpoints["frames"], feedback=args.feedback or cfg.endpoints["feedback"],
         control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),

@@ -1,4 +1,8 @@
-"""``coach-live view``: show live feedback, a recorded session, or an offline comparison."""
+"""``coach-live view``: show live feedback, a recorded session, or an offline comparison.
+
+Live, ``--config SESSION.toml`` gives the default feedback and control endpoints and the CurveZMQ
+client keys used for both (an engine with keys admits only viewers that have them).
+"""
 
 from __future__ import annotations
 
@@ -23,10 +27,14 @@ def _size(text: str) -> tuple[int, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ..runtime.bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT
 
-    parser.add_argument("--feedback", default=FEEDBACK_ENDPOINT, metavar="EP",
-                        help=f"engine feedback endpoint to subscribe to (default {FEEDBACK_ENDPOINT})")
-    parser.add_argument("--control", default=CONTROL_ENDPOINT, metavar="EP",
-                        help=f"engine control endpoint for sensitivity/level/joint changes (default {CONTROL_ENDPOINT})")
+    parser.add_argument("--feedback", default=None, metavar="EP",
+                        help="engine feedback endpoint to subscribe to (default: the session config's, "
+                             f"else {FEEDBACK_ENDPOINT})")
+    parser.add_argument("--control", default=None, metavar="EP",
+                        help="engine control endpoint for sensitivity/level/joint changes (default: the "
+                             f"session config's, else {CONTROL_ENDPOINT})")
+    parser.add_argument("--config", metavar="SESSION.toml",
+                        help="session config: endpoints and CurveZMQ keys ([security] keys_dir)")
     parser.add_argument("--performer", metavar="ID", help="show this performer only (default: any)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--session", metavar="FILE", help="play a recorded session file instead of live data")
@@ -51,7 +59,11 @@ def _source(args: argparse.Namespace):
         return Timeline(session_feedbacks(args.session, args.performer), "recorded")
     if args.compare:
         return Timeline(compare_feedbacks(*args.compare), "compare")
-    return LiveSource(args.feedback, args.performer, control=args.control)
+    from ..runtime.session_config import load_session_config
+
+    cfg = load_session_config(args.config)
+    return LiveSource(args.feedback or cfg.endpoints["feedback"], args.performer,
+                      control=args.control or cfg.endpoints["control"], keys=cfg.client_keys())
 
 
 def _apply_view_options(state, args: argparse.Namespace) -> None:

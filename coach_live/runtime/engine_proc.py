@@ -14,15 +14,24 @@ undecodable messages, late (reordered) frames and comparator errors are counted,
 ``status/engine`` once a second, and dropped.  An end-of-stream message on ``frame/<id>``
 flushes that performer's comparator (``finish()``), forwards an end on ``feedback/<id>`` and
 starts the performer afresh, so a replayed file gives exactly the offline comparison.
+
+Rigid placement per performer: an inertial suit pins the pelvis and does not know where the body
+is in the room, so a placement fitted once would turn the learner's travel into false arrows
+(about 14 cm on a drop jump).  A performer whose stream starts with a frame of source
+``"inertial"`` therefore gets ``placement="per_frame"`` when the engine config says ``"once"``
+(its default); ``placements`` (from ``[performers.<id>] placement`` in the session config) pins
+a performer's placement whatever its source.  The choice is in each performer's status summary
+and, once, in ``notices`` of the next ``status/engine``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import zmq
 
@@ -31,7 +40,7 @@ from ..engine.comparator import Comparator
 from ..engine.config import EngineConfig
 from ..engine.expert import Expert, resolve_expert
 from ..errors import CoachLiveError, DecodeError
-from ..model import GROUP_LEVELS, JOINTS, Feedback
+from ..model import GROUP_LEVELS, JOINTS, Feedback, Frame
 from .bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT, FRAMES_ENDPOINT, Publisher, Subscriber, open_socket
 from .security import CurveKeys
 from .stats import LatencyWindow, RateMeter, SequenceTracker
@@ -54,11 +63,13 @@ class _Performer:
     feedback: int = 0
     errors: int = 0
     streams: int = 0
+    placement: str = ""       #: rigid placement of the current (or last) comparator
+    noted: str = ""           #: the placement choice last announced in status
 
     def summary(self) -> dict:
         return {"expert": self.expert, "frames": self.frames, "feedback": self.feedback,
                 "lost": self.seq.lost, "late": self.seq.late, "errors": self.errors,
-                "streams_ended": self.streams}
+                "streams_ended": self.streams, "placement": self.placement}
 
 
 class EngineProcess:
@@ -69,10 +80,15 @@ class EngineProcess:
                  feedback: str = FEEDBACK_ENDPOINT, control: str = CONTROL_ENDPOINT,
                  frames_bind: bool = True, feedback_bind: bool = True,
                  server_keys: CurveKeys | None = None, client_keys: CurveKeys | None = None,
-                 mirror_frames: bool = True, status_period_s: float = 1.0) -> None:
+                 mirror_frames: bool = True, status_period_s: float = 1.0,
+                 placements: Mapping[str, str] | None = None) -> None:
         self.default_expert = expert
         self.mapping = dict(performers or {})
         self.config = config
+        self.placements = dict(placements or {})
+        for placement in self.placements.values():
+            EngineConfig(placement=placement)  # a bad value fails now, naming the valid ones
+        self.notices: list[str] = []  # one-time messages for the next status/engine
         self._experts: dict[str, Expert] = {}
         for spec in {s for s in (expert, *self.mapping.values()) if s}:
             self._expert(spec)  # a bad name fails now, with the store's message, not mid-session
@@ -128,12 +144,30 @@ class EngineProcess:
             perf = self.performers[pid] = _Performer(pid, spec)
         return perf
 
-    def _comparator(self, perf: _Performer) -> Comparator:
+    def _placement(self, perf: _Performer, first: Frame) -> tuple[str, str]:
+        """The rigid placement for a performer whose stream starts with ``first``, and why."""
+        configured = (self.config or EngineConfig()).placement
+        if perf.pid in self.placements:
+            return self.placements[perf.pid], "set for this performer in the session config"
+        if first.source == "inertial" and configured == "once":
+            return "per_frame", ("inertial source: the suit does not measure where the body is in "
+                                 "the room, so every frame is placed on the expert")
+        return configured, "engine config"
+
+    def _comparator(self, perf: _Performer, first: Frame) -> Comparator:
         if perf.comparator is None:
-            comp = Comparator(self._expert(perf.expert), config=self.config)
+            placement, why = self._placement(perf, first)
+            config = self.config
+            if placement != (config or EngineConfig()).placement:
+                config = dataclasses.replace(config or EngineConfig(), placement=placement)
+            comp = Comparator(self._expert(perf.expert), config=config)
             for key, value in {**self.settings, **perf.settings}.items():
                 _apply(comp, key, value)
-            perf.comparator = comp
+            perf.comparator, perf.placement = comp, placement
+            note = f"performer '{perf.pid}' ({first.source}): placement {placement} ({why})"
+            if note != perf.noted:  # once per performer, again only if the choice changes
+                perf.noted = note
+                self.notices.append(note)
         return perf.comparator
 
     def _restart(self, perf: _Performer) -> None:
@@ -202,7 +236,7 @@ class EngineProcess:
             return  # late or duplicate: alignment only moves forward; counted in perf.seq.late
         perf.frames += 1
         try:
-            outputs = self._comparator(perf).update(msg.body)
+            outputs = self._comparator(perf, msg.body).update(msg.body)
         except Exception as exc:  # noqa: BLE001 - counted and reported, the session goes on
             self._error(perf, exc)
             return
@@ -346,7 +380,10 @@ class EngineProcess:
                 if self.rep in events:
                     self._serve_control()
                 if time.monotonic() >= next_status:
-                    self.pub.send_status(PROCESS, self.stats())
+                    status = self.stats()
+                    if self.notices:
+                        status["notices"], self.notices = self.notices, []
+                    self.pub.send_status(PROCESS, status)
                     next_status = time.monotonic() + self.status_period_s
         finally:
             self.close()

@@ -16,6 +16,12 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     sensitivity_m = 0.03
     [performers.p2]
     expert = "squats1"
+    placement = "once"          # optional: pins this performer's rigid placement (see below)
+
+A performer's ``placement`` ("once", "per_frame" or "none") overrides both ``[engine.settings]``
+and the engine's choice for inertial learners (an inertial suit does not measure where the body
+is in the room, so the engine places each of its frames: ``per_frame``).  A performer table needs
+``expert``, ``placement`` or both.
 
 Keys are strict: a misspelt key is an error naming the closest valid one.  Command-line flags
 override the file.
@@ -32,6 +38,9 @@ from ..errors import ConfigError
 from .bus import (BROKER_BACKEND, BROKER_FRONTEND, CONTROL_ENDPOINT, FEEDBACK_ENDPOINT,
                   FRAMES_ENDPOINT)
 from .security import CurveKeys, load_keys
+
+#: Rigid placements a performer may pin (``EngineConfig.placement``).
+PLACEMENTS = ("once", "per_frame", "none")
 
 DEFAULT_ENDPOINTS: dict[str, str] = {
     "frames": FRAMES_ENDPOINT, "feedback": FEEDBACK_ENDPOINT, "control": CONTROL_ENDPOINT,
@@ -50,6 +59,8 @@ class SessionConfig:
     client: str = "client"
     expert: str | None = None
     performers: dict[str, str] = field(default_factory=dict)
+    #: performer id → placement set explicitly for it (``[performers.<id>] placement``)
+    placements: dict[str, str] = field(default_factory=dict)
     engine_settings: dict[str, Any] = field(default_factory=dict)
 
     def server_keys(self) -> CurveKeys | None:
@@ -111,10 +122,18 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
         w = f"[performers.{pid}] of {where}"
         if not isinstance(table, dict):
             raise ConfigError(f"{w} must be a table with 'expert = \"NAME|FILE\"'")
-        check_keys(table, {"expert"}, w)
-        if "expert" not in table:
-            raise ConfigError(f"{w} has no 'expert'; add expert = \"NAME\" (a stored expert) or a file")
-        cfg.performers[pid] = _resolve(_str(table, "expert", w), p)
+        check_keys(table, {"expert", "placement"}, w)
+        if "expert" not in table and "placement" not in table:
+            raise ConfigError(f"{w} has no 'expert' (nor 'placement'); add expert = \"NAME\" "
+                              "(a stored expert) or a file")
+        if "expert" in table:
+            cfg.performers[pid] = _resolve(_str(table, "expert", w), p)
+        if "placement" in table:
+            placement = _str(table, "placement", w)
+            if placement not in PLACEMENTS:
+                raise ConfigError(f"placement {placement!r} in {w} is unknown; "
+                                  f"use one of {', '.join(PLACEMENTS)}")
+            cfg.placements[pid] = placement
     return cfg
 
 

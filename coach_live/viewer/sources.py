@@ -8,7 +8,6 @@ pause, step, scrub and speed.
 
 from __future__ import annotations
 
-import json
 import queue
 import threading
 import time
@@ -126,12 +125,20 @@ def _control_key(command: dict) -> tuple:
 
 class ControlClient:
     """Sends run-time controls (JSON) to the engine's REP socket from a background thread,
-    so a slow or absent engine never stalls the picture.  ``state`` says how the last went."""
+    so a slow or absent engine never stalls the picture.  ``state`` says how the last went.
 
-    def __init__(self, endpoint: str, timeout_s: float = 0.5):
+    The requests go through :class:`coach_live.runtime.control.ControlClient` with ``keys``
+    (a session's client keys when the engine's control socket is a CURVE server).  A
+    non-loopback endpoint without keys is refused here, at start, in one line.
+    """
+
+    def __init__(self, endpoint: str, timeout_s: float = 0.5, keys=None):
+        from ..runtime.control import ControlClient as RequestClient
+
         self.endpoint = endpoint
         self.timeout_s = timeout_s
         self.state = ""
+        self._client = RequestClient(endpoint, keys=keys)  # used by the thread only from now on
         self._q: queue.Queue[dict | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="viewer-control", daemon=True)
         self._thread.start()
@@ -140,49 +147,41 @@ class ControlClient:
         self._q.put(command)
 
     def _run(self) -> None:
-        import zmq
+        from ..runtime.control import ControlError
 
-        ctx = zmq.Context.instance()
-        sock = None
         pending: dict[tuple, dict] = {}
-        while True:
-            if not pending:
-                first = self._q.get()
-                if first is None:
+        try:
+            while True:
+                if not pending:
+                    first = self._q.get()
+                    if first is None:
+                        break
+                    pending[_control_key(first)] = first
+                stop = False
+                while True:  # coalesce a burst (a slider drag) into the newest value per setting
+                    try:
+                        more = self._q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if more is None:
+                        stop = True
+                        break
+                    pending.pop(_control_key(more), None)
+                    pending[_control_key(more)] = more
+                if stop:
                     break
-                pending[_control_key(first)] = first
-            stop = False
-            while True:  # coalesce a burst (a slider drag) into the newest value per setting
+                cmd = pending.pop(next(iter(pending)))
                 try:
-                    more = self._q.get_nowait()
-                except queue.Empty:
-                    break
-                if more is None:
-                    stop = True
-                    break
-                pending.pop(_control_key(more), None)
-                pending[_control_key(more)] = more
-            if stop:
-                break
-            cmd = pending.pop(next(iter(pending)))
-            if sock is None:
-                sock = ctx.socket(zmq.REQ)
-                sock.setsockopt(zmq.LINGER, 0)
-                sock.connect(self.endpoint)
-            sock.send(json.dumps(cmd).encode())
-            if sock.poll(int(self.timeout_s * 1000)):
-                try:
-                    reply = json.loads(sock.recv())
-                    ok, why = bool(reply.get("ok", True)), str(reply.get("error", ""))
-                except (ValueError, AttributeError):
-                    ok, why = False, "unreadable reply"
+                    reply = self._client.request(cmd, self.timeout_s)
+                except ControlError as exc:
+                    # silence: the engine is down, or it does not admit this viewer's keys
+                    self.state = (f"engine control {self.endpoint} not answering"
+                                  if "no control reply" in str(exc) else str(exc))
+                    continue
+                ok, why = bool(reply.get("ok", True)), str(reply.get("error", ""))
                 self.state = "" if ok else f"engine refused {cmd.get('cmd')}: {why}"
-            else:  # REQ is stuck after an unanswered request: start a fresh socket
-                sock.close(0)
-                sock = None
-                self.state = f"engine control {self.endpoint} not answering"
-        if sock is not None:
-            sock.close(0)
+        finally:
+            self._client.close()
 
     def close(self) -> None:
         self._q.put(None)
@@ -190,7 +189,11 @@ class ControlClient:
 
 
 class LiveSource:
-    """Newest Feedback from the engine (a CONFLATE subscriber), plus status/events for the HUD."""
+    """Newest Feedback from the engine (a CONFLATE subscriber), plus status/events for the HUD.
+
+    ``keys`` (a session's client keys) are used for both subscribers and the control client; a
+    viewer without the keys of a keyed engine receives nothing and says it is waiting for data.
+    """
 
     def __init__(self, endpoint: str, performer: str | None = None, control: str | None = None, keys=None):
         self.endpoint = endpoint
@@ -199,7 +202,7 @@ class LiveSource:
         topic = f"feedback/{performer}" if performer else "feedback/"
         self.feedback = self._subscriber((topic,), conflate=True)
         self.side = self._subscriber(("status/", "event/"), conflate=False)
-        self.control = ControlClient(control) if control else None
+        self.control = ControlClient(control, keys=keys) if control else None
         self.started = time.monotonic()
         self.last_fb_wall: float | None = None
         self.last_status_wall: float | None = None

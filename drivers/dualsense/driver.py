@@ -2,7 +2,8 @@
 
 Device time is the report's sensor timestamp (u32, 1/3 µs), unwrapped across its 2³² wrap
 (about 24 minutes); gaps in the report sequence byte count as ``stats.lost``; short or garbled
-reports count as ``stats.malformed`` and are dropped.
+reports count as ``stats.malformed`` and are dropped.  ``capture_ns`` is ``time.monotonic_ns()``
+right after the HID read that returned the report (before parsing).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class DualSenseSession:
         wait_ms = max(0, int(timeout_s * 1000))
         for _ in range(self.MAX_REPORTS_PER_READ):
             report = self.transport.read(p.USB_INPUT_SIZE, wait_ms)
+            read_ns = time.monotonic_ns()  # capture time: the report is in, nothing parsed yet
             if not report:
                 break
             wait_ms = 0
@@ -59,7 +61,7 @@ class DualSenseSession:
             except DecodeError:
                 self.stats.malformed += 1
                 continue
-            out.append(self.sample_from(decoded, time.monotonic_ns()))
+            out.append(self.sample_from(decoded, read_ns))
         return out
 
     def sample_from(self, report: p.InputReport, capture_ns: int) -> ImuSample:

@@ -8,7 +8,9 @@ and turns every 0x30 report into three :class:`~coach_live.model.ImuSample` s (5
 
 Device time comes from the report's timer byte, unwrapped (``TIMER_TICK_S`` per tick); a jump of
 more than one report's worth of ticks counts the missing reports in ``stats.lost``.  Short or
-garbled reports count in ``stats.malformed`` and are dropped.
+garbled reports count in ``stats.malformed`` and are dropped.  ``capture_ns`` is
+``time.monotonic_ns()`` right after the HID read that returned the report (before parsing); the
+three samples of one report share it.
 """
 
 from __future__ import annotations
@@ -123,6 +125,7 @@ class JoyConSession:
         wait_ms = max(0, int(timeout_s * 1000))
         for _ in range(self.MAX_REPORTS_PER_READ):
             report = self.transport.read(64, wait_ms)
+            read_ns = time.monotonic_ns()  # capture time: the report is in, nothing parsed yet
             if not report:
                 return out
             wait_ms = 0
@@ -133,7 +136,7 @@ class JoyConSession:
             except DecodeError:
                 self.stats.malformed += 1
                 continue
-            out.extend(self.samples_from(full, time.monotonic_ns()))
+            out.extend(self.samples_from(full, read_ns))
         return out
 
     def samples_from(self, report: p.FullReport, capture_ns: int) -> list[ImuSample]:

@@ -1,9 +1,13 @@
 """Xsens MTi (Xbus, MTData2) driver: serial ports → fused orientations → joint-centre frames.
 
 ``coach-live drive xbus --port [SEGMENT=]PATH [--port ...] [--bus PATH=SEG,SEG,...] [--suit TOML]
-[--performer ID] [--frames EP]`` configures each MTi (quaternion, acceleration, rate of turn, magnetic field,
-packet counter, sample time fine), calibrates from the first seconds held in the suit's pose,
-and publishes ``frame/<performer>`` and ``status/xbus``.
+[--performer ID] [--frames EP] [--config SESSION.toml]`` configures each MTi (quaternion, acceleration,
+rate of turn, magnetic field, packet counter, sample time fine), calibrates from the first seconds
+held in the suit's pose, and publishes ``hello/<performer>`` (joint names, source "inertial"),
+``frame/<performer>`` (source kind "inertial" in the wire header), ``status/xbus`` once a second
+and ``end`` on exit.  The session config gives the default frames endpoint and the CurveZMQ
+keys; without keys the frames endpoint must be on loopback.  A frame's ``capture_ns`` is
+``time.monotonic_ns()`` right after the serial read that brought its reference sensor's sample.
 """
 
 from __future__ import annotations
@@ -35,8 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="several sensors on one port, bus ids 1, 2, ... in the order given")
     parser.add_argument("--suit", default=None, help="suit config TOML (sensor → segment, lengths)")
     parser.add_argument("--performer", default=None, help="performer id in the topic (default: suit's, or p1)")
-    parser.add_argument("--frames", default="tcp://127.0.0.1:5560",
-                        help="ZeroMQ endpoint to publish frames on (default tcp://127.0.0.1:5560)")
+    parser.add_argument("--frames", default=None, metavar="EP",
+                        help="ZeroMQ endpoint to publish frames on (default: the session config's, "
+                             "else tcp://127.0.0.1:5560)")
+    parser.add_argument("--config", metavar="SESSION.toml",
+                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
     parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
     parser.add_argument("--baud", type=int, default=115200)
     parser.add_argument("--precision", choices=sorted(_PRECISIONS), default="float32",
@@ -100,25 +107,42 @@ def build_driver(args: argparse.Namespace) -> "XbusDriver":
 
 
 def run(args: argparse.Namespace) -> int:
-    from coach_live.runtime.bus import Publisher
-
     from coach_live.errors import DeviceError
+    from coach_live.runtime.bus import Publisher
+    from coach_live.runtime.session_config import load_session_config
 
     driver = build_driver(args)
-    driver.connect()
-    if not any(d.connected for d in driver.devices):
-        driver.close()
-        raise DeviceError(driver.devices[0].last_error or "no MTi answered")
-    pub = Publisher(args.frames, bind=args.bind)
+    cfg = load_session_config(args.config)
+    frames = args.frames or cfg.endpoints["frames"]
+    # before any port is opened: a bad endpoint or missing keys stop here
+    pub = Publisher(frames, bind=args.bind, keys=cfg.server_keys() if args.bind else cfg.client_keys())
+    try:
+        driver.connect()
+        if not any(d.connected for d in driver.devices):
+            driver.close()
+            raise DeviceError(driver.devices[0].last_error or "no MTi answered")
+    except BaseException:
+        pub.close()
+        raise
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
-          f"frame/{driver.performer_id} on {args.frames}", flush=True)
+          f"frame/{driver.performer_id} on {frames}", flush=True)
+    announced: list[tuple[str, ...]] = []
+
+    def sink(frame) -> None:
+        if not announced or announced[-1] != frame.joints:     # joint names at start and on change
+            announced.append(frame.joints)
+            pub.send_hello(driver.performer_id, frame.joints, source=driver.source_kind)
+        pub.send_frame(frame)
+
     try:
-        driver.run(pub.send_frame, lambda st: pub.send_status("xbus", st), stop)
+        driver.run(sink, lambda st: pub.send_status("xbus", st), stop)
     except KeyboardInterrupt:
         pass
     finally:
+        if announced:
+            pub.send_end(driver.performer_id)
         pub.close()
     return 0
 

@@ -6,6 +6,10 @@ Every request is retried until its acknowledgement (MID+1) arrives, skipping wha
 device sends meanwhile (a WakeUp at boot is answered so the device stays in config mode).
 When the port disappears (USB unplug, pty closed) the device is reopened every
 ``retry_s`` and the handshake is repeated; samples keep their device timestamps.
+
+A sample's ``capture_ns`` is ``time.monotonic_ns()`` taken right after the serial read that
+brought its bytes (before any parsing): the earliest moment the host knows of it.  Messages that
+share one read share its time.
 """
 
 from __future__ import annotations
@@ -57,7 +61,8 @@ class MtiDevice:
         self.device_id: int | None = None
         self.serial: serial.Serial | None = None
         self.parser = xp.XbusParser()
-        self._pending: list[xp.Message] = []
+        #: MTData2 that arrived behind a handshake reply, with the time of the read that brought it
+        self._pending: list[tuple[int, xp.Message]] = []
         self.messages = 0
         self.decode_errors = 0
         self.lost = 0
@@ -127,13 +132,14 @@ class MtiDevice:
             deadline = time.monotonic() + self.ack_timeout_s
             while time.monotonic() < deadline:
                 chunk = self.serial.read(4096)
+                read_ns = time.monotonic_ns()
                 if not chunk:
                     time.sleep(0.002)
                     continue
                 msgs = self.parser.feed(chunk)
                 for i, m in enumerate(msgs):
                     if m.mid == mid + 1:
-                        self._pending += msgs[i + 1:]  # data right behind the ack is kept
+                        self._pending += [(read_ns, d) for d in msgs[i + 1:]]  # data behind the ack is kept
                         return m.data
                     if m.mid == xp.MID_WAKEUP:
                         self.serial.write(xp.encode_message(xp.MID_WAKEUP_ACK))
@@ -191,13 +197,13 @@ class MtiDevice:
             return []
         try:
             chunk = self.serial.read(self.serial.in_waiting or 1)
+            read_ns = time.monotonic_ns()  # capture time: the bytes are in, nothing parsed yet
         except (serial.SerialException, OSError) as exc:
             self._drop(f"serial port '{self.port}' went away ({exc})")
             return []
-        now = time.monotonic_ns()
         out = []
-        msgs, self._pending = self._pending + self.parser.feed(chunk), []
-        for m in msgs:
+        msgs, self._pending = self._pending + [(read_ns, m) for m in self.parser.feed(chunk)], []
+        for capture_ns, m in msgs:
             if m.mid != xp.MID_MTDATA2:
                 if m.mid == xp.MID_WAKEUP:  # the device rebooted: configure it again
                     self._drop(f"MTi on '{self.port}' rebooted")
@@ -209,7 +215,7 @@ class MtiDevice:
                                    f"known: {', '.join(f'0x{b:02X}' for b in self.bus)}")
                 continue
             try:
-                out.append(self.to_sample(xp.decode_mtdata2(m.data), now, m.bid))
+                out.append(self.to_sample(xp.decode_mtdata2(m.data), capture_ns, m.bid))
             except DecodeError as exc:
                 self.decode_errors += 1
                 self.last_error = str(exc)

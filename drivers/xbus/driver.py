@@ -4,7 +4,9 @@ Samples of all sensors are put in time order on a common time base (see
 :meth:`XbusDriver._align`); one frame is produced per sample of the reference (first) sensor once
 every other connected sensor has reached that time (or lags by more than ``max_wait_s``, so one
 stalled sensor cannot stop the stream).  The first ``calibration_s`` of data is the calibration
-pose; frames start after it.  Frame times are on the common base (0 = start of measurement).
+pose; frames start after it.  Frame times are on the common base (0 = start of measurement);
+a frame's ``capture_ns`` is its reference sample's: ``time.monotonic_ns()`` right after the
+serial read that brought it (see :mod:`drivers.xbus.device`), not when the frame is assembled.
 """
 
 from __future__ import annotations
