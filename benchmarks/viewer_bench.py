@@ -2,9 +2,12 @@
 
 Scene: two mannequins, the expert ghost and 21 per-joint arrows at 1280x720, rendered
 offscreen (Mesa llvmpipe through EGL on a machine without a GPU).  Latency: a publisher
-thread sends Feedback over a real ZeroMQ socket (loopback TCP) stamped with
-``time.monotonic_ns()``; the viewer's live source receives it (CONFLATE) and the time runs
-until the GPU has finished the frame that drew it (``ctx.finish()``).
+*process* (as the engine is; a thread would share the viewer's GIL) sends Feedback over a real
+ZeroMQ socket (loopback TCP) stamped with ``time.monotonic_ns()`` at 120 Hz (more than the
+frame rate) and at 30 Hz (less); the viewer's own paced loop (``OffscreenViewer.run``, the
+window's loop minus the window) receives it (CONFLATE) and the time runs until the GPU has
+finished the frame that drew it (``ctx.finish()``).  ``frames_added_max`` counts frames that
+started after a message arrived without showing it (target 0).
 
     python benchmarks/viewer_bench.py [--json PATH] [--quick]
 """
@@ -14,8 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -55,53 +58,90 @@ def bench_fps(viewer, seconds: float) -> dict:
     return {"fps": n / dt, "frames": n, "frame_ms_mean": 1000 * dt / n}
 
 
-def bench_latency(viewer, seconds: float, rate_hz: float = 120.0) -> dict:
+def publish(endpoint: str, rate_hz: float, seconds: float) -> int:
+    """The engine's side, run in its own process (``--publish``) as a real engine is: bind a
+    PUB socket and send the scene's Feedback at ``rate_hz`` on an absolute schedule, each
+    stamped with ``time.monotonic_ns()`` just before it is encoded and sent.  That stamp is
+    the message's *arrival* (loopback transit is tens of microseconds, and counting it makes
+    the latency an upper bound); CLOCK_MONOTONIC is the same clock in every process."""
     from coach_live.runtime.bus import Publisher
-    from coach_live.viewer.hud import HudInfo
-    from coach_live.viewer.scene import build_scene
+
+    pub = Publisher(endpoint, bind=True)
+    template = _scene_feedback()
+    period, seq = 1.0 / rate_hz, 0
+    t_next = time.monotonic()
+    end = t_next + seconds
+    while (now := time.monotonic()) < end:
+        if now < t_next:
+            time.sleep(t_next - now)
+        template.seq, template.capture_ns = seq, time.monotonic_ns()
+        pub.send_feedback(template)
+        seq += 1
+        t_next += period
+    pub.close(0)
+    return 0
+
+
+def latency_stats(frames: list[tuple[int, int, int, int]], warmup_ns: int) -> dict:
+    """From (start_ns, done_ns, seq, capture_ns) per frame, for each message a frame showed for
+    the first time: arrival → that frame finished (``feedback_to_frame``), arrival → its start
+    (``arrival_to_start``), its own render time, and ``frames_added``: how many frames started
+    after the arrival without showing it (0 = shown by the next frame started after it came)."""
+    starts = np.array([f[0] for f in frames], dtype=np.int64)
+    lat, wait, render, added, last_seq = [], [], [], [], None
+    t0 = starts[0] + warmup_ns if len(starts) else 0
+    for k, (start, done, seq, cap) in enumerate(frames):
+        if seq != last_seq and seq >= 0 and start >= t0:
+            lat.append((done - cap) / 1e6)
+            wait.append((start - cap) / 1e6)
+            render.append((done - start) / 1e6)
+            added.append(int(np.count_nonzero((starts[:k] > cap))))
+        last_seq = seq
+
+    def pct(x: list, q: float) -> float:
+        return float(np.percentile(x, q)) if x else float("nan")
+
+    return {"feedback_to_frame_ms_p50": pct(lat, 50), "feedback_to_frame_ms_p99": pct(lat, 99),
+            "arrival_to_start_ms_p50": pct(wait, 50), "arrival_to_start_ms_p99": pct(wait, 99),
+            "render_ms_p50": pct(render, 50), "render_ms_p99": pct(render, 99),
+            "frames_added_max": max(added) if added else -1,
+            "shown_by_next_frame": float(np.mean(np.array(added) == 0)) if added else float("nan"),
+            "latency_samples": len(lat), "latency_frames": len(frames)}
+
+
+def bench_latency(viewer, seconds: float, rate_hz: float) -> dict:
+    """The viewer's own loop (:meth:`OffscreenViewer.run`: frame pacing, live source, render,
+    ``ctx.finish()``) against a publisher process at ``rate_hz``."""
     from coach_live.viewer.sources import LiveSource
 
     with socket.socket() as probe:  # a free loopback TCP port, as a real deployment uses TCP
         probe.bind(("127.0.0.1", 0))
         endpoint = f"tcp://127.0.0.1:{probe.getsockname()[1]}"
-    pub = Publisher(endpoint, bind=True)
+    warmup = 0.5
+    proc = subprocess.Popen([sys.executable, __file__, "--publish", endpoint, "--rate", str(rate_hz),
+                             "--seconds", str(seconds + warmup + 1.0)])
     source = LiveSource(endpoint)
-    template = _scene_feedback()
-    stop = threading.Event()
+    frames: list[tuple[int, int, int, int]] = []
 
-    def publish() -> None:
-        seq = 0
-        while not stop.is_set():
-            template.seq, template.capture_ns = seq, time.monotonic_ns()
-            pub.send_feedback(template)
-            seq += 1
-            time.sleep(1.0 / rate_hz)
+    def on_frame(start_ns: int, fb) -> None:
+        done = time.monotonic_ns()
+        frames.append((start_ns, done, -1 if fb is None else fb.seq, 0 if fb is None else fb.capture_ns))
 
-    thread = threading.Thread(target=publish, daemon=True)
-    thread.start()
-    lat, pickup, last_seq, info = [], [], -1, HudInfo()
-    viewer.fbo.use()
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < seconds:
-        fb = source.poll()
-        source.fill(info)
-        scene = build_scene(fb, viewer.state) if fb is not None else None
-        viewer.renderer.render(viewer.size, scene, viewer.state, viewer.camera, info)
-        viewer.ctx.finish()
-        if fb is not None and fb.seq != last_seq and time.monotonic() - t0 > 0.5:
-            done = time.monotonic_ns()
-            lat.append((done - fb.capture_ns) / 1e6)
-            pickup.append((done - source.arrival_ns) / 1e6)
-        last_seq = fb.seq if fb is not None else last_seq
-    stop.set()
-    thread.join()
-    source.close()
-    pub.close(0)
-    a = np.array(lat) if lat else np.array([np.nan])
-    return {"feedback_to_frame_ms_p50": float(np.percentile(a, 50)), "feedback_to_frame_ms_p99": float(np.percentile(a, 99)),
-            "pickup_to_frame_ms_p50": float(np.percentile(pickup, 50)) if pickup else float("nan"),
-            "pickup_to_frame_ms_p99": float(np.percentile(pickup, 99)) if pickup else float("nan"),
-            "latency_samples": len(lat), "publish_rate_hz": rate_hz}
+    try:
+        deadline = time.monotonic() + 10.0  # the publisher's start-up (imports) before timing
+        while source.poll() is None and time.monotonic() < deadline:
+            source.wait(0.1)
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        viewer.run(source, seconds + warmup, on_frame)
+        cpu_cores = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    finally:
+        source.close()
+        proc.wait(timeout=30)
+    out = latency_stats(frames, int(warmup * 1e9))
+    out["publish_rate_hz"] = rate_hz
+    out["skipped_by_conflate"] = source.skipped
+    out["viewer_cpu_cores"] = cpu_cores  # CPU seconds per second, all threads (llvmpipe's too)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +149,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON here")
     parser.add_argument("--quick", action="store_true", help="short runs (checks that the benchmark works)")
     parser.add_argument("--size", default="1280x720")
+    parser.add_argument("--publish", metavar="ENDPOINT", help=argparse.SUPPRESS)  # the publisher process
+    parser.add_argument("--rate", type=float, default=120.0, help=argparse.SUPPRESS)
+    parser.add_argument("--seconds", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.publish:
+        return publish(args.publish, args.rate, args.seconds)
     from coach_live.viewer.headless import OffscreenViewer
 
     size = tuple(int(v) for v in args.size.split("x"))
@@ -117,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     secs = 1.0 if args.quick else 5.0
     out = {"size": list(size), "renderer": viewer.ctx.info["GL_RENDERER"]}
     out.update(bench_fps(viewer, secs))
-    out.update(bench_latency(viewer, secs))
+    out.update(bench_latency(viewer, secs, 120.0))   # faster than the frames: render-bound
+    out["at_30hz"] = bench_latency(viewer, secs, 30.0)  # slower than the frames: the viewer waits
     out["frame_ms_at_fps"] = 1000.0 / out["fps"]
     viewer.release()
     text = json.dumps(out, indent=2)

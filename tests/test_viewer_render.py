@@ -212,3 +212,55 @@ def test_time_stretched_learner_through_the_engine_is_shaded(viewer, factor, cod
         hits += red if code == TIMING_FAST else blue
         wrong += blue if code == TIMING_FAST else red
     assert hits >= 1 and wrong == 0
+
+
+def test_show_draws_a_source_frame_as_draw_does(viewer, pose):
+    """``show`` (the paced loop's frame) renders the same picture as a snapshot of that Feedback."""
+    from coach_live.viewer.sources import Timeline
+
+    joints, expert = pose
+    learner = expert.copy()
+    learner[joints.index("r_wrist")] += np.array([0.0, 0.0, 0.3])
+    fb = feedback(joints, expert, learner)
+    info = HudInfo()
+    assert viewer.show(Timeline([fb], "recorded"), info) is fb
+    shown = np.frombuffer(viewer.fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(SIZE[1], SIZE[0], 3)[::-1]
+    snap = viewer.draw(fb, info)
+    assert green_mask(snap).sum() > 50 and np.array_equal(shown, snap)
+
+
+def test_paced_loop_shows_every_live_feedback_it_is_sent(viewer, pose, tmp_path):
+    """The headless loop over a real ZeroMQ socket: each message sent (spaced out, so none is
+    conflated away) is drawn by some frame, in order, and the last one stays on screen."""
+    import time
+
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.sources import LiveSource
+
+    joints, expert = pose
+    ep = f"ipc://{tmp_path / 'feedback'}"
+    pub = Publisher(ep, bind=True)
+    src = LiveSource(ep, "p1")
+    fbs = [feedback(joints, expert, expert + 0.01 * k, seq=k) for k in range(6)]
+    try:
+        for _ in range(300):                       # until the subscription has joined
+            pub.send_feedback(fbs[0])
+            if src.wait(0.01) and src.poll() is not None:
+                break
+        assert src.current is not None
+        seen: list[int] = []
+        k = 1
+
+        def on_frame(_start_ns: int, fb) -> None:
+            nonlocal k
+            seen.append(fb.seq)
+            if fb.seq == k - 1 and k < len(fbs):   # the previous one is on screen: send the next
+                pub.send_feedback(fbs[k])
+                k += 1
+
+        frames = viewer.run(src, 2.0, on_frame)
+    finally:
+        src.close()
+        pub.close()
+    assert frames == len(seen) > 0
+    assert sorted(set(seen)) == list(range(len(fbs))) and seen == sorted(seen), seen

@@ -294,3 +294,86 @@ def test_view_config_endpoints_without_keys_are_refused_in_one_line(tmp_path):
     with pytest.raises(SecurityError) as want:
         check_connect("tcp://10.1.2.3:5561", None)
     assert err.strip().endswith(str(want.value))
+
+
+def _joined(pub, src, fb) -> None:
+    """Publish ``fb`` until the subscriber has joined (ZeroMQ's slow joiner) and taken it, then
+    take any copy still in flight, so that nothing is left unread."""
+    for _ in range(300):
+        pub.send_feedback(fb)
+        if src.wait(0.01) and src.poll() is not None:
+            while src.wait(0.05):
+                src.poll()
+            return
+    raise AssertionError("the subscriber never received a message")
+
+
+def test_live_source_wait_wakes_on_a_message_and_times_out_without(tmp_path):
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.sources import LiveSource
+
+    ep = _endpoint(tmp_path, "feedback")
+    pub = Publisher(ep, bind=True)
+    src = LiveSource(ep)                       # locks onto p1 and reopens its socket on the first message
+    try:
+        assert src.wait(0.02) is False         # nothing published: the wait runs out
+        fbs = _feedbacks(3)
+        _joined(pub, src, fbs[0])
+        for _ in range(300):                   # the reopened socket rejoins, then the wait sees the new one
+            pub.send_feedback(fbs[1])
+            if src.wait(0.01):
+                break
+        assert src.poll().seq == 1
+        while src.wait(0.05):                  # take whatever else came in
+            src.poll()
+        assert src.wait(0.02) is False         # nothing unread left: no spurious wake-up
+        pub.send_feedback(fbs[2])
+        assert src.wait(5.0) is True and src.poll().seq == 2
+    finally:
+        src.close()
+        pub.close()
+
+
+def test_frame_pacer_starts_a_frame_on_data_input_or_the_clock(tmp_path):
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.pacing import FramePacer
+    from coach_live.viewer.sources import LiveSource, Timeline
+
+    ep = _endpoint(tmp_path, "feedback")
+    pub = Publisher(ep, bind=True)
+    src = LiveSource(ep, "p1")
+    try:
+        fbs = _feedbacks(2)
+        _joined(pub, src, fbs[0])
+        pacer = FramePacer(src, idle_s=0.05)
+        assert pacer.wait() == "clock"                         # quiet socket: the idle clock
+        pub.send_feedback(fbs[1])
+        assert pacer.wait() == "data" and src.poll().seq == 1  # woken by the message itself
+        assert pacer.wait(pump=lambda: True) == "input"       # an input event: at once
+        calls = []
+        assert pacer.wait(pump=lambda: calls.append(1) or False) == "clock" and calls  # input pumped while waiting
+    finally:
+        src.close()
+        pub.close()
+    timeline = Timeline(_feedbacks(2), "recorded")
+    assert FramePacer(timeline, play_fps=200.0).wait() == "clock"  # a recording plays on the clock
+    timeline.paused = True
+    assert FramePacer(timeline, idle_s=0.01).wait() == "clock"
+
+
+def test_next_feedback_fills_the_hud_and_keeps_the_picture_while_paused():
+    from coach_live.viewer.hud import HudInfo
+    from coach_live.viewer.sources import Timeline, next_feedback
+
+    fbs = _feedbacks(3)
+    fbs[2].directive, fbs[2].rep_id, fbs[2].score = "move your right hand left", 4, 0.8
+    tl = Timeline(fbs, "recorded")
+    info = HudInfo()
+    tl.scrub(2 / 120)
+    shown = next_feedback(tl, info, None, 0.0)
+    assert shown is fbs[2] and info.directive == "move your right hand left" and (info.rep_id, info.score) == (4, 0.8)
+    info.paused = True                                          # live pause: the picture holds ...
+    tl.scrub(0.0)
+    assert next_feedback(tl, info, shown, 1.0) is fbs[2]
+    info.paused = False                                         # ... until unpaused
+    assert next_feedback(tl, info, shown, 2.0) is fbs[0]

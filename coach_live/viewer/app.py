@@ -16,7 +16,9 @@ from ..errors import CoachLiveError
 from .camera import OrbitCamera
 from .controls import Panel, handle_key
 from .hud import HudInfo
+from .pacing import FramePacer
 from .scene import ViewState, build_scene
+from .sources import next_feedback
 
 
 class DisplayError(CoachLiveError):
@@ -65,6 +67,9 @@ class ViewerApp:
         self._drag_timeline = False
         self._cursor = (0.0, 0.0)
         self.quit = False
+        self._redraw = True  # an input event changed the picture since the last frame
+        glfw.set_framebuffer_size_callback(self.window, self._on_redraw)
+        glfw.set_window_refresh_callback(self.window, self._on_redraw)
         glfw.set_key_callback(self.window, self.on_key)
         glfw.set_char_callback(self.window, self.on_char)
         glfw.set_mouse_button_callback(self.window, self.on_mouse)
@@ -81,7 +86,11 @@ class ViewerApp:
         return x * fw / max(ww, 1), y * fh / max(wh, 1)
 
     # -- events ---------------------------------------------------------------------------
+    def _on_redraw(self, *_args) -> None:
+        self._redraw = True
+
     def on_char(self, _win, codepoint: int) -> None:
+        self._redraw = True
         ch = chr(codepoint)
         if ch in "?/[],.-=":
             self._action(ch)
@@ -92,6 +101,7 @@ class ViewerApp:
         glfw = self.glfw
         if action not in (glfw.PRESS, glfw.REPEAT):
             return
+        self._redraw = True
         names = {glfw.KEY_SPACE: "SPACE", glfw.KEY_ESCAPE: "ESCAPE", glfw.KEY_LEFT: ",", glfw.KEY_RIGHT: "."}
         if key in names:
             self._action(names[key])
@@ -128,6 +138,7 @@ class ViewerApp:
         glfw = self.glfw
         if button != glfw.MOUSE_BUTTON_LEFT:
             return
+        self._redraw = True
         x, y = self._cursor
         panel = Panel(*self.size())
         timeline = getattr(self.source, "timeline", None)
@@ -154,6 +165,7 @@ class ViewerApp:
         x, y = self._to_pixels(wx, wy)
         px, py = self._cursor
         self._cursor = (x, y)
+        self._redraw = self._redraw or self._drag_timeline or self._drag_slider or self._press is not None
         if self._drag_timeline:
             timeline = self.source.timeline
             timeline.scrub(Panel(*self.size()).timeline_fraction(x) * timeline.duration)
@@ -165,6 +177,7 @@ class ViewerApp:
             self.camera.orbit(-(x - px) * 0.01, (y - py) * 0.01)
 
     def on_scroll(self, _win, _dx: float, dy: float) -> None:
+        self._redraw = True
         self.camera.zoom(0.9 ** dy)
 
     def click(self, x: float, y: float) -> str | None:
@@ -196,15 +209,9 @@ class ViewerApp:
         return path
 
     def draw_frame(self) -> None:
+        """Poll the source, render, swap: when ``swap_buffers`` returns the frame is shown."""
         now = time.monotonic()
-        fb = self.source.poll(now)
-        if fb is not None and not (self.info.paused and self.feedback is not None):
-            self.feedback = fb
-        self.source.fill(self.info)
-        if self.feedback is not None:
-            self.info.directive = self.feedback.directive
-            self.info.rep_id = self.feedback.rep_id
-            self.info.score = self.feedback.score
+        self.feedback = next_feedback(self.source, self.info, self.feedback, now)
         scene = build_scene(self.feedback, self.state) if self.feedback is not None else None
         self.ctx.screen.use()
         self.renderer.render(self.size(), scene, self.state, self.camera, self.info)
@@ -215,16 +222,26 @@ class ViewerApp:
             self.info.fps = self._fps_n / (now - self._fps_t)
             self._fps_t, self._fps_n = now, 0
 
+    def _pump(self) -> bool:
+        """Process window events; True when one changed what the next frame shows (or quits)."""
+        self.glfw.poll_events()
+        redraw, self._redraw = self._redraw, False
+        return redraw or self.quit or bool(self.glfw.window_should_close(self.window))
+
     def run(self, max_frames: int | None = None) -> int:
-        """Loop until the window closes, Esc, or ``max_frames``; returns 0."""
+        """Loop until the window closes, Esc, or ``max_frames``; returns 0.  Each frame starts
+        when :class:`FramePacer` says: at once when new feedback or input arrives, otherwise on
+        the idle / playback clock."""
         glfw = self.glfw
+        pacer = FramePacer(self.source)
         try:
             while not glfw.window_should_close(self.window) and not self.quit:
-                glfw.poll_events()
+                pacer.wait(self._pump)
+                if glfw.window_should_close(self.window) or self.quit:
+                    break
                 self.draw_frame()
                 if max_frames is not None and self.frames >= max_frames:
                     break
-                time.sleep(0.001)
         finally:
             self.close()
         return 0

@@ -6,7 +6,9 @@ EGL standalone context with a GLX window context in one process (see docs/viewer
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+from typing import Callable
 
 import moderngl
 import numpy as np
@@ -16,8 +18,10 @@ from ..errors import CoachLiveError
 from ..model import Feedback
 from .camera import OrbitCamera
 from .hud import HudInfo
+from .pacing import FramePacer
 from .renderer import Renderer
 from .scene import ViewState, build_scene
+from .sources import next_feedback
 
 
 class HeadlessError(CoachLiveError):
@@ -51,6 +55,31 @@ class OffscreenViewer:
         raw = self.resolve.read(components=3, alignment=1)
         img = np.frombuffer(raw, dtype=np.uint8).reshape(self.size[1], self.size[0], 3)
         return img[::-1].copy()
+
+    def show(self, source, info: HudInfo, shown: Feedback | None = None) -> Feedback | None:
+        """One frame of a live or recorded source, exactly as the window draws it, finished on
+        the GPU (``ctx.finish()``: headless, that is when a frame is *shown*; nothing is read
+        back).  Returns the Feedback drawn, to pass back as ``shown`` next time."""
+        shown = next_feedback(source, info, shown, time.monotonic())
+        self.fbo.use()
+        scene = build_scene(shown, self.state) if shown is not None else None
+        self.renderer.render(self.size, scene, self.state, self.camera, info)
+        self.ctx.finish()
+        return shown
+
+    def run(self, source, seconds: float, on_frame: Callable[[int, Feedback | None], None] | None = None) -> int:
+        """The window's loop without a window: frames paced by :class:`FramePacer` for
+        ``seconds``; ``on_frame(start_ns, feedback)`` after each.  Returns the frame count."""
+        pacer, info, shown, frames = FramePacer(source), HudInfo(), None, 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            pacer.wait()
+            start_ns = time.monotonic_ns()
+            shown = self.show(source, info, shown)
+            frames += 1
+            if on_frame is not None:
+                on_frame(start_ns, shown)
+        return frames
 
     def release(self) -> None:
         self.ctx.release()

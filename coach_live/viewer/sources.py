@@ -8,6 +8,7 @@ pause, step, scrub and speed.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -83,6 +84,19 @@ class Timeline:
         info.connection = ""
         done = [(rep, score) for t, rep, score in self.rep_ends if t <= self.t]
         info.last_rep = done[-1] if done else None
+
+
+def next_feedback(source, info: HudInfo, shown: Feedback | None, now: float) -> Feedback | None:
+    """One frame's input, the same for the window and headless: poll ``source``, fill ``info``
+    (connection, latency, directive, repetition, score) and return the Feedback to draw, which
+    stays ``shown`` while a live view is paused."""
+    fb = source.poll(now)
+    if fb is not None and not (info.paused and shown is not None):
+        shown = fb
+    source.fill(info)
+    if shown is not None:
+        info.directive, info.rep_id, info.score = shown.directive, shown.rep_id, shown.score
+    return shown
 
 
 def session_feedbacks(path: str | Path, performer: str | None = None) -> list[Feedback]:
@@ -214,6 +228,7 @@ class LiveSource:
         self.engine_status: dict = {}
         self._last_seq: int | None = None
         self.last_rep: tuple[int, float] | None = None
+        self._poller = None  # over both subscribers; rebuilt when the feedback socket is reopened
 
     def _subscriber(self, topics: tuple[str, ...], conflate: bool):
         from ..runtime.bus import Subscriber
@@ -239,6 +254,7 @@ class LiveSource:
                 self.performer = fb.performer_id
                 self.feedback.close()
                 self.feedback = self._subscriber((f"feedback/{self.performer}",), conflate=True)
+                self._poller = None
             self.arrival_ns = time.monotonic_ns()
             if fb.capture_ns > 0:
                 self.latencies_ms.append((self.arrival_ns - fb.capture_ns) / 1e6)
@@ -248,6 +264,19 @@ class LiveSource:
             self.received += 1
             self.current, self.last_fb_wall = fb, now
         return self.current
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a message is readable on the feedback or status socket, at most
+        ``timeout_s``; True when one is.  The frame pacer waits here rather than on a clock, so
+        the frame that shows a message starts as soon as the message is there."""
+        import zmq
+
+        if self._poller is None:
+            self._poller = zmq.Poller()
+            self._poller.register(self.feedback.socket, zmq.POLLIN)
+            self._poller.register(self.side.socket, zmq.POLLIN)
+        # whole milliseconds, rounded up: pyzmq truncates, and a 0 ms poll would spin
+        return bool(self._poller.poll(max(0, math.ceil(timeout_s * 1000.0))))
 
     def connection_state(self, now: float) -> str:
         """'' when feedback is fresh, else a sentence saying why the picture is not moving."""

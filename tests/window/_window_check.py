@@ -103,6 +103,7 @@ def main() -> int:
         print("skip xdotool click (xdotool not installed)", flush=True)
     app.close()
     live_checks(check)
+    paced_run_check(check)
     return 0
 
 
@@ -176,6 +177,46 @@ def live_checks(check) -> None:
     pub.close()
     rep.close(0)
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+def paced_run_check(check) -> None:
+    """``ViewerApp.run``, the loop a user gets: frames paced by new feedback on a live socket."""
+    import tempfile
+    import threading
+
+    from coach_live.runtime.bus import Publisher
+    from coach_live.viewer.app import ViewerApp
+    from coach_live.viewer.sources import LiveSource
+
+    tmp = tempfile.mkdtemp()
+    ep = f"ipc://{tmp}/feedback"
+    pub = Publisher(ep, bind=True)
+    joints, expert = real_pose()
+    stop = threading.Event()
+
+    def send() -> None:
+        seq = 0
+        while not stop.is_set():
+            fb = feedback(joints, expert, expert + 0.001 * seq, seq=seq)
+            fb.capture_ns = time.monotonic_ns()
+            pub.send_feedback(fb)
+            seq += 1
+            time.sleep(0.01)
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    app = ViewerApp(LiveSource(ep), size=(800, 600))
+    try:
+        rc = app.run(max_frames=20)
+    finally:
+        stop.set()
+        sender.join()
+        app.source.close()
+        pub.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+    check("paced run: live frames drawn and the window closed",
+          rc == 0 and app.frames == 20 and app.feedback is not None and app.window is None,
+          (rc, app.frames, app.feedback is not None))
 
 
 if __name__ == "__main__":

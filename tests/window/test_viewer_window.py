@@ -24,7 +24,7 @@ def test_click_slider_and_keys_in_a_real_window():
                           capture_output=True, text=True, timeout=120, env=env)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
-    assert out.count("ok ") >= 9, out
+    assert out.count("ok ") >= 9 and "ok paced run" in out, out
 
 
 def test_demo_with_a_window_starts_the_viewer_and_stops_everything(tmp_path):
