@@ -141,7 +141,8 @@ def test_online_alignment_follows_the_offline_optimal_path(expert_name, learner_
     from conftest import shared_file
     from coach_live.io import load_motion
 
-    cfg = EngineConfig(lag=10)                      # fixed-lag smoothing: 0.1 s at 100 Hz
+    cfg = EngineConfig()                            # the default fixed lag (3 frames), as live runs use
+    assert cfg.lag == 3
     expert = Expert.build(load_motion(shared_file(fmt.format(expert_name))), expert_name, config=cfg)
     feedback, comp = run_compare(expert, load_motion(shared_file(fmt.format(learner_name))), cfg)
     agree = path_agreement(feedback, comp)
@@ -154,12 +155,12 @@ def test_run_time_controls(dj1, dj1_expert):
     learner = time_warp(dj1, np.arange(0.0, dj1.duration, 1.25 / dj1.rate_hz))
     from coach_live.engine.comparator import Comparator
 
-    comp = Comparator(dj1_expert)
+    comp = Comparator(dj1_expert, EngineConfig(sensitivity_m=0.01))   # the warp leaves ~2-3 cm
     frames = list(learner.frames())
     out = []
     for fr in frames[:120]:
         out += comp.update(fr)
-    assert any(a.visible for a in out[-1].arrows)
+    assert any(a.visible for a in out[-1].arrows)     # arrows shown before the controls change
     comp.set_sensitivity(10.0)
     comp.set_level("limb")
     comp.set_joint_enabled("r_wrist", False)

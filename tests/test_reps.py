@@ -183,3 +183,122 @@ def test_repetition_starts_where_the_learner_leaves_rest():
         assert start == truth, (lead, start, truth)
         assert abs(end - (lead + len(tpl) - 1)) <= 2 and score > 90
         assert [k for k, u in enumerate(ups) if u.started] == [truth]
+
+
+def _strikes(motion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ground truth from the data alone (no detector): each strike is one full extension of the
+    right arm (hand–shoulder distance peak above 0.5 m, prominence 0.15 m, peaks ≥ 0.5 s apart);
+    returns the extension frames, each strike's fastest right-hand frame (the speed peak between
+    the midpoints to its neighbours) and the hand height at full extension."""
+    from scipy.signal import find_peaks
+
+    hand, shoulder = motion.joint("r_hand"), motion.joint("r_shoulder")
+    reach = np.linalg.norm(hand - shoulder, axis=1)
+    ext, _ = find_peaks(reach, height=0.5, prominence=0.15, distance=int(0.5 * motion.rate_hz))
+    speed = np.nan_to_num(np.linalg.norm(np.diff(hand, axis=0), axis=1))
+    cuts = np.r_[0, (ext[:-1] + ext[1:]) // 2, len(speed)]
+    fastest = np.array([a + int(np.argmax(speed[a:b])) for a, b in zip(cuts[:-1], cuts[1:])])
+    return ext, fastest, hand[ext, 1]
+
+
+@pytest.fixture(scope="module")
+def cmu_strike():
+    """The bundled CMU 02_05 trial and the demo's expert: its first strike, cut as the demo cuts it."""
+    from coach_live.cli.demo import first_strike
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.paths import bundled_data_dir
+
+    trial = load_motion(bundled_data_dir() / "cmu_02_05.c3d")
+    start, stop = first_strike(trial.times, trial.joint("r_hand"), trial.rate_hz)
+    return trial, Expert.build(trial, "strike", start=start, stop=stop), (start, stop)
+
+
+def test_continuous_strikes_are_counted_without_rest(cmu_strike):
+    """The CMU trial never rests (mean joint speed < 0.12 m/s on 5 % of frames, never for 0.2 s
+    around a strike): it holds nine strikes, three at each of three heights.  Against its first
+    strike as the expert, exactly the strikes at the expert's height count (the lower ones are
+    further from it than standing still is), each bracketing its own extension and speed peak,
+    with scores; the cut itself brackets the first strike."""
+    from coach_live.engine.offline import run_compare
+
+    trial, expert, (cut0, cut1) = cmu_strike
+    ext, fastest, height = _strikes(trial)
+    assert len(ext) == 9
+    rate = trial.rate_hz
+    assert cut0 < trial.times[fastest[0]] < cut1 and cut0 < trial.times[ext[0]] < cut1
+    assert (trial.times[ext[1]] > cut1)                                   # one strike, not two
+    same = np.flatnonzero(np.abs(height - height[0]) < 0.1)               # strikes like the expert's
+    assert 1 < len(same) < len(ext)
+    _, comp = run_compare(expert, trial)
+    reps = comp.repetitions
+    got = [(round(r.start_s * rate), round(r.end_s * rate)) for r in reps]
+    assert len(reps) == len(same), (got, ext[same])
+    for (s, e), k in zip(got, same):
+        assert s < fastest[k] < e and s < ext[k] < e, (got, fastest, ext)
+    others = np.setdiff1d(np.arange(len(ext)), same)
+    assert not any(s < ext[k] < e for s, e in got for k in others)
+    assert [r.rep_id for r in reps] == list(range(len(reps)))
+    assert reps[0].score > 85 and all(0 < r.score <= 100 for r in reps)
+    # a new repetition restarted the alignment: no repetition ends with the expert stuck at its end
+    assert len(comp.segments) > len(reps)
+
+
+def test_a_looping_replay_counts_the_strikes_again(cmu_strike):
+    """The demo's learner: the trial replayed twice in a row (as the NatNet simulator loops it)."""
+    from coach_live.engine.offline import run_compare
+    from _engine_util import concat
+
+    trial, expert, _ = cmu_strike
+    ext, _, height = _strikes(trial)
+    same = ext[np.abs(height - height[0]) < 0.1]
+    looped = concat([trial.positions, trial.positions], trial)
+    feedback, comp = run_compare(expert, looped)
+    rate, n = trial.rate_hz, trial.n_frames
+    got = [(round(r.start_s * rate), round(r.end_s * rate)) for r in comp.repetitions]
+    truth = list(same) + list(same + n)
+    assert len(got) == len(truth), (got, truth)
+    assert all(s < k < e for (s, e), k in zip(got, truth)), (got, truth)
+    ends = [ev.rep_id for f in feedback for ev in f.events if ev.kind == "end"]
+    assert ends == list(range(len(truth)))
+
+
+def test_standing_still_in_any_pose_of_a_one_arm_template_is_no_repetition(cmu_strike):
+    """ε comes from the template's own scale: the strike moves one arm, so holding its cheapest
+    pose matches it within the fixed 0.15 m RMS — a false repetition that ``still_ratio`` rejects."""
+    from coach_live.engine.align import direct_cost_matrix
+    from coach_live.engine.comparator import Comparator
+
+    _, expert, _ = cmu_strike
+    comp = Comparator(expert)
+    tpl = comp._rep_feature(comp._expert_pos)
+    cost = direct_cost_matrix(tpl, tpl, truncation_m=0.25)       # holding pose k against the template
+    best = int(np.argmin(cost.sum(axis=1)))
+
+    def reps_holding(k: int, **kw) -> list:
+        tr = RepetitionTracker(tpl, expert.rate_hz, **kw)
+        ups = [tr.update((tpl[k], 0.0))[0] for _ in range(2 * len(tpl))] + tr.finish()
+        return [e for u in ups for e in u.ended]
+
+    assert np.sqrt(cost[best].sum() / (len(tpl) * tpl.shape[1])) < 0.15   # within the fixed acceptance
+    assert len(reps_holding(best, still_ratio=10.0)) == 1           # so without the rule: a "repetition"
+    assert reps_holding(best) == [] and reps_holding(0) == []
+
+
+def test_spring_cost_of_a_frame_with_gaps_is_not_lower():
+    """Missing joints are left out and the seen ones scaled to the full weight; with none seen a
+    frame costs the maximum, so a stretch of gaps can never pass for a match."""
+    from coach_live.engine.align import LocalCost
+    from coach_live.engine.reps import seen_cost
+
+    rng = np.random.default_rng(2)
+    tpl = rng.normal(size=(10, 4, 3))
+    cost = LocalCost(tpl, truncation_m=0.5)
+    x = tpl[3] + 0.1
+    gap = x.copy()
+    gap[1] = np.nan
+    full, part = seen_cost(cost, x), seen_cost(cost, gap)
+    seen = [0, 2, 3]
+    direct = np.minimum(((tpl[:, seen] - x[seen]) ** 2).sum(axis=2), 0.25).sum(axis=1) * 4 / 3
+    assert np.allclose(part, direct) and np.allclose(full[3], 4 * 0.03)
+    assert np.all(seen_cost(cost, np.full((4, 3), np.nan)) == 4 * 0.25)

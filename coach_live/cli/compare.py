@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--level", choices=("joint", "segment", "limb"), default=None, help="aggregation level")
     parser.add_argument("--tolerance", type=float, default=None, help="tempo tolerance (default 0.15)")
     parser.add_argument("--band", type=int, default=None, help="DTW band in expert frames (default 200)")
-    parser.add_argument("--lag", type=int, default=None, help="fixed-lag smoothing in frames (default 0)")
+    parser.add_argument("--lag", type=int, default=None, help="fixed-lag smoothing in frames (default 3)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -1,9 +1,13 @@
 """``coach-live demo``: the whole live chain on bundled real data (CMU 02_05, right-hand strikes).
 
 The first strike of the trial is cut out and stored as the expert ``cmu_02_05_first_strike``
-(found from the right hand's speed; ``coach-live expert`` and ``compare`` can use it after); the whole trial is replayed on loop as the learner: NatNet simulator → NatNet driver →
-engine → viewer, each a child process.  With no display (or ``--headless``) the demo itself
-subscribes to the feedback for ``--seconds`` and leaves ``snapshot.png`` and ``summary.json``.
+(found from the right hand's speed; ``coach-live expert`` and ``compare`` can use it after); the
+whole trial is replayed on loop as the learner: NatNet simulator → NatNet driver → engine →
+viewer, each a child process.  The trial holds nine strikes without a rest between them, three
+at each of three heights; the engine counts the three at the expert's height as repetitions
+(per loop, with scores) and aligns the others too.  With no display (or ``--headless``) the
+demo itself subscribes to the feedback for ``--seconds`` and leaves ``snapshot.png`` and
+``summary.json``.
 All children are stopped on Ctrl-C, window close, the end of the run, or a child's failure.
 """
 
@@ -242,7 +246,10 @@ def _run(args: argparse.Namespace) -> int:
     try:
         chain.start("engine", ["engine", "--expert", expert_name, "--frames", frames_ep,
                                "--feedback", feedback_ep, "--control", control_ep])
-        chain.start("simulator", ["simulate", "natnet", trial, "--loop", "--host", "127.0.0.1",
+        # --wait: the replay begins when the driver connects, so the engine's calibration window
+        # (placement, bone lengths: the first 0.5 s) is the trial's opening pose, not a random
+        # moment mid-strike that would offset the whole stream
+        chain.start("simulator", ["simulate", "natnet", trial, "--loop", "--wait", "--host", "127.0.0.1",
                                   "--command-port", str(cmd_port), "--data-port", str(data_port)])
         chain.start("driver", ["drive", "natnet", "--server", "127.0.0.1", "--command-port", str(cmd_port),
                                "--data-port", str(data_port), "--frames", frames_ep, "--performer", "p1"])

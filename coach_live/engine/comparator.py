@@ -5,7 +5,8 @@ It composes the stages in the order a frame travels:
 1. ``Normalizer`` — the learner onto the expert's bone lengths and placement (calibrated over
    the first ``calibration_s`` seconds, so the first outputs come after that window);
 2. ``BSplineResampler`` — the canonical form at the expert's rate (output frame k);
-3. ``RepetitionTracker`` — rest detector + SPRING; a new repetition restarts 4 and 5;
+3. ``RepetitionTracker`` — SPRING always armed, rest and start-pose cues; a new repetition
+   (or, in continuous motion, a new attempt at the template) restarts 4 and 5;
 4. ``OnlineAligner`` — incremental open-end DTW: the matched expert frame;
 5. ``TemporalAnalyzer`` — tempo and fast/slow/ok per joint;
 6. differences expert − learner, ``Aggregator`` arrows, directive text.
@@ -63,7 +64,8 @@ class Comparator:
         self._all_joints.flags.writeable = False
         self.reps = RepetitionTracker(self._rep_feature(self._expert_pos), expert.rate_hz,
                                       speed_mps=cfg.rest_speed_mps, rest_s=cfg.rest_s,
-                                      accept_rms_m=cfg.rep_accept_rms_m, weights=rep_w)
+                                      accept_rms_m=cfg.rep_accept_rms_m, weights=rep_w,
+                                      still_ratio=cfg.rep_still_ratio, near_ratio=cfg.rep_near_ratio)
         self.aggregator = Aggregator(self.joints, level=cfg.level, sensitivity_m=cfg.sensitivity_m,
                                      enabled=cfg.enabled)
         self.body = BodyFrame(self.joints)
@@ -175,7 +177,7 @@ class Comparator:
             time_s = float(t_k) - (self._t_first or 0.0)
             self._last_time = time_s
             ru = self.reps.update((self._rep_feature(pose), self._progress))[0]
-            if ru.started and ru.rep_id >= 1:
+            if ru.realign:
                 out += self._restart(k)
             self._rep_events(ru, time_s)
             self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid))
@@ -197,15 +199,17 @@ class Comparator:
         return out
 
     def _rep_events(self, ru, time_s: float) -> None:
+        """Events of one tracker update: the repetitions that ended, then the one that starts."""
         pid = self._performer
         rate = self.expert.rate_hz
-        if ru.started:
-            self._rep_id = ru.rep_id
-            self._events.append(RepetitionEvent(pid, ru.rep_id, "start", time_s, time_s))
         for rep, start, end, dist, score in ru.ended:
             ev = RepetitionEvent(pid, rep, "end", time_s, start / rate, end / rate, float(dist), float(score))
             self._events.append(ev)
             self.repetitions.append(ev)
+            self._rep_id = max(self._rep_id, rep)
+        if ru.started:
+            self._rep_id = ru.rep_id
+            self._events.append(RepetitionEvent(pid, ru.rep_id, "start", time_s, time_s))
 
     def _aligned(self, matches: list) -> list[Feedback]:
         out = []

@@ -16,6 +16,18 @@ class EngineConfig:
 
     Distances are metres, times seconds.  The run-time controls (sensitivity, level, tolerance,
     enabled joints) start from these values and can be changed while the comparator runs.
+
+    ``lag`` defaults to 3 frames (30 ms at 100 Hz), live and offline alike: that keeps the online
+    aligned index within 1 frame mean and 2 frames p95 of the offline optimal path on real pairs,
+    which lag 0 does not (DJ2 vs DJ1: lag 0 → 0.79 / 3.5 frames, lag 3 → 0.56 / 2).
+
+    Repetitions (see :mod:`coach_live.engine.reps`): SPRING runs always armed; a match counts
+    when its RMS joint distance is at most ``rep_accept_rms_m`` *and* at most
+    ``rep_still_ratio`` × the RMS of holding the template's best still pose (ε from the
+    template's own scale, so standing still is never a repetition).  A repetition starts when
+    the learner leaves rest (``rest_speed_mps`` for ``rest_s``), or, without rest, when it moves
+    off the template's start pose (within ``rep_near_ratio`` × the template's largest RMS
+    excursion from that pose), or right after the previous one ended in continuous motion.
     """
 
     # normalisation (engine-core's Normalizer)
@@ -27,7 +39,7 @@ class EngineConfig:
     band: int = 200                     #: expert frames searched around the current match
     loss: str = "truncated"             #: local cost over joints: "truncated", "squared" or "euclidean"
     truncation_m: float = 0.2           #: per-joint distance where the truncated cost saturates
-    lag: int = 0                        #: fixed-lag smoothing in frames (0 = live argmin, asymmetric only)
+    lag: int = 3                        #: fixed-lag smoothing in frames (0 = live argmin, asymmetric only)
     step_weights: tuple[float, float, float] = (1.5, 1.0, 1.5)  #: cost weight when the expert advances 0, 1, 2 frames
     # temporal analysis (engine-core's TemporalAnalyzer)
     extremum_threshold: int = 5         #: consecutive rises/falls that confirm an extremum
@@ -41,6 +53,8 @@ class EngineConfig:
     rest_speed_mps: float = 0.12        #: mean joint speed below which the learner is still
     rest_s: float = 0.2                 #: stillness that counts as rest (arms repetition matching)
     rep_accept_rms_m: float = 0.15      #: a template match with a larger RMS joint distance is no repetition
+    rep_still_ratio: float = 0.8        #: ... nor one above this fraction of the RMS of standing still
+    rep_near_ratio: float = 0.25        #: start-pose neighbourhood, as a fraction of the template's excursion
     rep_joints: tuple[str, ...] | None = None  #: joints used for repetition matching (None = all)
 
     def __post_init__(self) -> None:
@@ -64,7 +78,7 @@ class EngineConfig:
         if int(self.lag) < 0 or (self.lag and self.pattern != "asymmetric"):
             bad("lag", "use 0, or a positive number of frames with pattern 'asymmetric'")
         for name in ("calibration_s", "truncation_m", "tolerance", "rest_speed_mps", "rest_s",
-                     "rep_accept_rms_m"):
+                     "rep_accept_rms_m", "rep_still_ratio", "rep_near_ratio"):
             if not float(getattr(self, name)) > 0:
                 bad(name, "use a positive number")
         for name in ("sensitivity_m", "directive_min_m"):

@@ -1,26 +1,40 @@
-"""Repetitions: SPRING subsequence matching against the expert template, armed by a rest detector.
+"""Repetitions: SPRING subsequence matching against the expert template, with or without rest.
 
 The source design needed recordings cut by hand; here the stream is cut automatically.
 ``Spring`` is Sakurai, Faloutsos & Yamamuro's SPRING (ICDE 2007) in the vectorised column form
 of algorithms.md §2.4: symmetric1 DTW whose row 0 may start at any stream frame ("star
 padding"), with the start frame of the best path carried along every cell, and their reporting
 rule, which reports a match once no path still running could beat it.  Its distances are exact:
-the best reported match equals a brute-force search over all subsequences.
+the best reported match equals a brute-force search over all subsequences.  Joints missing
+from a frame are left out of its cost and the seen ones scaled to the full weight
+(:func:`seen_cost`), so gaps never look like a good match.
 
-``RestDetector`` says when the learner is still (mean joint speed below a threshold for
-``rest_s``).  ``RepetitionTracker`` composes the two: matches may only begin while the learner
-rests or has just left rest (so a match cannot start mid-motion), a repetition *starts* when the
-learner leaves rest, and *ends* when SPRING reports its match, with start, end, distance and a
-0–100 score.  The comparator then restarts the frame-level alignment for the next one.
+``RepetitionTracker`` runs SPRING **always armed** (a match may begin at any frame, also in
+continuous motion such as strikes, strokes or squats without pause) and accepts a match when
+its RMS joint distance is at most ``accept_rms_m`` and at most ``still_ratio`` × the RMS of
+*not moving* — holding the template's best still pose for its length (:func:`still_rms`).  That
+ε comes from the template's own scale: a template that moves one arm gets a tight one, so a
+learner standing in the start pose is never a repetition.  A repetition *ends* when SPRING
+reports its match, with start, end, distance and a 0–100 score.
+
+When a repetition *starts* (the comparator then restarts the frame-level alignment):
+- on **leaving rest** (``RestDetector``: mean joint speed below a threshold for ``rest_s``);
+- without rest, on **moving off the template's start pose**: from within ``near_ratio`` × the
+  template's largest RMS excursion from its first pose to outside it, while moving;
+- in **continuous motion** (the repetition began without rest), right after the previous one
+  ends: its match is reported, or, once the alignment is near the template's end, the learner
+  leaves rest, moves off the start pose or, having come closer to the start pose, turns away
+  from it again (the pending match, if any, is then reported at once).  If no match is pending
+  then, the repetition goes on, but the alignment still restarts for the next attempt.
 
 Boundaries.  SPRING's own start is not a usable boundary when the template begins standing
 still: any start inside the learner's stillness matches the template's still lead-in about as
 well.  The reported start is therefore where the learner *leaves rest* for this match: the first
 frame whose mean joint speed reaches the rest threshold after a rest of at least ``rest_s`` —
-the leaving that precedes the match when the match began just after it (inside the arming
-slack), else the first leaving after the match start (the match began during the rest).  The
-reported end is SPRING's match end.  With no rest seen near the match (e.g. a forced start) the
-SPRING start is kept.
+the leaving that precedes the match when the match began just after it (within ``rest_s``),
+else the first leaving after the match start (the match began during the rest).  The reported
+end is SPRING's match end.  With no rest near the match (continuous motion, a forced start)
+the SPRING start is kept.
 """
 
 from __future__ import annotations
@@ -35,6 +49,22 @@ from .align import LocalCost
 from .stage import Stage
 
 _INF = np.inf
+
+
+def seen_cost(cost: LocalCost, x: np.ndarray) -> np.ndarray:
+    """Local costs of pose ``x`` against every frame of ``cost``.  Joints missing from ``x`` (NaN)
+    are left out and the others scaled up to the full weight, so a frame with gaps costs what
+    its seen joints say (not less, which would let gaps pass for a match); a frame with no joint
+    seen costs the most a frame can (τ² per unit weight; infinite for the unbounded losses)."""
+    c = cost(x, 0, cost.n_frames)
+    if math.isfinite(float(x.sum())):
+        return c
+    ok = np.isfinite(x).all(axis=1)
+    w = cost.weights
+    seen, total = float(w[ok].sum()), float(w.sum())
+    if seen > 0:
+        return c * (total / seen)
+    return np.full(cost.n_frames, cost.tau2 * total if cost.loss == "truncated" else _INF)
 
 
 class SpringMatch(NamedTuple):
@@ -75,9 +105,12 @@ class Spring(Stage):
 
     def update(self, item) -> list[SpringMatch]:
         x, armed = item if isinstance(item, tuple) else (item, True)
+        return self.step(seen_cost(self.cost, np.asarray(x, dtype=np.float64)), armed)
+
+    def step(self, c: np.ndarray, armed: bool = True) -> list[SpringMatch]:
+        """One stream frame given its local costs ``c`` (N,) against the template (see update)."""
         self._t += 1
         t = self._t
-        c = self.cost(np.asarray(x, dtype=np.float64), 0, self.n)
         dp, sp = self._d, self._s
         wh, wd, wv = self.step_weights
         # b[i]: best arrival into cell i from the previous column (horizontal, or diagonal where better)
@@ -185,10 +218,11 @@ class RestDetector(Stage):
 class RepUpdate(NamedTuple):
     """What the tracker says about one frame."""
 
-    started: bool                 #: a repetition starts at this frame (restart the alignment)
+    started: bool                 #: a repetition starts at this frame
     ended: list                   #: repetitions that ended: (rep_id, start_frame, end_frame, distance, score)
     at_rest: bool
     rep_id: int                   #: the current (or last) repetition, −1 before the first
+    realign: bool = False         #: restart the frame-level alignment at this frame
 
 
 def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: float) -> float:
@@ -199,34 +233,58 @@ def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: flo
     return float(np.clip(100.0 * (1.0 - rms / truncation_m), 0.0, 100.0))
 
 
+def still_rms(template: np.ndarray, cost: LocalCost, weight_sum: float) -> float:
+    """RMS joint distance (under ``cost``, over ``template``) of the cheapest way of *not moving*:
+    holding one of the template's own poses for its whole length.  A repetition must match
+    clearly better than that."""
+    n = len(template)
+    if not n or weight_sum <= 0:
+        return 0.0
+    total = min(float(cost(pose, 0, n).sum()) for pose in template)
+    return math.sqrt(total / (n * weight_sum))
+
+
 class RepetitionTracker(Stage):
     """Rest detector + SPRING: ``update((pose, progress))`` → ``[RepUpdate]`` (one per frame).
 
-    ``template`` is the canonical expert (N, J, 3); a match is accepted when its RMS joint
-    distance is at most ``accept_rms_m``.  Templates longer than ``max_template`` frames are
-    matched at a stride (every s-th template and stream frame, s = ⌈N / max_template⌉), which
-    bounds the per-frame cost; boundaries are then reported to within s frames.  ``progress``
-    (0..1, the alignment's position in the expert) lets a rest after a nearly complete
-    repetition close it even before SPRING has confirmed a match (then the pending candidate,
-    if any, is reported).
+    ``template`` is the canonical expert (N, J, 3).  SPRING runs always armed (star padding:
+    a match may begin at any frame, the reporting rule decides).  A match is accepted when its
+    RMS joint distance is at most ``accept_rms_m`` and at most ``still_ratio`` × the RMS of
+    holding the template's best still pose (:func:`still_rms`): ε comes from the template's own
+    scale, so standing still never counts, however little of the body the template moves.
+    Templates longer than ``max_template`` frames are matched at a stride (every s-th template
+    and stream frame, s = ⌈N / max_template⌉), which bounds the per-frame cost; boundaries are
+    then reported to within s frames.  ``progress`` (0..1, the alignment's position in the
+    expert) lets a rest, or leaving the start pose, after a nearly complete repetition close it
+    before SPRING has confirmed the match (then the pending candidate, if any, is reported).
+
+    When a repetition starts, see the module docstring: on leaving rest; without rest, on
+    leaving the neighbourhood of the template's start pose (RMS within ``near_ratio`` × the
+    template's largest RMS excursion from it); and, in continuous motion, right after the
+    previous repetition ended.
     """
 
     def __init__(self, template: np.ndarray, rate_hz: float, *, speed_mps: float = 0.12,
                  rest_s: float = 0.2, accept_rms_m: float = 0.15, truncation_m: float = 0.25,
                  weights: np.ndarray | None = None,
                  step_weights: tuple[float, float, float] = (2.0, 1.0, 2.0),
-                 max_template: int = 300) -> None:
+                 max_template: int = 300, still_ratio: float = 0.8, near_ratio: float = 0.25) -> None:
         template = np.asarray(template, dtype=np.float64)
         self.stride = max(1, int(np.ceil(len(template) / max_template)))
         template = template[::self.stride]
         w = np.ones(template.shape[1]) if weights is None else np.asarray(weights, dtype=np.float64)
         self.weight_sum = float(w.sum())
         self.truncation_m = float(truncation_m)
-        eps = accept_rms_m ** 2 * len(template) * self.weight_sum
-        self.spring = Spring(template, threshold=eps, truncation_m=truncation_m, weights=w,
+        self.spring = Spring(template, threshold=0.0, truncation_m=truncation_m, weights=w,
                              step_weights=step_weights)
+        self.still_rms_m = still_rms(template, self.spring.cost, self.weight_sum)
+        self.accept_rms_m = min(float(accept_rms_m), float(still_ratio) * self.still_rms_m)
+        self.spring.threshold = self.accept_rms_m ** 2 * len(template) * self.weight_sum
+        self._pose0, self._w = template[0].copy(), w
+        excursion = self.spring.cost(template[0], 0, len(template)).max() / self.weight_sum
+        self.near_m = float(near_ratio) * math.sqrt(excursion)
+        self._near_cost = self.near_m ** 2 * self.weight_sum
         self.rest = RestDetector(rate_hz, speed_mps=speed_mps, rest_s=rest_s)
-        self.slack = self.rest.frames            # a match may begin this long after rest ends
         self.n_template = len(template)
         self.reset()
 
@@ -236,9 +294,12 @@ class RepetitionTracker(Stage):
         self._t = -1
         self._rep = -1
         self._active = False
+        self._chain = False          # the current repetition began without rest: chain the next
         self._was_rest = False
-        self._since_rest = 10 ** 9
-        self._seen_rest = False
+        self._was_near = False
+        self._c0, self._rises = _INF, 0   # start-pose cost of the last frame; frames it has risen
+        self._realigned = -(10 ** 9)      # the frame of the last realignment
+        self._c0_apex = self._c0_low = 0.0    # largest start-pose cost since the last realignment; least since
         self._leaves: deque[int] = deque(maxlen=64)    # recent frames where the learner left rest
         self._arrives: deque[int] = deque(maxlen=64)   # ... and where it came to rest
 
@@ -246,28 +307,65 @@ class RepetitionTracker(Stage):
         x, progress = item
         self._t += 1
         at_rest = self.rest.update(x)[0]
+        x = np.asarray(x, dtype=np.float64)
+        column = seen_cost(self.spring.cost, x) if self._t % self.stride == 0 else None
+        c0 = float(column[0]) if column is not None else self._start_pose_cost(x)
+        near = c0 <= self._near_cost
+        self._rises = self._rises + 1 if c0 > self._c0 else 0
+        self._c0 = c0
+        if c0 > self._c0_apex:                 # farthest from the start pose in this attempt ...
+            self._c0_apex, self._c0_low = c0, c0
+        self._c0_low = min(self._c0_low, c0)   # ... and closest to it since
         leaving = self._was_rest and not at_rest
         arriving = at_rest and not self._was_rest
-        self._since_rest = 0 if at_rest else self._since_rest + 1
-        self._seen_rest = self._seen_rest or at_rest
+        moving = self.rest.speed >= self.rest.speed_mps
+        departing = self._was_near and not near and moving    # moving off the start pose
         if leaving:
             self._leaves.append(self._t)
         elif arriving:
             self._arrives.append(self._t)
         ended = []
-        if leaving and self._active and progress >= 0.9:   # next repetition begins before SPRING confirmed
+        # in continuous motion the learner may never come near the start pose: having passed its
+        # closest to it (3 frames moving away) at the end of the template also begins the next
+        # (it came back from the attempt's farthest point to 0.7 of its cost, not a drift away)
+        turn = (self._chain and self._rises == 3 and moving and self._c0_low <= 0.7 * self._c0_apex)
+        fresh = self._t - self._realigned <= self.rest.frames    # progress still from before a realign
+        done = (leaving or departing or turn) and self._active and progress >= 0.9 and not fresh
+        if done:
             ended += self._flush()
-        armed = self._seen_rest and self._since_rest <= self.slack and not self._active
-        if self._t % self.stride == 0:
-            ended += [self._close(m) for m in self.spring.update((x, armed))]
-        started = leaving and not self._active
+        chain = self._chain
+        if column is not None:
+            ended += [self._close(m) for m in self.spring.step(column)]
+        started = False
+        if not self._active:
+            if leaving:
+                started, self._chain = True, False
+            elif departing or ((ended or done) and chain and not at_rest):
+                started, self._chain = True, True
         if started:
             self._rep += 1
             self._active = True
         elif arriving and self._active and progress >= 0.9 and not ended:
             ended += self._flush()
-        self._was_rest = at_rest
-        return [RepUpdate(started, ended, at_rest, self._rep)]
+        self._was_rest, self._was_near = at_rest, near
+        realign = (started and self._rep >= 1) or (done and (departing or turn))   # a new attempt
+        if realign:
+            self._realigned = self._t
+            self._c0_apex = self._c0_low = 0.0
+        return [RepUpdate(started, ended, at_rest, self._rep, realign)]
+
+    def _start_pose_cost(self, x: np.ndarray) -> float:
+        """``seen_cost`` of ``x`` against the template's first pose alone, without LocalCost's
+        set-up (this runs every frame; the full column only every ``stride`` frames)."""
+        d = x - self._pose0
+        d2 = np.minimum(np.einsum("jk,jk->j", d, d), self.spring.cost.tau2)
+        total = float(d2 @ self._w)
+        if math.isfinite(total):
+            return total
+        ok = np.isfinite(d2)
+        seen = float(self._w[ok].sum())
+        return float(d2[ok] @ self._w[ok]) * self.weight_sum / seen if seen > 0 else \
+            self.spring.cost.tau2 * self.weight_sum
 
     def force_start(self) -> int:
         """A repetition starts now (a user reset): returns its id."""
@@ -286,7 +384,7 @@ class RepetitionTracker(Stage):
     def start_of(self, start: int, end: int) -> int:
         """The repetition start for a match over frames ``start..end``: where the learner left
         rest for it (see the module docstring), or ``start`` when no such leaving is known."""
-        left = [f for f in self._leaves if f <= start]
+        left = [f for f in self._leaves if start - self.rest.frames - self.stride <= f <= start]
         came = [f for f in self._arrives if f <= start]
         if left and (not came or left[-1] > came[-1]):     # moving at the match start: it left just before
             return left[-1]
@@ -294,7 +392,9 @@ class RepetitionTracker(Stage):
         return later[0] if later else start
 
     def _close(self, m: SpringMatch) -> tuple[int, int, int, float, float]:
-        rep = max(self._rep, 0)
+        if not self._active:                 # a match with no start seen (e.g. moving from the first frame)
+            self._rep += 1
+        rep = self._rep
         self._active = False
         frames = max(self.n_template, m.end - m.start + 1)
         start, end = m.start * self.stride, m.end * self.stride
