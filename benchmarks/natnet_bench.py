@@ -2,12 +2,13 @@
 
 - ``decode_packets_per_s``: ``protocol.decode`` of one bitstream-3.1 FRAMEOFDATA with 51 labelled
   markers (plus their marker-set block) and a 21-bone skeleton, on one core.
-  ``frame_to_joints_per_s`` adds the driver's per-frame work (marker table + marker set apply).
+  ``frame_to_joints_per_s`` adds the driver's per-frame joint mapping (``_Mapper.apply``).
 - ``added_latency_p50_ms`` / ``_p99_ms``: the real chain — our simulator (its own process)
   replaying OpenCap DJAsym1 (51 markers) over loopback UDP, the NatNet driver, and a
-  ``runtime.bus.Publisher``
-  sending to a bound subscriber — timed from ``time.monotonic_ns()`` right after ``recvfrom`` to
-  the return of ``send_frame``.
+  ``runtime.bus.Publisher`` sending to a bound subscriber, in a process set up the way
+  ``coach-live drive natnet`` sets up its own (``defer_io_threads``) — timed from
+  ``time.monotonic_ns()`` right after ``recvfrom`` to the return of ``send_frame``, each frame
+  against its own datagram's receive time.
 - ``reconnect_s``: the simulator is stopped, restarted on the same ports, and the time from the
   restart to the next frame the driver delivers is measured.
 
@@ -34,7 +35,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from _natnet_util import free_udp_ports  # noqa: E402
 from conftest import SHARED_DATA  # noqa: E402
 
-from coach_live.runtime.bus import Publisher, Subscriber  # noqa: E402
+from coach_live.runtime.bus import Publisher, Subscriber, defer_io_threads  # noqa: E402
 from drivers.natnet import protocol as P  # noqa: E402
 from drivers.natnet.driver import NatNetDriver, _Mapper  # noqa: E402
 from simulators.natnet.recording import load_recording  # noqa: E402
@@ -82,26 +83,31 @@ def _simulator_process(ports: list[int]) -> subprocess.Popen:
 
 
 def bench_latency(rec, n_frames: int) -> dict:
+    defer_io_threads()                 # as `coach-live drive natnet` sets up its process
     sub = Subscriber("tcp://127.0.0.1:0", bind=True)
     pub = Publisher(sub.endpoint)
     pub.wait_subscribed("frame/", 5.0)
     ports = free_udp_ports(2)
     server = _simulator_process(ports)
     driver = NatNetDriver("127.0.0.1", command_port=ports[0])
+    # The receive time of each delivered frame, in delivery order: the driver computes a
+    # frame's capture time exactly once, for the frames it delivers (not for those it drops as
+    # late or unmappable), so each frame pairs with its own datagram's receive time.
     recv_times: deque[int] = deque()
-    poll = driver.client.poll
+    capture_ns = driver._capture_ns
 
-    def spy(timeout_s: float):
-        got = poll(timeout_s)
-        recv_times.extend(rf.recv_ns for rf in got)
-        return got
+    def spy(rf):
+        recv_times.append(rf.recv_ns)
+        return capture_ns(rf)
 
-    driver.client.poll = spy  # type: ignore[method-assign]
+    driver._capture_ns = spy  # type: ignore[method-assign]
     added: list[float] = []
     try:
         deadline = time.monotonic() + n_frames / rec.rate_hz + 10
         while len(added) < n_frames and time.monotonic() < deadline:
-            for f in driver.read(0.05):
+            frames = driver.read(0.05)
+            assert len(frames) == len(recv_times), "frames and receive times out of step"
+            for f in frames:
                 pub.send_frame(f)
                 added.append((time.monotonic_ns() - recv_times.popleft()) / 1e6)
             while sub.recv(0) is not None:

@@ -40,6 +40,28 @@ def context() -> zmq.Context:
     return zmq.Context.instance()
 
 
+def defer_io_threads() -> bool:
+    """Let this process's ZeroMQ I/O threads wait for a free core instead of preempting the sender.
+
+    For publish-only processes (drivers).  Every ``send`` wakes the I/O thread; as an ordinary
+    thread it preempts the sending thread on its own core, and where the cores are shared with
+    other busy processes the sender may then not get its core back for a scheduler tick (4 ms):
+    that made the NatNet driver's p99 added latency 4.8 ms for 0.5 ms of work.  A
+    ``SCHED_BATCH`` thread never preempts on wake-up, so the I/O thread runs on an idle core at
+    once, or right after the sender goes back to waiting for input.  Not for processes that
+    receive (the engine): there the I/O thread's wake-up is what delivers the input.  Call it
+    before the process's first socket (the I/O threads start with it).  False where the
+    platform has no ``SCHED_BATCH`` (then nothing changes).
+    """
+    import os
+
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return False
+    context().set(zmq.THREAD_SCHED_POLICY, policy)
+    return True
+
+
 def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: CurveKeys | None,
                 options: Iterable[tuple[int, int]] = ()) -> zmq.Socket:
     """A socket with ``options`` and CURVE applied, bound or connected to every endpoint.

@@ -170,7 +170,14 @@ class NatNetClient:
             self._bitstream_pending = None
 
     def poll(self, timeout_s: float = 0.1) -> list[ReceivedFrame]:
-        """Do due sends, wait at most ``timeout_s`` for packets, and return the frames received."""
+        """Do due sends, wait at most ``timeout_s`` for packets, and return the frames received.
+
+        Returns as soon as one datagram has yielded a frame, without reading what queued behind
+        it: that frame is published first, and the next call finds the rest ready at once.
+        (Draining a burst before returning made its first frame wait for the decoding of all
+        the others, and every drain ended in a failing read.)  Non-frame packets — SERVERINFO,
+        MODELDEF, responses — are handled on the way, up to :data:`MAX_BATCH` per wake-up.
+        """
         if self._closed:
             raise DeviceError("NatNet client is closed; create a new driver to read again")
         out: list[ReceivedFrame] = []
@@ -193,6 +200,8 @@ class NatNetClient:
                         continue             # not from our server
                     self._last_rx = now_ns / 1e9
                     self._handle(data, now_ns, out)
+                    if out:
+                        return out
             if out or time.monotonic() >= deadline:
                 return out
 

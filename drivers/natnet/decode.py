@@ -121,20 +121,27 @@ def _decode_analog(b: _Buf, what: str, version: Version) -> list[AnalogData]:
 
 
 def decode_frame(b: _Buf, version: Version) -> FrameOfData:
-    """FRAMEOFDATA payload (cursor after the 4-byte header)."""
-    f = FrameOfData(frame_number=b.i32())
+    """FRAMEOFDATA payload (cursor after the 4-byte header).
+
+    Fields are gathered first and the frame is built once at the end, so that none of its
+    default (empty) arrays is made only to be replaced: this runs for every frame received.
+    """
+    kw: dict = {"frame_number": b.i32()}
     n = b.count(5, "marker set")
     b.skip_size(version)
+    marker_sets = []
     for _ in range(n):
         name = b.cstr()
         nm = b.count(12, "marker-set marker")
-        f.marker_sets.append((name, b.array(_VEC3, 3 * nm).reshape(nm, 3)))
+        marker_sets.append((name, b.array(_VEC3, 3 * nm).reshape(nm, 3)))
+    kw["marker_sets"] = marker_sets
     n = b.count(12, "unlabeled marker")
     b.skip_size(version)
-    f.unlabeled = b.array(_VEC3, 3 * n).reshape(n, 3)
+    kw["unlabeled"] = b.array(_VEC3, 3 * n).reshape(n, 3)
     n = b.count(32, "rigid body")
     b.skip_size(version)
-    f.rigid_bodies, f.rigid_body_markers = _decode_rigid_bodies(b, n, version)
+    kw["rigid_bodies"], kw["rigid_body_markers"] = _decode_rigid_bodies(b, n, version)
+    skeletons = []
     if version >= (2, 1):
         n = b.count(8, "skeleton")
         b.skip_size(version)
@@ -142,7 +149,9 @@ def decode_frame(b: _Buf, version: Version) -> FrameOfData:
             sid = b.i32()
             nrb = b.count(32, "skeleton rigid body")
             rbs, rbm = _decode_rigid_bodies(b, nrb, version)
-            f.skeletons.append(SkeletonData(sid, rbs, rbm))
+            skeletons.append(SkeletonData(sid, rbs, rbm))
+    kw["skeletons"] = skeletons
+    assets = []
     if version >= (4, 1):
         n = b.count(12, "asset")
         b.skip_size(version)
@@ -151,34 +160,33 @@ def decode_frame(b: _Buf, version: Version) -> FrameOfData:
             nrb = b.count(RIGID_BODY_DTYPE.itemsize, "asset rigid body")
             rbs = b.array(RIGID_BODY_DTYPE, nrb)
             nmk = b.count(MARKER_DTYPE.itemsize, "asset marker")
-            f.assets.append(AssetData(aid, rbs, b.array(MARKER_DTYPE, nmk)))
+            assets.append(AssetData(aid, rbs, b.array(MARKER_DTYPE, nmk)))
+    kw["assets"] = assets
     if version >= (2, 3):
         n = b.count(20, "labeled marker")
         b.skip_size(version)
-        f.labeled = _decode_labeled(b, n, version)
-    if version >= (2, 9):
-        f.force_plates = _decode_analog(b, "force plate", version)
-    if version >= (2, 11):
-        f.devices = _decode_analog(b, "device", version)
+        kw["labeled"] = _decode_labeled(b, n, version)
+    kw["force_plates"] = _decode_analog(b, "force plate", version) if version >= (2, 9) else []
+    kw["devices"] = _decode_analog(b, "device", version) if version >= (2, 11) else []
     if version < (3, 0):
-        f.latency = _F.unpack_from(b.data, b.need(4))[0]
-    f.timecode, f.timecode_sub = b.unpack(_TC)
+        kw["latency"] = _F.unpack_from(b.data, b.need(4))[0]
+    kw["timecode"], kw["timecode_sub"] = b.unpack(_TC)
     if version >= (2, 7):
-        f.timestamp = _D.unpack_from(b.data, b.need(8))[0]
+        kw["timestamp"] = _D.unpack_from(b.data, b.need(8))[0]
     elif version >= (2, 6):
-        f.timestamp = _F.unpack_from(b.data, b.need(4))[0]
+        kw["timestamp"] = _F.unpack_from(b.data, b.need(4))[0]
     if version >= (3, 0):
-        f.stamp_camera_mid_exposure, f.stamp_data_received, f.stamp_transmit = b.unpack(_STAMPS)
+        kw["stamp_camera_mid_exposure"], kw["stamp_data_received"], kw["stamp_transmit"] = b.unpack(_STAMPS)
     if version >= (4, 1):
-        f.precision_secs, f.precision_frac = b.unpack(_TC)
+        kw["precision_secs"], kw["precision_frac"] = b.unpack(_TC)
     if version >= (2, 6):
-        f.params = _h.unpack_from(b.data, b.need(2))[0]
+        kw["params"] = _h.unpack_from(b.data, b.need(2))[0]
     left = b.end - b.off
     if left >= 4:
         b.need(4)                        # end-of-data tag
         left -= 4
-    f.trailing = left
-    return f
+    kw["trailing"] = left
+    return FrameOfData(**kw)
 
 
 def _decode_versions(b: _Buf) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]]:

@@ -1,9 +1,10 @@
 """The NatNet driver: Motive's stream → joint-centre :class:`~coach_live.model.Frame` s.
 
 Joint centres come from the labelled markers through the marker-set configs (the same ones the
-file importers use: ``MarkerSet.compile(labels).apply`` per frame), directly when the markers
-are already joint centres (our simulator's ``coach_live`` set), or from a streamed skeleton's
-bone origins (global coordinates).  Motive is Y-up metres, like us, so positions pass unchanged.
+file importers use: ``MarkerSet.compile(labels)``; a set without non-linear virtual markers runs
+as :class:`~.labels.LinearJoints`, which gives what its ``apply`` gives in fewer calls),
+directly when the markers are already joint centres (our simulator's ``coach_live`` set), or
+from a streamed skeleton's bone origins (global coordinates).  Motive is Y-up metres, like us, so positions pass unchanged.
 
 Timing: ``time_s`` is Motive's frame timestamp (kept monotonic across a server restart);
 ``capture_ns`` is the camera mid-exposure on our monotonic clock when the frame has hi-res
@@ -25,7 +26,7 @@ from drivers.base import Driver
 
 from . import protocol as P
 from .client import NatNetClient, ReceivedFrame
-from .labels import MarkerTable, marker_table, skeleton_bones
+from .labels import LinearJoints, MarkerTable, marker_table, skeleton_bones
 
 CLOCK_WINDOW = 240
 PENDING_MAX = 480                      # frames kept while MODELDEF is awaited (4 s at 120 Hz)
@@ -43,8 +44,14 @@ class ClockMap:
         return ticks * 1_000_000_000 // self.hz
 
     def update(self, transmit_ticks: int, recv_ns: int) -> None:
-        self._offsets.append(recv_ns - self.to_ns(transmit_ticks))
-        self.offset_ns = min(self._offsets)
+        offset = recv_ns - self.to_ns(transmit_ticks)
+        offsets = self._offsets
+        leaving = offsets[0] if len(offsets) == CLOCK_WINDOW else None
+        offsets.append(offset)
+        if self.offset_ns is None or offset <= self.offset_ns:
+            self.offset_ns = offset
+        elif leaving == self.offset_ns:              # the minimum left the window (rare)
+            self.offset_ns = min(offsets)
 
     def local(self, ticks: int) -> int:
         return self.to_ns(ticks) + (self.offset_ns or 0)
@@ -56,6 +63,7 @@ class _Mapper:
     def __init__(self, model: P.ModelDef, markerset: str | None, source: str) -> None:
         self.table: MarkerTable | None = None
         self.compiled = None
+        self.linear: LinearJoints | None = None
         self.direct: np.ndarray | None = None
         self.bones: tuple[int, dict[int, str]] | None = None
         table = marker_table(model)
@@ -65,10 +73,15 @@ class _Mapper:
             if all(lab in JOINTS for lab in labels) and not markerset:
                 self.joints = tuple(j for j in JOINTS if j in labels)
                 self.direct = np.array([labels.index(j) for j in self.joints])
+                weights = np.zeros((len(self.joints), len(labels)))
+                weights[np.arange(len(self.joints)), self.direct] = 1.0
+                self.linear = LinearJoints(table, weights)
                 return
             try:
                 self.compiled = _compile(labels, markerset)
                 self.joints = tuple(self.compiled.joints)
+                if self.compiled.weights.shape[1] == len(labels):    # no non-linear virtual markers
+                    self.linear = LinearJoints(table, self.compiled.weights)
                 return
             except MarkerSetError:
                 if source == "markers":
@@ -88,6 +101,10 @@ class _Mapper:
 
     def apply(self, f: P.FrameOfData) -> tuple[np.ndarray, np.ndarray] | None:
         if self.table is not None:
+            if self.linear is not None:
+                got = self.linear.apply(f.labeled)
+                if got is not None:
+                    return got
             pts, valid = self.table.points(f.labeled)
             if self.direct is not None:
                 return pts[self.direct], valid[self.direct]

@@ -69,6 +69,55 @@ class MarkerTable:
         return pts, valid
 
 
+class LinearJoints:
+    """Joint centres that are fixed weighted sums of labelled markers, read straight from a frame.
+
+    The same result as :meth:`MarkerTable.points` followed by a marker set without non-linear
+    (virtual) columns — ``weights`` (J, M) over the table's labels; a joint is valid when every
+    marker it weighs is present, not occluded and finite — in about a dozen numpy calls: the
+    frame's id layout (which repeats from frame to frame) is compiled once into weights over the
+    frame's own record order.  This is the driver's hot path, run right after each datagram
+    wakes the process, when every extra call costs several times what it costs warm.
+    """
+
+    def __init__(self, table: MarkerTable, weights: np.ndarray) -> None:
+        self.table = table
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self._ids: bytes | None = None            # the id layout compiled (raw bytes)
+        self._layout: tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _compile(self, ids: np.ndarray, raw: bytes) -> None:
+        self._ids = raw
+        mask, cols = self.table.columns(ids.astype(np.int64))
+        if len(np.unique(cols)) != len(cols):
+            self._layout = None                    # a label streamed twice: the general path decides
+            return
+        w = self.weights[:, cols]
+        absent = np.ones(self.weights.shape[1], bool)
+        absent[cols] = False
+        missing = (self.weights[:, absent] != 0).any(axis=1)
+        keep = None if mask.all() else np.flatnonzero(mask)
+        self._layout = (keep, w, (w != 0).astype(np.float64), missing)
+
+    def apply(self, labeled: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(J, 3) float64 joint positions (NaN where invalid) and (J,) valid; None when the
+        frame streams a label twice (use the table and the marker set instead)."""
+        ids = labeled["id"]
+        raw = ids.tobytes()
+        if raw != self._ids:
+            self._compile(ids, raw)
+        if self._layout is None:
+            return None
+        keep, w, nonzero, missing = self._layout
+        pos, params = labeled["pos"], labeled["params"]
+        if keep is not None:
+            pos, params = pos[keep], params[keep]
+        ok = ((params & P.MARKER_OCCLUDED) == 0) & np.isfinite(pos).all(axis=1)
+        joints = w @ np.where(ok[:, None], pos, 0.0)
+        valid = (nonzero @ ~ok == 0) & ~missing
+        return np.where(valid[:, None], joints, np.nan), valid
+
+
 def marker_table(model: P.ModelDef) -> MarkerTable:
     """Labels of every labelled marker MODELDEF describes."""
     sets = [d for d in model.of(P.MarkerSetDescription) if d.name.lower() != "all"]
