@@ -6,7 +6,7 @@
 - ``added_latency_p50_ms`` / ``_p99_ms``: the real chain — our simulator (its own process)
   replaying OpenCap DJAsym1 (51 markers) over loopback UDP, the NatNet driver, and a
   ``runtime.bus.Publisher`` sending to a bound subscriber, in a process set up the way
-  ``coach-live drive natnet`` sets up its own (``defer_io_threads``) — timed from
+  ``coach-live drive`` sets up every driver process (``defer_io_threads``) — timed from
   ``time.monotonic_ns()`` right after ``recvfrom`` to the return of ``send_frame``, each frame
   against its own datagram's receive time.
 - ``reconnect_s``: the simulator is stopped, restarted on the same ports, and the time from the
@@ -83,7 +83,7 @@ def _simulator_process(ports: list[int]) -> subprocess.Popen:
 
 
 def bench_latency(rec, n_frames: int) -> dict:
-    defer_io_threads()                 # as `coach-live drive natnet` sets up its process
+    defer_io_threads()                 # as `coach-live drive` sets up every driver process
     sub = Subscriber("tcp://127.0.0.1:0", bind=True)
     pub = Publisher(sub.endpoint)
     pub.wait_subscribed("frame/", 5.0)

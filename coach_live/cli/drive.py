@@ -14,4 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..runtime.bus import defer_io_threads
+
+    defer_io_threads()  # a driver only publishes: its sends must not hand its core to ZeroMQ's I/O thread
     return run_registry(args, "drive")

@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import CoachLiveError
-    from coach_live.runtime.bus import Publisher, defer_io_threads
+    from coach_live.runtime.bus import Publisher
     from coach_live.runtime.session_config import load_session_config
 
     from .driver import NatNetDriver
@@ -57,7 +57,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
     frames = args.frames or cfg.endpoints["frames"]
     # before Motive is contacted: a bad endpoint or missing keys stop here
-    defer_io_threads()                 # publish-only process: sends must not hand away the core
     pub = Publisher(frames, bind=args.bind, keys=cfg.server_keys() if args.bind else cfg.client_keys())
     try:
         driver = NatNetDriver(args.server, command_port=args.command_port, data_port=args.data_port,
