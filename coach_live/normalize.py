@@ -24,6 +24,7 @@ Invalid joints are skipped in the fits and stay invalid (NaN) in the output.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Sequence
 
@@ -102,6 +103,9 @@ def _median_lengths(positions: np.ndarray, valid: np.ndarray, parents: np.ndarra
     return out
 
 
+_ONES3 = np.ones(3)          # sums the three coordinates of (J, 3) squares in one product
+
+
 class _Tree:
     """Precomputed chains of a skeleton: each joint's root and its (J, J) path matrix
     (``path[c, b]`` = 1 when joint b's bone to its parent lies between c's root and c)."""
@@ -122,6 +126,7 @@ class _Tree:
         self.bone_len = np.zeros(n)
         self.bone_len[self.has_parent] = lengths
         self.all_finite = bool(np.isfinite(self.bone_len).all())
+        self.root_one = (~self.has_parent).astype(np.float64)   # 1 at roots: a divisor for their zero bone
 
 
 def retarget(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray,
@@ -257,18 +262,24 @@ class _Kernel:
         return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation)
 
     def apply_one(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``apply`` on one frame (J, 3), (J,): the same numbers (the same operations on 2-D arrays,
-        which a live stream pays for every frame), falling back to ``apply`` off the common case
-        (a joint missing, a zero-length bone, placement other than once)."""
+        """``apply`` on one frame (J, 3), (J,): the same numbers up to rounding (the same steps on
+        2-D arrays with matrix products and in-place updates, which a live stream pays for every
+        frame), falling back to ``apply`` off the common case (a joint missing, a zero-length
+        bone, placement other than once)."""
         tr = self.tree
         if self.placement == "once" and self.retarget_bones and tr.all_finite and valid.all():
             d = pos - pos[tr.parent]
-            n = np.sqrt(np.einsum("jk,jk->j", d, d))
-            n[tr.roots] = 1.0                            # roots have no bone (d = 0): any divisor
+            n = d * d
+            n = np.sqrt(n @ _ONES3)
+            n += tr.root_one                             # roots have no bone (d = 0): any divisor
             if n.min() > 0:                              # False for a zero-length bone or NaN
-                v = d * (tr.bone_len / n)[:, None]
-                shaped = pos[tr.root] + np.einsum("cb,bk->ck", tr.path, v)
-                return shaped @ cal.rotation.T + cal.translation, valid.copy()
+                np.divide(tr.bone_len, n, out=n)
+                d *= n[:, None]
+                shaped = tr.path @ d
+                shaped += pos[tr.root]
+                out = shaped @ cal.rotation.T
+                out += cal.translation
+                return out, valid.copy()
         out, ok = self.apply(cal, pos[None], valid[None])
         return out[0], ok[0]
 
@@ -326,7 +337,7 @@ class Normalizer(Stage):
         if key is self._same or (isinstance(key, tuple) and key == self.reference.joints):   # no gather needed
             self._same = key
             pos = np.array(frame.positions, dtype=np.float64)
-            if np.isfinite(pos).all():
+            if math.isfinite(pos.sum()):                 # all finite (an overflow only takes the long way)
                 return pos, np.array(frame.valid, dtype=bool)
             return pos, np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(pos), axis=1)
         key = tuple(key)
@@ -432,7 +443,7 @@ def normalize_motion(learner: Motion, expert: Motion, *, calibration_s: float = 
                      placement: str = "once", retarget: bool = True) -> Motion:
     """A whole learner motion normalised onto ``expert`` (joints: those both carry).
 
-    Same numbers as streaming ``learner.frames()`` through a :class:`Normalizer`.
+    Same numbers (to rounding) as streaming ``learner.frames()`` through a :class:`Normalizer`.
     ``normalize_motion(expert, expert)`` gives the expert's own canonical skeleton.
     """
     joints = Skeleton(learner.joints).intersection(Skeleton(expert.joints)).joints

@@ -19,6 +19,9 @@ from ..model import Arrow, Skeleton
 from .stage import Stage
 
 
+_ONES3 = np.ones(3)          # sums the coordinates of (G, 3) squares in one product
+
+
 class Aggregator(Stage):
     """``update((learner (J,3), diff (J,3)))`` → ``[list[Arrow]]``, one arrow per group."""
 
@@ -70,6 +73,7 @@ class Aggregator(Stage):
             w = self.weights[use]
             mat[g, use] = w / w.sum() if w.sum() > 0 else 1.0 / len(use)
         self.names, self.matrix, self.live = names, mat, live
+        self._identity = mat.shape[0] == mat.shape[1] and bool((mat == np.eye(len(mat))).all())
 
     # --- stream ----------------------------------------------------------------------------
     def arrays(self, learner: np.ndarray, diff: np.ndarray, *,
@@ -79,9 +83,12 @@ class Aggregator(Stage):
         ``finite=True`` says the caller knows both arrays are finite (skips the check)."""
         if not finite and not (np.isfinite(learner).all() and np.isfinite(diff).all()):
             learner, diff = np.nan_to_num(learner), np.nan_to_num(diff)
-        origin = self.matrix @ learner
-        vector = self.matrix @ diff
-        length = np.sqrt(np.einsum("gk,gk->g", vector, vector))
+        if self._identity:                              # joint level, every joint enabled: no averaging
+            origin, vector = learner.copy(), diff.copy()
+        else:
+            origin, vector = self.matrix @ learner, self.matrix @ diff
+        length = vector * vector
+        length = np.sqrt(length @ _ONES3)
         visible = length >= self.sensitivity_m
         visible &= self.live
         if not self.sensitivity_m > 0:                 # a zero threshold still hides zero-length arrows

@@ -36,10 +36,11 @@ _INF = np.inf
 class LocalCost:
     """Robust pose-to-poses cost: one learner pose against a range of expert poses.
 
-    The per-joint squared distances are ``|E|² − 2 E·x + |x|²`` with ``|E|²`` precomputed and the
-    expert stored per coordinate as (N, J) planes, so one frame costs three fused multiply-adds
-    over (M, J) — no (M, J, 3) difference array and no BLAS call (whose threads only add
-    latency at these sizes).
+    The expert is stored per coordinate as three (N, J) planes in one (3, N, J) array, so one
+    frame costs five array operations over (3, M, J): the difference (into a reused buffer),
+    its square, and the sum of the three planes — no (M, J, 3) reduction over a length-3 axis
+    and no BLAS call.  Differences rather than ``|E|² − 2 E·x + |x|²``: exact zeros for
+    identical poses and no cancellation.
     """
 
     def __init__(self, expert: np.ndarray, *, loss: str = "truncated", truncation_m: float = 0.08,
@@ -54,21 +55,18 @@ class LocalCost:
         self.loss = loss
         self.tau2 = float(truncation_m) ** 2
         self.weights = np.ones(j) if weights is None else np.asarray(weights, dtype=np.float64).copy()
-        self._planes = [np.ascontiguousarray(expert[:, :, c]) for c in range(3)]
-        self._norm2 = (expert ** 2).sum(axis=2)
+        self._planes = np.ascontiguousarray(expert.transpose(2, 0, 1))     # (3, N, J)
+        self._buf = np.empty((3, 0, j))        # differences, reused (grown to the widest range asked)
 
     def joint_sq(self, x: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        """(hi−lo, J) squared joint distances of pose ``x`` (J, 3) to expert frames lo..hi−1."""
-        m = -2.0 * x
-        ex, ey, ez = self._planes
-        d2 = ex[lo:hi] * m[:, 0]
-        tmp = ey[lo:hi] * m[:, 1]
-        d2 += tmp
-        np.multiply(ez[lo:hi], m[:, 2], out=tmp)
-        d2 += tmp
-        d2 += self._norm2[lo:hi]
-        d2 += (x * x).sum(axis=1)
-        np.maximum(d2, 0.0, out=d2)
+        """(hi−lo, J) squared joint distances of pose ``x`` (J, 3) to expert frames lo..hi−1
+        (a fresh array the caller may overwrite)."""
+        if self._buf.shape[1] < hi - lo:
+            self._buf = np.empty((3, hi - lo, self.n_joints))
+        d = np.subtract(self._planes[:, lo:hi], x.T[:, None, :], out=self._buf[:, :hi - lo])
+        np.multiply(d, d, out=d)
+        d2 = d[0] + d[1]
+        d2 += d[2]
         return d2
 
     def __call__(self, x: np.ndarray, lo: int, hi: int, valid: np.ndarray | None = None) -> np.ndarray:

@@ -35,6 +35,9 @@ from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
 
 
+_ONES3 = np.ones(3)          # sums the coordinates of (J, 3) squares in one product
+
+
 class Comparator:
     """Compare one performer's stream with ``expert``; see the module docstring for the stages."""
 
@@ -223,15 +226,17 @@ class Comparator:
         self._counts["frames_out"] += 1
         e = self._expert_pos[i]
         diff = e - pose
-        dist = np.sqrt(np.einsum("jk,jk->j", diff, diff))
+        sq = diff * diff
+        sq = sq @ _ONES3                              # squared distance per joint
+        dist = np.sqrt(sq)
         complete = valid is self._all_joints or bool(valid.all())
         tempo, timing = self.temporal.update((k, pose if complete else np.where(valid[:, None], pose, e), i))[0]
         self._progress = i / self._last
         if complete:
-            self._sq_sum += float(dist @ dist)
+            self._sq_sum += float(sq.sum())
             self._sq_n += len(dist)
         elif valid.any():
-            self._sq_sum += float(dist[valid] @ dist[valid])
+            self._sq_sum += float(sq[valid].sum())
             self._sq_n += int(valid.sum())
         score = float("nan")
         if self._sq_n:
@@ -240,7 +245,7 @@ class Comparator:
         agg = self.aggregator
         origin, vector, visible, length = agg.arrays(pose, diff, finite=complete)
         shown = visible.tolist()
-        arrows = list(map(Arrow, agg.names, origin, vector, shown))
+        arrows = list(map(Arrow, agg.names, list(origin), list(vector), shown))   # rows as views, built in C
         text = ""
         if True in shown:
             g = int(np.argmax(np.where(visible, length, -1.0)))

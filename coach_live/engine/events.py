@@ -10,9 +10,11 @@ the type table (rows/columns V, P, S, E).  Recurrence (symmetric1):
 Online (:class:`OnlineEventDTW`), each confirmed learner event adds one column over the expert's
 events, computed with the prefix-sum / running-minimum form (algorithms.md §2.2), so column t
 equals column t of the offline matrix exactly; the live match of the newest learner event is
-``argmin_j D(t, j)`` (open end).  Event sequences are tens of events per repetition, so the
-online column is a plain float loop (the same operations in the same order as the numpy form
-of the offline :func:`event_dtw`, hence the same numbers, at a fraction of the call overhead).
+``argmin_j D(t, j)`` (open end).  Event sequences are tens of events per repetition: below
+``NUMPY_FROM`` expert events the online column is a plain float loop, above it the numpy form
+(about a dozen array calls, whose cost hardly grows with the length).  Both do the same
+operations in the same order as the offline :func:`event_dtw` (prefix sums and running minima
+are sequential in numpy), hence the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -23,6 +25,11 @@ import numpy as np
 
 from .extrema import END, PEAK, START, VALLEY  # codes 0..3 index TABLE_4_1
 from .stage import Stage
+
+#: Expert sequences at least this long take the numpy column (shorter ones the float loop,
+#: whose per-event cost grows with the length while numpy's call overhead stays fixed; they
+#: cost the same at about 36 events).
+NUMPY_FROM = 36
 
 #: Table 4.1 of the source design: rows/columns V, P, S, E.
 TABLE_4_1 = np.array([[1.0, 5.0, 1.0, 1.0],
@@ -101,10 +108,12 @@ class OnlineEventDTW(Stage):
         self._rows = [self.weights[k, self.kinds].tolist() for k in range(len(self.weights))]
         self._values = self.values.tolist()
         self._times = self.times.tolist()
+        self._vectorised = len(self.kinds) >= NUMPY_FROM
+        self._row_arrays = [np.ascontiguousarray(self.weights[k, self.kinds]) for k in range(len(self.weights))]
         self.reset()
 
     def reset(self) -> None:
-        self._col: list[float] | None = None
+        self._col: list[float] | np.ndarray | None = None
 
     def update(self, item: tuple[int, float, float]) -> list[tuple[int, np.ndarray]]:
         if len(self.kinds) == 0:
@@ -121,6 +130,8 @@ class OnlineEventDTW(Stage):
         """
         if not self._values:
             return -1
+        if self._vectorised:
+            return self._match_numpy(int(kind), float(value), float(time))
         w = self._rows[int(kind)]
         ts = self.time_scale
         cost = []
@@ -148,6 +159,30 @@ class OnlineEventDTW(Stage):
                 col.append(acc + g)
         self._col = col
         return col.index(min(col))
+
+    def _match_numpy(self, kind: int, value: float, time: float) -> int:
+        """:meth:`match` for long expert sequences: :func:`event_cost` then :func:`_column`,
+        written out with in-place operations (the same arithmetic, so the same numbers)."""
+        dv = self.values - value
+        dt = self.times - time
+        if self.time_scale != 1.0:
+            dt *= self.time_scale                  # time_scale · (times − time), as event_cost
+        dv *= dv
+        dt *= dt
+        dv += dt
+        np.sqrt(dv, out=dv)
+        dv *= self._row_arrays[kind]
+        s = np.cumsum(dv, out=dv)
+        prev = self._col
+        if prev is not None:
+            a = np.empty_like(s)
+            a[0] = prev[0]
+            np.minimum(prev[1:], prev[:-1], out=a[1:])
+            a[1:] -= s[:-1]
+            np.minimum.accumulate(a, out=a)
+            s += a
+        self._col = s
+        return int(s.argmin())
 
     def batch(self, items: list) -> list[tuple[int, np.ndarray]]:
         if not items:

@@ -16,6 +16,7 @@ samples of delay.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -54,102 +55,85 @@ class ExtremumTracker(Stage):
         self._i = 0                                   # index of the next sample
         self._prev = np.zeros(d)
         self._prev_i = np.full(d, -1, dtype=np.int64)  # -1: no valid sample yet
-        self._rises = np.zeros(d, dtype=np.int64)
-        self._falls = np.zeros(d, dtype=np.int64)
-        self._rise_at = np.zeros(d, dtype=np.int64)
-        self._rise_val = np.zeros(d)
-        self._fall_at = np.zeros(d, dtype=np.int64)
-        self._fall_val = np.zeros(d)
-        self._trend = np.zeros(d, dtype=np.int8)
-        self._not_rising = np.ones(d, dtype=bool)      # trend != 1: a rise may still be confirmed
-        self._not_falling = np.ones(d, dtype=bool)     # trend != -1
+        # signed length of the current run: +r after r rises, −r after r falls (a rise ends a
+        # fall run and vice versa; an equal sample changes nothing), and where it began
+        self._run = np.zeros(d)
+        self._run_at = np.zeros(d, dtype=np.int64)
+        self._run_val = np.zeros(d)
+        self._trend = np.zeros(d)                     # confirmed trend: +1 rising, −1 falling, 0 none
         self._all_seen = d == 0                        # every signal has had a valid sample
 
     def update(self, item: tuple[np.ndarray, np.ndarray | None]) -> list[Event]:
         """One sample of every signal; ``valid`` None means "every finite value"."""
         x, valid = item
         x = np.asarray(x, dtype=np.float64).reshape(self.n_signals)
+        i = self._i
+        self._i += 1
+        if self._all_seen and valid is None and math.isfinite(x.sum()):   # (an overflow takes the long way)
+            return self._update_all(x, np.sign(x - self._prev), i)
         ok = np.isfinite(x)
         if valid is not None:
             ok &= np.asarray(valid, dtype=bool).reshape(self.n_signals)
-        i = self._i
-        self._i += 1
         if self._all_seen and ok.all():
-            return self._update_all(x, i)
+            return self._update_all(x, np.sign(x - self._prev), i)
         has_prev = self._prev_i >= 0
         first = ok & ~has_prev
         seen = ok & has_prev
-        up = seen & (x > self._prev)
-        down = seen & (x < self._prev)
-        rise_ok, fall_ok = self._runs(x, up, down)
+        step = np.sign(np.where(seen, x - self._prev, 0.0))
+        confirm = self._runs(x, step)
         np.copyto(self._prev, x, where=ok)
         np.copyto(self._prev_i, i, where=ok)
         self._all_seen = bool((self._prev_i >= 0).all())
-        if rise_ok is None:
+        if confirm is None:
             if not first.any():
                 return []
-            rise_ok = fall_ok = np.zeros(self.n_signals, dtype=bool)
-        return self._events(x, i, first, rise_ok, fall_ok)
+            confirm = np.zeros(self.n_signals, dtype=bool)
+        return self._events(x, i, first, confirm)
 
-    def _update_all(self, x: np.ndarray, i: int) -> list[Event]:
+    def _update_all(self, x: np.ndarray, step: np.ndarray, i: int) -> list[Event]:
         """The common case: every signal has a previous sample and this one is valid."""
-        up = x > self._prev
-        down = x < self._prev
-        rise_ok, fall_ok = self._runs(x, up, down)
+        confirm = self._runs(x, step)
         self._prev[:] = x
         self._prev_i.fill(i)
-        if rise_ok is None:
+        if confirm is None:
             return []
-        return self._events(x, i, None, rise_ok, fall_ok)
+        return self._events(x, i, None, confirm)
 
-    def _runs(self, x: np.ndarray, up: np.ndarray,
-              down: np.ndarray) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
-        """Advance the rise/fall runs by one sample; which signals confirm a rising/falling trend
-        ((None, None) when none does: the usual case, decided before the value checks)."""
-        start_rise = up & (self._rises == 0)
-        start_fall = down & (self._falls == 0)
-        np.copyto(self._rise_at, self._prev_i, where=start_rise)
-        np.copyto(self._rise_val, self._prev, where=start_rise)
-        np.copyto(self._fall_at, self._prev_i, where=start_fall)
-        np.copyto(self._fall_val, self._prev, where=start_fall)
-        self._rises *= ~down
-        self._rises += up
-        self._falls *= ~up
-        self._falls += down
-        n = self.threshold
-        rise_ok = self._rises >= n                   # a rise is only counted on an up step
-        rise_ok &= self._not_rising
-        fall_ok = self._falls >= n
-        fall_ok &= self._not_falling
-        if not (rise_ok.any() or fall_ok.any()):
-            return None, None
-        rise_ok &= up
-        rise_ok &= x - self._rise_val >= self.min_delta
-        fall_ok &= down
-        fall_ok &= self._fall_val - x >= self.min_delta
-        return rise_ok, fall_ok
+    def _runs(self, x: np.ndarray, step: np.ndarray) -> np.ndarray | None:
+        """Advance the runs by one sample (``step`` = sign of the change, 0 when equal or not
+        seen); which signals confirm a trend in the direction of their step (None when none
+        does: the usual case, decided before the value checks)."""
+        p = step * self._run                 # > 0: the run goes on; ≤ 0 with a step: a new run
+        length = np.maximum(p, 0.0)
+        sq = step * step                     # 1 for a step, 0 for none
+        length += sq                         # the run's length after this sample when stepping, else 0
+        start = length == 1.0                # a run begins at the previous sample
+        np.copyto(self._run_at, self._prev_i, where=start)
+        np.copyto(self._run_val, self._prev, where=start)
+        moved = sq > 0.0
+        np.copyto(self._run, length * step, where=moved)
+        confirm = length >= self.threshold   # a trend is only confirmed on a step in its direction
+        confirm &= step != self._trend
+        if not confirm.any():
+            return None
+        confirm &= np.abs(x - self._run_val) >= self.min_delta
+        return confirm
 
-    def _events(self, x: np.ndarray, i: int, first: np.ndarray | None, rise_ok: np.ndarray,
-                fall_ok: np.ndarray) -> list[Event]:
+    def _events(self, x: np.ndarray, i: int, first: np.ndarray | None, confirm: np.ndarray) -> list[Event]:
         events: list[Event] = []
-        hits = rise_ok | fall_ok if first is None else first | rise_ok | fall_ok
+        hits = confirm if first is None else first | confirm
         for s in np.flatnonzero(hits).tolist():
             if first is not None and first[s]:
                 events.append(Event(s, i, START, float(x[s]), i))
-            elif rise_ok[s]:
+            elif self._run[s] > 0:
                 if self._trend[s] == -1:
-                    events.append(Event(s, int(self._rise_at[s]), VALLEY, float(self._rise_val[s]), i))
-                self._set_trend(s, 1)
+                    events.append(Event(s, int(self._run_at[s]), VALLEY, float(self._run_val[s]), i))
+                self._trend[s] = 1.0
             else:
                 if self._trend[s] == 1:
-                    events.append(Event(s, int(self._fall_at[s]), PEAK, float(self._fall_val[s]), i))
-                self._set_trend(s, -1)
+                    events.append(Event(s, int(self._run_at[s]), PEAK, float(self._run_val[s]), i))
+                self._trend[s] = -1.0
         return events
-
-    def _set_trend(self, s: int, trend: int) -> None:
-        self._trend[s] = trend
-        self._not_rising[s] = trend != 1
-        self._not_falling[s] = trend != -1
 
     def finish(self) -> list[Event]:
         return [Event(int(s), int(self._prev_i[s]), END, float(self._prev[s]), self._i)

@@ -49,6 +49,7 @@ from .align import LocalCost
 from .stage import Stage
 
 _INF = np.inf
+_ONES3 = np.ones(3)          # sums the coordinates of (J, 3) squares in one product
 
 
 def seen_cost(cost: LocalCost, x: np.ndarray) -> np.ndarray:
@@ -194,7 +195,9 @@ class RestDetector(Stage):
     def update(self, item) -> list[bool]:
         x = np.asarray(item, dtype=np.float64)
         if self._prev is not None:
-            v = np.sqrt(((x - self._prev) ** 2).sum(axis=1))
+            d = x - self._prev
+            d *= d
+            v = np.sqrt(d @ _ONES3)
             total = float(v.sum())
             if math.isfinite(total):                  # no NaN joint: the mean of all (as v.mean())
                 self.speed = total / len(v) * self.rate_hz if len(v) else 0.0
@@ -358,7 +361,8 @@ class RepetitionTracker(Stage):
         """``seen_cost`` of ``x`` against the template's first pose alone, without LocalCost's
         set-up (this runs every frame; the full column only every ``stride`` frames)."""
         d = x - self._pose0
-        d2 = np.minimum(np.einsum("jk,jk->j", d, d), self.spring.cost.tau2)
+        d *= d
+        d2 = np.minimum(d @ _ONES3, self.spring.cost.tau2)
         total = float(d2 @ self._w)
         if math.isfinite(total):
             return total

@@ -133,18 +133,19 @@ class BSplineResampler(Stage):
     def update(self, item: tuple[float, np.ndarray, np.ndarray]) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         t, x, valid = item
         t = float(t)
-        if not np.isfinite(t) or (self._n and not t > self._t[-1]):
+        if not math.isfinite(t) or (self._n and not t > self._t[-1]):
             self.dropped += 1
             return []
         x = np.asarray(x, dtype=np.float64).reshape(self.n_channels)
-        v = np.asarray(valid, dtype=bool).reshape(self.n_channels) & np.isfinite(x)
+        valid = np.asarray(valid, dtype=bool).reshape(self.n_channels)
         if self._n == 0:
             self._t0 = t
         self._t.append(t)
-        if v.all():                                  # shared flag: knots of valid samples skip the ANDs
+        if math.isfinite(x.sum()) and valid.all():   # shared flag: knots of valid samples skip the ANDs
             self._x.append(np.array(x))
             self._v.append(self._all_valid)
         else:
+            v = valid & np.isfinite(x)
             self._x.append(np.where(v, x, 0.0))
             self._v.append(v)
         self._n += 1

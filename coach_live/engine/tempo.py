@@ -26,16 +26,23 @@ def classify(tempo: np.ndarray, tolerance: float) -> np.ndarray:
 
 class PathTempo:
     """Ring buffer of the alignment path (one entry per learner frame, consecutive) and per-joint
-    least-squares slopes over the last m frames, from suffix sums (O(W) per frame for all joints)."""
+    least-squares slopes over the last m frames.
+
+    The least-squares slope over the newest m frames is a fixed linear combination of them,
+    ``Σ_b (m·x_b − Σx) / (m·Σx² − (Σx)²) · e_b`` with x_b = −b for the b-th newest frame, so the
+    weights of every window length are precomputed as rows of one matrix and one product gives
+    the slope of every length at once; each joint then picks its own (O(W²) per frame, W ≈ 20).
+    """
 
     def __init__(self, min_frames: int, max_frames: int):
         self.min_frames = max(2, int(min_frames))
-        self.max_frames = max(self.min_frames, int(max_frames))
-        m = np.arange(self.max_frames + 1, dtype=np.float64)   # window of m frames: x = -(m-1) .. 0
-        self._sx = -m * (m - 1) / 2.0
-        self._sxx = (m - 1) * m * (2 * m - 1) / 6.0
-        self._den = m * self._sxx - self._sx * self._sx     # the least-squares denominator per m
-        self._x_back = -np.arange(self.max_frames, dtype=np.float64)   # x of the newest, next newest, ...
+        self.max_frames = w = max(self.min_frames, int(max_frames))
+        weights = np.zeros((w + 1, w))                 # row m: the weights of the newest m frames
+        for m in range(2, w + 1):
+            x = -np.arange(m, dtype=np.float64)
+            sx, sxx = x.sum(), (x * x).sum()
+            weights[m, :m] = (m * x - sx) / (m * sxx - sx * sx)
+        self._weights = np.ascontiguousarray(weights[:, ::-1])   # columns oldest → newest, as stored
         self.reset()
 
     def reset(self) -> None:
@@ -58,25 +65,18 @@ class PathTempo:
         """Two frames or more recorded: every slope is finite."""
         return self._count >= 2
 
-    def _newest_first(self) -> np.ndarray:
-        return self._buf[self._pos:self._pos + self.max_frames][::-1]
-
     def expert_at(self, learner_frame: int) -> float | None:
         """The aligned expert frame recorded for ``learner_frame`` (None if no longer held)."""
         back = self._last - int(learner_frame)
         if not 0 <= back < self._count:
             return None
-        return float(self._buf[self._pos + self.max_frames - 1 - back])     # _newest_first()[back]
+        return float(self._buf[self._pos + self.max_frames - 1 - back])
 
     def slopes(self, now: int, segment_start: np.ndarray) -> np.ndarray:
         """Slope d(expert)/d(learner) per joint over ``[start_j, now]`` (NaN with < 2 frames)."""
         if self._count < 2:
             return np.full(len(segment_start), np.nan)
-        m = np.minimum(np.maximum(now - segment_start + 1, self.min_frames),
-                       min(self.max_frames, self._count))
-        e = self._newest_first()
-        last = m - 1
-        sum_e = np.cumsum(e)[last]
-        sum_xe = np.cumsum(self._x_back * e)[last]
-        sx = self._sx[m]
-        return (m * sum_xe - sx * sum_e) / self._den[m]
+        m = np.maximum((now + 1) - segment_start, self.min_frames)
+        np.minimum(m, self._count, out=m)              # the window never exceeds what is held (≤ W)
+        every = self._weights @ self._buf[self._pos:self._pos + self.max_frames]
+        return every[m]
