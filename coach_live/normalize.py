@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .engine.stage import Stage
+from .stage import Stage
 from .model import TORSO_JOINTS, Frame, Motion, Skeleton
 
 PLACEMENTS = ("once", "per_frame", "none")

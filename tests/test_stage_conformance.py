@@ -1,4 +1,4 @@
-"""One conformance suite for every incremental stage under ``coach_live.engine``.
+"""One conformance suite for every incremental stage: the normaliser and all under ``coach_live.engine``.
 
 For each concrete :class:`Stage` subclass found by walking the package and each of its
 ``_unit_test_params()``: streamed outputs equal ``batch()`` (1e-12), ``reset()`` then re-streaming
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import coach_live.engine as engine
-from coach_live.engine.stage import Stage
+from coach_live.stage import Stage
 from coach_live.normalize import Normalizer
 
 N_ITEMS = 120

@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..model import Arrow, Skeleton
-from .stage import Stage
+from ..stage import Stage
 
 
 _ONES3 = np.ones(3)          # sums the coordinates of (G, 3) squares in one product

@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .stage import Stage
+from ..stage import Stage
 
 _INF = np.inf
 

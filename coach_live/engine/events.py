@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from .extrema import END, PEAK, START, VALLEY  # codes 0..3 index TABLE_4_1
-from .stage import Stage
+from ..stage import Stage
 
 #: Expert sequences at least this long take the numpy column (shorter ones the float loop,
 #: whose per-event cost grows with the length while numpy's call overhead stays fixed; they

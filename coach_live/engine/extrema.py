@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .stage import Stage
+from ..stage import Stage
 
 #: Event types, in the row/column order of the source design's Table 4.1.
 VALLEY, PEAK, START, END = 0, 1, 2, 3

@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .align import LocalCost
-from .stage import Stage
+from ..stage import Stage
 
 _INF = np.inf
 _ONES3 = np.ones(3)          # sums the coordinates of (J, 3) squares in one product

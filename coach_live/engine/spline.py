@@ -27,7 +27,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 from scipy.signal import lfilter
 
-from .stage import Stage
+from ..stage import Stage
 
 #: The source design's basis matrix: ``Q(s) = [s³ s² s 1] · M · [P_{i-1} P_i P_{i+1} P_{i+2}]ᵀ``.
 BASIS = np.array([[-1.0, 3.0, -3.0, 1.0],

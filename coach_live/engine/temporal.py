@@ -36,7 +36,7 @@ from scipy.ndimage import maximum_filter1d
 
 from .events import OnlineEventDTW, TABLE_4_1
 from .extrema import START, ExtremumTracker, find_extrema
-from .stage import Stage
+from ..stage import Stage
 from .tempo import PathTempo, classify
 
 #: Half-width (s) of the window over which the expert's speed decides whether a joint moves.

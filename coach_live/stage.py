@@ -1,10 +1,13 @@
-"""The incremental-component protocol every engine stage follows (river-style).
+"""The incremental-component protocol every streaming stage follows (river-style).
+
+It sits below both the normaliser and the engine (the normaliser is a stage too), so neither
+imports upward.
 
 A stage takes items one at a time and returns zero or more outputs per item; ``finish`` flushes
 what the end of the stream releases; ``reset`` returns it to its freshly-constructed state;
 ``batch`` is the reference for the whole stream at once.  One conformance suite
-(``tests/test_stage_conformance.py``) checks every concrete subclass found under
-``coach_live.engine``: streamed == batch, reset reproduces, memory bounded, deterministic.
+(``tests/test_stage_conformance.py``) checks the normaliser and every concrete subclass found
+under ``coach_live.engine``: streamed == batch, reset reproduces, memory bounded, deterministic.
 """
 
 from __future__ import annotations
