@@ -4,17 +4,28 @@ For each transport (ipc, tcp loopback), rate (120, 240, 1000 Hz) and performer c
 a driver process publishes 21-joint frames (the bundled CMU 02_05 recording, resampled to the
 rate) stamped with ``capture_ns = time.monotonic_ns()`` at publish; a real engine process
 compares them with an expert made from the same recording at that rate; this process receives
-the feedback and takes ``now - capture_ns`` from each message header (the capture time of the
-newest frame the engine had when it produced that output).  The first ``warmup`` seconds of
-each run (the engine's calibration window and the resulting burst) are left out of the
-percentiles.
+the feedback, stamps ``now`` as soon as the bytes arrive (before any decoding: the header alone
+gives the capture time, so the viewer-side decode is not charged to the engine) and takes
+``now - capture_ns``.  The first ``warmup`` seconds of each run (the engine's calibration
+window and the resulting burst) are left out of the percentiles.
+
+What the number means depends on the comparator's fixed lag (``EngineConfig.lag``, ``--lag``):
+a feedback message carries the capture time of the learner frame it describes, and with lag
+L > 0 the engine can only describe frame k once frame k + L has arrived, so the latency is the
+runtime's own cost plus L / rate_hz of waiting, by design.  The default ``--lag 0`` measures
+what the runtime adds (the issue's targets); ``--lag 3`` (the engine's default) shows what a
+viewer sees with the smoothed alignment.  The driver sleeps between frames instead of spinning,
+so the benchmark does not take CPU from the engine it measures.
 
 ``sent`` = frames published, ``received`` = feedback messages received, ``dropped`` = frames the
 engine never got (sequence gaps) + frames it dropped + feedback lost on the way (sequence gaps);
 ``unprocessed`` = frames still queued when the run ended (the engine fell behind: it is then
-restarted so the next run starts clean).
+restarted so the next run starts clean); ``engine_cpu_us_per_frame`` = CPU time of the whole
+engine process (all threads, from ``/proc``) per frame it took in, which on a busy machine is a
+steadier before/after measure than the latency percentiles.
 
-Usage: ``python benchmarks/runtime_bench.py [--json PATH] [--quick]`` (``--quick``: about 10 s).
+Usage: ``python benchmarks/runtime_bench.py [--json PATH] [--quick] [--seconds S] [--lag N]
+[--transport T] [--rate R] [--performers P]`` (``--quick``: about 10 s in all).
 Numbers depend on the machine; report them with its description.
 """
 
@@ -31,11 +42,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: no BLAS threads spinning on the cores
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from coach_live import wire  # noqa: E402
 from coach_live.model import Motion  # noqa: E402
 
 RATES = (120, 240, 1000)
@@ -50,7 +63,7 @@ from coach_live.engine.config import EngineConfig
 from coach_live.runtime.engine_proc import EngineProcess
 frames, feedback, control, expert = sys.argv[1:5]
 eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False,
-                    config=EngineConfig(calibration_s=0.1))
+                    config=EngineConfig(calibration_s=0.1, lag=int(sys.argv[5])))
 eng.run(stop_on_signals())
 """
 
@@ -81,9 +94,9 @@ def _driver(endpoint: str, tasks, results) -> None:
         start = time.perf_counter_ns()
         period = 1e9 / rate
         for k in range(n):
-            due = start + k * period
-            while (left := due - time.perf_counter_ns()) > 0:
-                time.sleep(left / 1e9 if left > 300_000 else 0)
+            left = start + k * period - time.perf_counter_ns()
+            if left > 0:
+                time.sleep(left / 1e9)
             now = time.monotonic_ns()
             for p in range(performers):
                 f = Frame(f"p{p + 1}", k, k / rate, now, joints, positions[k % len(positions)], valid,
@@ -112,11 +125,12 @@ def _control(endpoint: str, request: dict) -> dict:
 
 
 def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, rate: int, performers: int,
-            seconds: float, warmup: float, drain: float) -> dict:
+            seconds: float, warmup: float, drain: float, lag: int, engine_pid: int) -> dict:
     """One configuration; ``unfinished`` lists performers whose feedback had not ended ``drain``
     seconds after the driver stopped (the engine fell behind; the caller restarts it)."""
     _control(eps["control"], {"cmd": "load_expert", "expert": str(expert_path)})
     before = _control(eps["control"], {"cmd": "stats"})["stats"]
+    cpu_before = _cpu_s(engine_pid)
     lost_before = sum(t.lost for t in sub.counters.streams.values())
     learner = resampled(motion, rate, min(motion.duration, 12.0))
     tasks, results = driver
@@ -125,31 +139,55 @@ def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, ra
     deadline = time.monotonic() + seconds + warmup + 2 + drain
     measure_from = None
     while open_ and time.monotonic() < deadline:
-        m = sub.recv(1.0)
-        if m is None:
+        data = sub.recv_raw(1.0)
+        if data is None:
             continue
-        if m.kind == "end":
-            open_.discard(m.name)
-        elif m.kind == "feedback" and m.name in open_:
+        now = time.monotonic_ns()
+        topic, kind, seq, _flags = wire.peek(data)
+        name = topic.partition("/")[2]
+        if kind == "end":
+            open_.discard(name)
+            if topic in sub.counters.streams:
+                sub.counters.streams[topic].reset()  # the next run numbers from 0 again
+        elif kind == "feedback" and name in open_:
+            sub.counters.observe(topic, seq)
             received += 1
-            now = time.monotonic_ns()
+            capture_ns = wire.timestamps(data)[0]
             if measure_from is None:
                 measure_from = now + int(warmup * 1e9)
-            if m.capture_ns >= measure_from:
-                lat.append(now - m.capture_ns)
+            if capture_ns >= measure_from:
+                lat.append(now - capture_ns)
     sent = results.get(timeout=120)
     after = _control(eps["control"], {"cmd": "stats"})["stats"]
+    cpu = _cpu_s(engine_pid) - cpu_before
     published = after["feedback"] - before["feedback"]
     engine_drops = (after["lost"] - before["lost"]) + (after["dropped"] - before["dropped"])
     arr = np.array(lat, dtype=np.float64) / 1e6
-    return {"transport": None, "rate_hz": rate, "performers": performers, "seconds": seconds,
+    return {"transport": None, "rate_hz": rate, "performers": performers, "seconds": seconds, "lag_frames": lag,
             "p50_ms": round(float(np.percentile(arr, 50)), 4) if len(arr) else None,
             "p99_ms": round(float(np.percentile(arr, 99)), 4) if len(arr) else None,
             "max_ms": round(float(arr.max()), 4) if len(arr) else None, "samples": int(len(arr)),
             "sent": int(sent), "received": int(received), "published": int(published),
             "dropped": int(engine_drops + sum(t.lost for t in sub.counters.streams.values()) - lost_before),
             "unprocessed": int(sent - (after["frames"] - before["frames"]) - engine_drops),
-            "engine_fps": after["fps"], "unfinished": sorted(open_)}
+            "engine_fps": after["fps"], "unfinished": sorted(open_),
+            # CPU the engine process spent per frame it took in (all of it: sockets, decode, compare,
+            # encode, status); unlike the latencies it hardly depends on what else the machine runs
+            "engine_cpu_us_per_frame": round(cpu * 1e6 / max(after["frames"] - before["frames"], 1), 1)}
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU seconds process ``pid`` has run so far, all its threads (ZeroMQ's I/O thread too).
+
+    Linux's scheduler statistics count nanoseconds; ``psutil`` (clock ticks, 10 ms) elsewhere.
+    """
+    tasks = Path(f"/proc/{pid}/task")
+    if tasks.is_dir():
+        return sum(int((t / "schedstat").read_text().split()[0]) for t in tasks.iterdir()) / 1e9
+    import psutil
+
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,6 +195,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="write the rows as JSON")
     ap.add_argument("--quick", action="store_true", help="about 10 seconds in all")
     ap.add_argument("--transport", action="append", choices=TRANSPORTS)
+    ap.add_argument("--seconds", type=float, help="measured seconds per configuration (default 5, 60 at 1000 Hz x1; "
+                    "0.5 with --quick)")
+    ap.add_argument("--lag", type=int, default=0,
+                    help="the comparator's fixed lag in frames (default 0: the runtime's own latency)")
+    ap.add_argument("--rate", type=int, action="append", choices=RATES, help="only these rates")
+    ap.add_argument("--performers", type=int, action="append", choices=PERFORMERS, help="only these counts")
     args = ap.parse_args(argv)
     import warnings
 
@@ -181,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         def start_engine() -> subprocess.Popen:
             proc = subprocess.Popen([sys.executable, "-c", _ENGINE, eps["frames"], eps["feedback"],
-                                     eps["control"], str(experts[RATES[0]])], env=env)
+                                     eps["control"], str(experts[RATES[0]]), str(args.lag)], env=env)
             _control(eps["control"], {"cmd": "stats"})
             return proc
 
@@ -193,19 +237,21 @@ def main(argv: list[str] | None = None) -> int:
         driver_proc.start()
         try:
             time.sleep(0.3)
-            for rate in RATES:
-                for performers in PERFORMERS:
+            for rate in args.rate or RATES:
+                for performers in args.performers or PERFORMERS:
                     if args.quick:
                         seconds, warmup, drain = 0.5, 0.2, 0.5
                     else:
                         seconds, warmup, drain = (60.0 if (rate, performers) == (1000, 1) else 5.0), 1.0, 30.0
+                    seconds = args.seconds or seconds
                     row = run_one(eps, sub, driver, motion, experts[rate], rate, performers, seconds, warmup,
-                                  drain)
+                                  drain, args.lag, engine.pid)
                     row["transport"] = transport
                     rows.append(row)
                     print(f"{transport:4} {rate:5d} Hz x{performers}: p50 {row['p50_ms']} ms  p99 "
                           f"{row['p99_ms']} ms  sent {row['sent']}  received {row['received']}  "
-                          f"dropped {row['dropped']}" + ("  (engine fell behind)" if row["unfinished"] else ""),
+                          f"dropped {row['dropped']}  engine {row['engine_cpu_us_per_frame']} us CPU/frame"
+                          + ("  (engine fell behind)" if row["unfinished"] else ""),
                           flush=True)
                     if row["unfinished"]:  # a backlog would spoil the next run: start afresh
                         engine.terminate()

@@ -49,6 +49,7 @@ FLAG_ESTIMATED = 0x0004      #: a frame carries a per-joint "estimated" mask
 _HEADER = struct.Struct("<4sBBBBHHqqqI")
 HEADER_SIZE = _HEADER.size
 _CAPTURE_AT, _SEND_AT = 20, 28  # byte offsets of the timestamps inside the header
+_TIMES = struct.Struct("<qq")
 _SOURCE_NAMES = {v: k for k, v in SOURCE_KINDS.items()}
 _JOINT_BIT = {name: 1 << i for i, name in enumerate(JOINTS)}
 _FB_SCALARS = struct.Struct("<qdqqdddB")
@@ -56,6 +57,12 @@ _EVENT = struct.Struct("<qBddBddd")
 _EVENT_KINDS = {"start": 0, "end": 1}
 _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
 _ARROW = struct.Struct("<6dB")
+_U16 = struct.Struct("<H")
+_ARROW_BYTES = np.arange(_ARROW.size)
+_ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_JOINT_BLOCKS: dict[tuple[str, ...], tuple[bytes, int]] = {}
+_MASK_JOINTS: dict[int, tuple[str, ...]] = {}
+_MAX_LAYOUTS = 64  #: bound of each codec cache (joint sets, joint masks, arrow name lists)
 _MAX_TOPIC = 128
 #: Appended to decode errors of messages that have the right header but a body we cannot read.
 _FORMAT_HINT = "; the sender and receiver disagree on the format: run the same coach_live version everywhere"
@@ -101,7 +108,20 @@ def _topic(family: str, name: str) -> bytes:
 
 
 def _joints_block(joints: Sequence[str]) -> tuple[bytes, int]:
-    """Mask over JOINTS when ``joints`` is a canonical-order subset, else the names spelled out."""
+    """Mask over JOINTS when ``joints`` is a canonical-order subset, else the names spelled out.
+
+    A stream keeps its joint set, so blocks are remembered per joint tuple (a bounded cache).
+    """
+    key = joints if isinstance(joints, tuple) else tuple(joints)
+    block = _JOINT_BLOCKS.get(key)
+    if block is None:
+        block = _joints_block_uncached(key)
+        if len(_JOINT_BLOCKS) < _MAX_LAYOUTS:
+            _JOINT_BLOCKS[key] = block
+    return block
+
+
+def _joints_block_uncached(joints: tuple[str, ...]) -> tuple[bytes, int]:
     mask, last = 0, -1
     for j in joints:
         bit = _JOINT_BIT.get(j)
@@ -111,6 +131,49 @@ def _joints_block(joints: Sequence[str]) -> tuple[bytes, int]:
         last = bit.bit_length() - 1
         mask |= bit
     return struct.pack("<I", mask), 0
+
+
+def _arrow_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Byte template of the arrows block for one tuple of arrow names, and where its numbers go.
+
+    Returns (template bytes as u1 with count, name lengths and names filled in; the byte offsets
+    of each arrow's 6 float64 in arrow order; the offsets of the visible bytes).  An aggregation
+    level has a fixed list of arrow names, so the engine builds a handful of these per session and
+    each message then costs one array copy and two scatters instead of a struct call per arrow.
+    """
+    layout = _ARROW_LAYOUTS.get(names)
+    if layout is not None:
+        return layout
+    parts, floats, visible, pos = [_U16.pack(len(names))], [], [], _U16.size
+    for name in names:
+        raw = name.encode()
+        if len(raw) > 255:
+            raise ValueError(f"arrow name {name!r} is longer than 255 bytes; use a shorter group name")
+        parts.append(bytes((len(raw),)) + raw + bytes(_ARROW.size))
+        pos += 1 + len(raw)
+        floats.append(np.arange(pos, pos + _ARROW.size - 1))
+        visible.append(pos + _ARROW.size - 1)
+        pos += _ARROW.size
+    template = np.frombuffer(b"".join(parts), dtype=np.uint8)
+    layout = (template, np.concatenate(floats) if floats else np.zeros(0, np.intp), np.array(visible, np.intp))
+    if len(_ARROW_LAYOUTS) < _MAX_LAYOUTS:  # bounded: arbitrary names from a caller cannot grow it
+        _ARROW_LAYOUTS[names] = layout
+    return layout
+
+
+def _arrows_block(arrows: Sequence[Arrow]) -> bytes:
+    """u16 count, then per arrow: u8 name length, name, origin and vector (6 × f64), u8 visible."""
+    if not arrows:
+        return _U16.pack(0)
+    template, floats, visible = _arrow_layout(tuple([a.name for a in arrows]))
+    values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype="<f8")
+    if values.shape != (6 * len(arrows),):
+        raise ValueError(f"{len(arrows)} arrows carry {values.size} coordinates, expected 3 for each origin "
+                         "and 3 for each vector")
+    buf = template.copy()
+    buf[floats] = values.view(np.uint8)
+    buf[visible] = [bool(a.visible) for a in arrows]
+    return buf.tobytes()
 
 
 def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int, send_ns: int | None,
@@ -177,13 +240,7 @@ def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "
              _f64(fb.learner, (n, 3)), _f64(fb.expert, (n, 3)), _f64(fb.expert_velocity, (n, 3)),
              _f64(fb.diff, (n, 3)), _f64(fb.distance, (n,)), _f64(fb.tempo, (n,)),
              _u8(fb.timing, n, "i1"), _u8(fb.enabled, n),
-             _text(fb.directive), struct.pack("<H", len(fb.arrows))]
-    for arrow in fb.arrows:
-        name = arrow.name.encode()
-        parts += [struct.pack("<B", len(name)), name,
-                  _ARROW.pack(*np.asarray(arrow.origin, dtype=float), *np.asarray(arrow.vector, dtype=float),
-                              bool(arrow.visible))]
-    parts.append(struct.pack("<H", len(fb.events)))
+             _text(fb.directive), _arrows_block(fb.arrows), _U16.pack(len(fb.events))]
     parts += [_event_record(ev) for ev in fb.events]
     return _pack("feedback", _topic("feedback", fb.performer_id), b"".join(parts), seq=fb.seq,
                  capture_ns=fb.capture_ns, send_ns=send_ns, source=source, flags=flags, joints=n)
@@ -281,7 +338,11 @@ def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
         if mask >> len(JOINTS):
             raise DecodeError(f"{r.what} joint mask {mask:#x} names joints beyond the {len(JOINTS)} "
                               f"known{_FORMAT_HINT}")
-        joints = tuple(j for j in JOINTS if mask & _JOINT_BIT[j])
+        joints = _MASK_JOINTS.get(mask)
+        if joints is None:
+            joints = tuple(j for j in JOINTS if mask & _JOINT_BIT[j])
+            if len(_MASK_JOINTS) < _MAX_LAYOUTS:
+                _MASK_JOINTS[mask] = joints
     if len(joints) != count:
         raise DecodeError(f"{r.what} lists {len(joints)} joints but its header says {count}{_FORMAT_HINT}")
     return joints
@@ -295,6 +356,23 @@ def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
                            time_s=time_s, start_s=start_s, end_s=end_s if present & 1 else None,
                            distance=distance if present & 2 else None,
                            score=score if present & 4 else None)
+
+
+def _read_arrows(r: _Reader) -> list[Arrow]:
+    """The arrows block: names one by one (they set the offsets), then all numbers in one gather."""
+    (count,) = _U16.unpack(r.take(2))
+    names, starts = [], []
+    for _ in range(count):
+        names.append(r.text("<B"))
+        starts.append(r.pos)
+        r.take(_ARROW.size)
+    if not count:
+        return []
+    raw = np.frombuffer(r.buf, dtype=np.uint8)
+    block = raw[np.add.outer(np.array(starts), _ARROW_BYTES)]          # (count, 49) copied out
+    values = block[:, :-1].copy().view("<f8").reshape(count, 2, 3)  # origin, vector per arrow
+    visible = block[:, -1].astype(bool).tolist()
+    return [Arrow(name=n, origin=v[0], vector=v[1], visible=b) for n, v, b in zip(names, values, visible)]
 
 
 def _read_json(r: _Reader) -> dict:
@@ -329,6 +407,15 @@ def peek(data: bytes) -> tuple[str, str, int, int]:
         raise DecodeError(f"message on '{topic}' is not a coach_live {VERSION_MAJOR}.x message; is the "
                           "sender a coach_live process of the same version?")
     return topic, _TYPE_NAMES[mtype], seq, flags
+
+
+def timestamps(data: bytes) -> tuple[int, int]:
+    """(capture_ns, send_ns) from the header alone: latency without decoding the payload."""
+    _, off = split(data)
+    if len(data) < off + HEADER_SIZE:
+        raise DecodeError(f"message is shorter than its {HEADER_SIZE}-byte header; is the sender a "
+                          "coach_live process?")
+    return _TIMES.unpack_from(data, off + _CAPTURE_AT)
 
 
 def restamp(data: bytes, *, capture_ns: int | None = None, send_ns: int | None = None) -> bytes:
@@ -392,12 +479,7 @@ def decode(data: bytes) -> Message:
         distance, tempo = r.f64(n), r.f64(n)
         timing, enabled = r.array(n, "i1"), r.array(n, "u1").astype(bool)
         directive = r.text()
-        arrows = []
-        for _ in range(struct.unpack("<H", r.take(2))[0]):
-            aname = r.text("<B")
-            *vals, visible = r.unpack(_ARROW)
-            arrows.append(Arrow(name=aname, origin=np.array(vals[:3]), vector=np.array(vals[3:]),
-                                visible=bool(visible)))
+        arrows = _read_arrows(r)
         events = [_read_event(r, name) for _ in range(struct.unpack("<H", r.take(2))[0])]
         body = Feedback(performer_id=name, seq=seq, frame=frame, time_s=time_s, capture_ns=capture_ns,
                         expert_frame=expert_frame, joints=joints, learner=learner, expert=expert,

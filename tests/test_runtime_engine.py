@@ -318,3 +318,17 @@ def test_control_requests_change_the_live_comparator(lab, tmp_path):
     finally:
         if not engine.sub.socket.closed:
             engine.close()
+
+
+def test_latency_window_counts_every_output_and_keeps_the_newest():
+    """``add(lat, count)`` records one sample per output (an input that completes several outputs
+    weighs as much as they do); the window keeps the newest ``size`` samples."""
+    from coach_live.runtime.stats import LatencyWindow
+
+    w = LatencyWindow(size=8)
+    assert w.percentiles_ms() == [None, None]
+    w.add(1_000_000, 3)
+    w.add(5_000_000)
+    assert w.percentiles_ms((0, 50, 100)) == [1.0, 1.0, 5.0]
+    w.add(2_000_000, 8)  # overwrites the whole ring
+    assert w.percentiles_ms((0, 100)) == [2.0, 2.0]

@@ -109,6 +109,9 @@ def test_restamp_and_peek():
     m = wire.decode(out)
     assert (m.capture_ns, m.send_ns) == (11, 22) and _same(m.body.positions, f.positions)
     assert wire.peek(out) == ("frame/athlete-2", "frame", f.seq, 0)
+    assert wire.timestamps(out) == (11, 22)
+    with pytest.raises(DecodeError):
+        wire.timestamps(out[:20])
 
 
 def _corruptions() -> list[bytes]:
@@ -146,3 +149,21 @@ def test_random_garbage_never_raises_anything_but_decode_error():
                 wire.decode(d)
             except DecodeError:
                 pass
+
+
+def test_feedback_arrows_block_has_the_documented_layout_every_time():
+    """The arrows block is a template filled per message: check it against the layout in
+    docs/protocol.md (u16 count, then u8 name length, name, 6 × f64, u8 visible) for two messages
+    with the same arrow names and different values, so no value of one leaks into the other."""
+    for _ in range(2):
+        fb = _feedback()
+        data = wire.encode_feedback(fb)
+        ref = struct.pack("<H", len(fb.arrows)) + b"".join(
+            struct.pack("<B", len(a.name)) + a.name.encode() + struct.pack("<6dB", *a.origin, *a.vector, a.visible)
+            for a in fb.arrows)
+        events = struct.pack("<H", 1)
+        assert data.find(ref + events) > 0
+    with pytest.raises(ValueError, match="longer than 255"):
+        wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x" * 256, np.zeros(3), np.zeros(3), True)]}))
+    with pytest.raises(ValueError, match="coordinates"):
+        wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x", np.zeros(2), np.zeros(3), True)]}))

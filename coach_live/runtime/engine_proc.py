@@ -27,7 +27,9 @@ and, once, in ``notices`` of the next ``status/engine``.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -185,17 +187,17 @@ class EngineProcess:
         self.last_error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, CoachLiveError) else str(exc)
 
     def _publish(self, perf: _Performer, outputs: list[Feedback], capture_ns: int) -> None:
+        if not outputs:
+            return
         perf.feedback += len(outputs)
+        send = self.pub.send_raw
         for fb in outputs:
-            self.pub.send_raw(wire.encode_feedback(fb))
+            send(wire.encode_feedback(fb))
             for ev in fb.events:
                 self.pub.send_event(ev)
-        if outputs:
-            self.feedback_rate.tick(len(outputs))
-            if capture_ns > 0:
-                lat = time.monotonic_ns() - capture_ns
-                for _ in outputs:
-                    self.latency.add(lat)
+        self.feedback_rate.tick(len(outputs))
+        if capture_ns > 0:
+            self.latency.add(time.monotonic_ns() - capture_ns, len(outputs))
 
     def handle(self, data: bytes) -> None:
         """Process one received message (public so tests and benchmarks can drive it directly)."""
@@ -211,9 +213,14 @@ class EngineProcess:
                                "drivers and replay (frame/, hello/) may publish there: point other "
                                "publishers at another endpoint")
             return
+        perf = self._performer(msg.name)
+        if msg.kind == "frame" and perf is not None:
+            self._frame(perf, msg)
+            if self.mirror:  # after the feedback it caused: the verdict does not wait for the copy
+                self.pub.send_raw(data)
+            return
         if self.mirror:
             self.pub.send_raw(data)
-        perf = self._performer(msg.name)
         if perf is None:
             self.unassigned += 1
             self.last_error = (f"no expert for performer '{msg.name}'; map it in the session config "
@@ -230,7 +237,8 @@ class EngineProcess:
                     self._error(perf, exc)
                 perf.streams += 1
             self._restart(perf)
-            return
+
+    def _frame(self, perf: _Performer, msg: wire.Message) -> None:
         self.frame_rate.tick()
         if not perf.seq.observe(msg.seq):
             return  # late or duplicate: alignment only moves forward; counted in perf.seq.late
@@ -361,23 +369,31 @@ class EngineProcess:
                 "performers": perfs}
 
     def run(self, stop: threading.Event) -> None:
-        """Serve frames and control until ``stop`` is set; status every ``status_period_s``."""
+        """Serve frames and control until ``stop`` is set; status every ``status_period_s``.
+
+        Each wake-up drains every frame already queued (up to ``_BATCH``, so control requests are
+        still answered under overload) before it looks at control and status: the engine never
+        lets a queue build while it publishes status.  Readiness is read from ``ZMQ_EVENTS``
+        instead of catching ``zmq.Again`` after the last message (an exception per wake-up).
+        """
+        frames, rep = self.sub.socket, self.rep
         poller = zmq.Poller()
-        poller.register(self.sub.socket, zmq.POLLIN)
-        poller.register(self.rep, zmq.POLLIN)
+        poller.register(frames, zmq.POLLIN)
+        poller.register(rep, zmq.POLLIN)
         next_status = time.monotonic()
+        # Start-up leaves ~75 000 long-lived objects (modules, experts); a full collection walks
+        # them all (~50 ms on the 2-core VM), a latency spike of dozens of frames.  Frozen, they
+        # are never scanned again; per-frame objects are acyclic and freed by reference counting.
+        gc.collect()
+        gc.freeze()
         try:
             while not stop.is_set():
-                wait_ms = max(0, min(int((next_status - time.monotonic()) * 1000), 100))
-                events = dict(poller.poll(wait_ms))
-                if self.sub.socket in events:
-                    for _ in range(_BATCH):
-                        try:
-                            data = self.sub.socket.recv(zmq.NOBLOCK)
-                        except zmq.Again:
-                            break
-                        self.handle(data)
-                if self.rep in events:
+                poller.poll(max(0, min(math.ceil((next_status - time.monotonic()) * 1000), 100)))
+                for _ in range(_BATCH):
+                    if not frames.get(zmq.EVENTS) & zmq.POLLIN:
+                        break
+                    self.handle(frames.recv(zmq.NOBLOCK))
+                if rep.get(zmq.EVENTS) & zmq.POLLIN:
                     self._serve_control()
                 if time.monotonic() >= next_status:
                     status = self.stats()

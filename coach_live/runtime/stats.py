@@ -19,9 +19,12 @@ class LatencyWindow:
         self._buf = np.zeros(size, dtype=np.int64)
         self._n = 0
 
-    def add(self, latency_ns: int) -> None:
-        self._buf[self._n % len(self._buf)] = latency_ns
-        self._n += 1
+    def add(self, latency_ns: int, count: int = 1) -> None:
+        """Record ``count`` outputs that left ``latency_ns`` after their capture.  Two stores per
+        output: the percentiles are computed only when asked (once a second, for status)."""
+        for _ in range(count):
+            self._buf[self._n % len(self._buf)] = latency_ns
+            self._n += 1
 
     def percentiles_ms(self, qs: tuple[float, ...] = (50, 99)) -> list[float | None]:
         """Percentiles in milliseconds over the window (None while it is empty)."""
