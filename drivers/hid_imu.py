@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 
 from coach_live.errors import DeviceError
 from drivers.hid_transport import HidTransport
+from drivers.publish import open_frames_publisher, publish_frames
 
 if TYPE_CHECKING:
     import argparse
@@ -197,26 +198,18 @@ class SuitFrames:
         return frames
 
 
-def frames_publisher(args: "argparse.Namespace") -> "Publisher":
-    """The publisher for ``--frames`` (default: the ``--config`` session's frames endpoint), with
-    that session's CurveZMQ client keys; refuses a non-loopback endpoint without keys."""
-    from coach_live.runtime.bus import Publisher
-    from coach_live.runtime.session_config import load_session_config
-
-    cfg = load_session_config(args.config)
-    return Publisher(args.frames or cfg.endpoints["frames"], keys=cfg.client_keys())
-
-
 def run_imu_driver(driver: HidImuDriver, args: "argparse.Namespace", out: TextIO | None = None,
                    stop: threading.Event | None = None, publisher: "Publisher | None" = None) -> int:
     """Run ``driver`` from the command line: publish frames with a suit, else print samples as CSV.
 
-    With a suit, frames go to ``publisher`` (default: :func:`frames_publisher`), which is closed
-    at the end.  ``stop`` ends the frame-publishing loop (Ctrl-C does too).
+    With a suit, frames go to ``publisher`` (default:
+    :func:`drivers.publish.open_frames_publisher`), which is closed at the end.  ``stop`` ends the frame-publishing loop (Ctrl-C does too).
     """
     out = out or sys.stdout
     if args.suit:
-        return _publish_frames(driver, args, stop or threading.Event(), publisher or frames_publisher(args))
+        driver.consumer = SuitFrames(args.suit, driver_sensor_id(driver), args.performer)
+        publish_frames(driver, publisher or open_frames_publisher(args), args.performer, stop)
+        return 0
     print("sensor,time_s,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z", file=out, flush=True)
     n = 0
     try:
@@ -230,17 +223,6 @@ def run_imu_driver(driver: HidImuDriver, args: "argparse.Namespace", out: TextIO
             out.flush()
     finally:
         driver.close()
-    return 0
-
-
-def _publish_frames(driver: HidImuDriver, args: "argparse.Namespace", stop: threading.Event,
-                    publisher: "Publisher") -> int:
-    driver.consumer = SuitFrames(args.suit, driver_sensor_id(driver), args.performer)
-    with publisher as pub:
-        try:
-            driver.run(pub.send_frame, lambda st: pub.send_status(f"drive-{driver.name}", st), stop)
-        except KeyboardInterrupt:
-            stop.set()
     return 0
 
 

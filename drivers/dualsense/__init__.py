@@ -16,10 +16,11 @@ from pathlib import Path
 
 from coach_live.errors import DeviceError
 from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
-from drivers.hid_imu import (SuitFrames, add_imu_driver_arguments, frames_publisher, run_imu_driver,
+from drivers.hid_imu import (SuitFrames, add_imu_driver_arguments, run_imu_driver,
                              suit_sensor_id)
 from drivers.hid_socket import SocketTransport
 from drivers.hid_transport import HidapiTransport, HidTransport
+from drivers.publish import open_frames_publisher
 
 from . import protocol
 from .driver import DualSenseDriver, DualSenseSession
@@ -52,7 +53,7 @@ def _sensor_id(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     # before the controller is opened: a bad endpoint, config or missing keys stop here
-    publisher = frames_publisher(args) if args.suit else None
+    publisher = open_frames_publisher(args) if args.suit else None
     try:
         driver = DualSenseDriver(lambda: open_transport(args.serial, args.device),
                                  sensor_id=_sensor_id(args))

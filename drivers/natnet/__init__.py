@@ -3,7 +3,7 @@
 ``coach-live drive natnet --server HOST [--markerset NAME] [--performer ID] [--frames EP]
 [--config SESSION.toml] [--multicast]`` connects to Motive (unicast by default), decodes NatNet
 2.5–4.2 and publishes ``hello/<performer>`` (joint names, at start and on change),
-``frame/<performer>``, ``status/natnet`` once a second and ``end`` on exit, on the frames
+``frame/<performer>``, ``status/drive-natnet`` once a second and ``end`` on exit, on the frames
 endpoint.  The session config gives the default frames endpoint and the CurveZMQ keys; without
 keys the frames endpoint must be on loopback.
 """
@@ -44,9 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import CoachLiveError
-    from coach_live.runtime.bus import Publisher
-    from coach_live.runtime.session_config import load_session_config
-
+    from ..publish import open_frames_publisher, publish_frames
     from .driver import NatNetDriver
     from .protocol import parse_version
 
@@ -54,10 +52,7 @@ def run(args: argparse.Namespace) -> int:
         bitstream = parse_version(args.bitstream) if args.bitstream else None
     except CoachLiveError as exc:
         raise CoachLiveError(f"--bitstream: {exc}") from None
-    cfg = load_session_config(args.config)
-    frames = args.frames or cfg.endpoints["frames"]
-    # before Motive is contacted: a bad endpoint or missing keys stop here
-    pub = Publisher(frames, bind=args.bind, keys=cfg.server_keys() if args.bind else cfg.client_keys())
+    pub = open_frames_publisher(args)          # before Motive is contacted
     try:
         driver = NatNetDriver(args.server, command_port=args.command_port, data_port=args.data_port,
                               markerset=args.markerset, performer_id=args.performer,
@@ -69,23 +64,8 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"natnet: reading {args.server}:{args.command_port}, publishing frame/{args.performer} on "
-          f"{frames}", flush=True)
-    announced: list[tuple[str, ...]] = []
-
-    def sink(frame) -> None:
-        if not announced or announced[-1] != frame.joints:     # joint names at start and on change
-            announced.append(frame.joints)
-            pub.send_hello(args.performer, frame.joints, source="optical")
-        pub.send_frame(frame)
-
-    try:
-        driver.run(sink, lambda st: pub.send_status("natnet", st), stop)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if announced:
-            pub.send_end(args.performer)
-        pub.close()
+          f"{pub.endpoint}", flush=True)
+    publish_frames(driver, pub, args.performer, stop)
     return 0
 
 

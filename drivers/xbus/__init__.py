@@ -4,7 +4,7 @@
 [--performer ID] [--frames EP] [--config SESSION.toml]`` configures each MTi (quaternion, acceleration,
 rate of turn, magnetic field, packet counter, sample time fine), calibrates from the first seconds
 held in the suit's pose, and publishes ``hello/<performer>`` (joint names, source "inertial"),
-``frame/<performer>`` (source kind "inertial" in the wire header), ``status/xbus`` once a second
+``frame/<performer>`` (source kind "inertial" in the wire header), ``status/drive-xbus`` once a second
 and ``end`` on exit.  The session config gives the default frames endpoint and the CurveZMQ
 keys; without keys the frames endpoint must be on loopback.  A frame's ``capture_ns`` is
 ``time.monotonic_ns()`` right after the serial read that brought its reference sensor's sample.
@@ -108,14 +108,10 @@ def build_driver(args: argparse.Namespace) -> "XbusDriver":
 
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import DeviceError
-    from coach_live.runtime.bus import Publisher
-    from coach_live.runtime.session_config import load_session_config
+    from ..publish import open_frames_publisher, publish_frames
 
     driver = build_driver(args)
-    cfg = load_session_config(args.config)
-    frames = args.frames or cfg.endpoints["frames"]
-    # before any port is opened: a bad endpoint or missing keys stop here
-    pub = Publisher(frames, bind=args.bind, keys=cfg.server_keys() if args.bind else cfg.client_keys())
+    pub = open_frames_publisher(args)          # before any port is opened
     try:
         driver.connect()
         if not any(d.connected for d in driver.devices):
@@ -127,23 +123,8 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
-          f"frame/{driver.performer_id} on {frames}", flush=True)
-    announced: list[tuple[str, ...]] = []
-
-    def sink(frame) -> None:
-        if not announced or announced[-1] != frame.joints:     # joint names at start and on change
-            announced.append(frame.joints)
-            pub.send_hello(driver.performer_id, frame.joints, source=driver.source_kind)
-        pub.send_frame(frame)
-
-    try:
-        driver.run(sink, lambda st: pub.send_status("xbus", st), stop)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if announced:
-            pub.send_end(driver.performer_id)
-        pub.close()
+          f"frame/{driver.performer_id} on {pub.endpoint}", flush=True)
+    publish_frames(driver, pub, driver.performer_id, stop)
     return 0
 
 

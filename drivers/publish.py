@@ -1,0 +1,55 @@
+"""Connect a driver to the bus: the one publishing loop every ``coach-live drive`` command uses.
+
+A driver process announces its joint names (``hello/<performer>``) at the start and whenever
+they change, publishes every frame on ``frame/<performer>``, its health on ``status/<name>``
+once a second, and ``end`` when it stops, so the engine can flush that performer's stream.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from typing import TYPE_CHECKING
+
+from .base import Driver
+
+if TYPE_CHECKING:
+    from coach_live.runtime.bus import Publisher
+
+
+def open_frames_publisher(args: argparse.Namespace) -> "Publisher":
+    """The publisher for ``--frames`` (default: the ``--config`` session's frames endpoint), with that
+    session's CurveZMQ keys (server keys with ``--bind``); refuses a non-loopback endpoint without
+    keys.  Opened before the device is touched, so a bad endpoint or missing keys stop the driver first."""
+    from coach_live.runtime.bus import Publisher
+    from coach_live.runtime.session_config import load_session_config
+
+    cfg = load_session_config(getattr(args, "config", None))
+    bind = bool(getattr(args, "bind", False))
+    return Publisher(args.frames or cfg.endpoints["frames"], bind=bind,
+                     keys=cfg.server_keys() if bind else cfg.client_keys())
+
+
+def publish_frames(driver: Driver, pub: "Publisher", performer_id: str,
+                   stop: threading.Event | None = None) -> None:
+    """Run ``driver`` until ``stop`` (or Ctrl-C), publishing hello, frames, status and end on ``pub``.
+
+    ``pub`` is closed at the end.
+    """
+    stop = stop or threading.Event()
+    announced: list[tuple[str, ...]] = []
+
+    def sink(frame) -> None:
+        if not announced or announced[-1] != frame.joints:
+            announced.append(frame.joints)
+            pub.send_hello(performer_id, frame.joints, source=driver.source_kind)
+        pub.send_frame(frame)
+
+    try:
+        driver.run(sink, lambda status: pub.send_status(f"drive-{driver.name}", status), stop)
+    except KeyboardInterrupt:
+        stop.set()
+    finally:
+        if announced:
+            pub.send_end(performer_id)
+        pub.close()
