@@ -10,7 +10,7 @@ This module holds plain data only: no file formats, no signal processing, no soc
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Iterator, Mapping, Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -209,7 +209,7 @@ class Motion:
         for k in range(len(self.times)):
             yield Frame(performer_id=pid, seq=seq_start + k, time_s=float(self.times[k] - t0),
                         capture_ns=0, joints=self.joints, positions=self.positions[k],
-                        valid=self.valid[k])
+                        valid=self.valid[k], source="file")
 
 
 #: Where a frame came from (travels in the wire header).
@@ -302,11 +302,6 @@ class Feedback:
 
     def timing_names(self) -> list[str]:
         return [TIMING_NAMES[int(c)] for c in self.timing]
-
-
-def joint_mask(joints: Sequence[str], wanted: Mapping[str, bool]) -> np.ndarray:
-    """Boolean mask over ``joints`` from a name → enabled mapping (missing names default to True)."""
-    return np.array([bool(wanted.get(j, True)) for j in joints], dtype=bool)
 
 
 @dataclass
