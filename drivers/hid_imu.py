@@ -2,7 +2,8 @@
 
 :class:`HidImuDriver` (reconnection and statistics around a protocol session), :class:`SuitFrames`
 (one controller's samples → frames through a suit's body model) and the command-line options and
-loop (:func:`add_imu_driver_arguments`, :func:`run_imu_driver`).
+loop (:func:`add_imu_driver_arguments`, :func:`imu_sensor_id`, :func:`run_imu_cli`,
+:func:`run_imu_driver`).
 """
 
 from __future__ import annotations
@@ -13,17 +14,19 @@ import time
 from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 
 from coach_live.errors import DeviceError
+from coach_live.model import Frame, ImuSample
 from drivers.hid_transport import HidTransport
 from drivers.publish import open_frames_publisher, publish_frames
 
 if TYPE_CHECKING:
     import argparse
 
-    from coach_live.model import Frame, ImuSample
     from coach_live.runtime.bus import Publisher
     from drivers.base import DriverStats
 
-    SampleConsumer = Callable[[list[ImuSample]], list[Frame]]
+#: Turns a batch of IMU samples into joint-centre frames (in production :class:`SuitFrames`).
+SampleConsumer = Callable[[list[ImuSample]], list[Frame]]
+
 
 class ImuSession(Protocol):
     """One open device: handshake done in :meth:`setup`, then samples from :meth:`read_samples`."""
@@ -138,12 +141,18 @@ def add_imu_driver_arguments(parser: "argparse.ArgumentParser") -> None:
                         help="without --suit: stop after this many samples (default 0: run until Ctrl-C)")
 
 
-def suit_sensor_id(suit_path: str, serial: str | None, default: str) -> str:
-    """The sensor id a suit gives this controller: the sensor whose ``hid_serial`` is ``serial``,
-    else the suit's only HID sensor."""
+def imu_sensor_id(args: "argparse.Namespace", default: str) -> str:
+    """The sensor id stamped on this controller's samples: ``--sensor-id``, else the one its
+    ``--suit`` gives it (the sensor whose ``hid_serial`` is ``--serial``, else the suit's only HID
+    sensor), else ``default`` (the driver name)."""
     from coach_live.errors import ConfigError
     from coach_live.inertial.suit import load_suit
 
+    if args.sensor_id:
+        return args.sensor_id
+    if not args.suit:
+        return default
+    suit_path, serial = args.suit, args.serial
     suit = load_suit(suit_path)
     hid = [s for s in suit.sensors.values() if s.hid_serial is not None]
     match = [s for s in hid if serial and s.hid_serial == serial]
@@ -175,10 +184,8 @@ class SuitFrames:
         self._t0: float | None = None
         self._seq = 0
 
-    def __call__(self, samples: "list[ImuSample]") -> "list[Frame]":
+    def __call__(self, samples: list[ImuSample]) -> list[Frame]:
         import numpy as np
-
-        from coach_live.model import Frame
 
         frames = []
         for s in samples:
@@ -196,6 +203,20 @@ class SuitFrames:
                                 estimated=self.body.estimated.copy()))
             self._seq += 1
         return frames
+
+
+def run_imu_cli(args: "argparse.Namespace", open_driver: "Callable[[], HidImuDriver]") -> int:
+    """``run(args)`` of a HID IMU driver module: with ``--suit`` the frames publisher is opened
+    before ``open_driver()`` touches the controller, so a bad endpoint, config or missing keys stop
+    there (and the publisher is closed if opening the controller fails); then :func:`run_imu_driver`."""
+    publisher = open_frames_publisher(args) if args.suit else None
+    try:
+        driver = open_driver()
+    except BaseException:
+        if publisher is not None:
+            publisher.close()
+        raise
+    return run_imu_driver(driver, args, publisher=publisher)
 
 
 def run_imu_driver(driver: HidImuDriver, args: "argparse.Namespace", out: TextIO | None = None,

@@ -21,15 +21,9 @@ def read_pcapng_udp(path: Path) -> list[dict]:
     return [vars(d) for d in read_pcapng(path)]
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def free_udp_ports(n: int) -> list[int]:
+    """``n`` distinct loopback UDP ports that were free a moment ago (all bound at once, so no
+    two are the same)."""
     socks = []
     for _ in range(n):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -218,18 +218,18 @@ def test_no_controller_is_a_one_line_device_error():
 def test_suit_publishes_frames_over_zeromq(recording, tmp_path):
     """With a suit the driver fuses the samples and publishes frame/<performer> on ZeroMQ."""
     from coach_live.runtime.bus import Subscriber
-    from drivers.joycon import _sensor_id
+    from drivers.hid_imu import imu_sensor_id
 
     suit = tmp_path / "one.toml"
     suit.write_text('[suit]\nname = "one-joycon"\ncalibration_s = 0.3\n\n'
                     '[sensors.pelvis]\nhid_serial = "SIM-JC-0001"\nid = "jc_pelvis"\n')
     args = types.SimpleNamespace(suit=str(suit), serial=None, sensor_id=None, performer="ath1",
                                  frames="", count=0, config=None)
-    assert _sensor_id(args) == "jc_pelvis"
+    assert imu_sensor_id(args, "joycon") == "jc_pelvis"
     sub = Subscriber("tcp://127.0.0.1:0", topics=("frame/",), bind=True)
     args.frames = sub.endpoint
     sim = SimulatedJoyCon(recording, realtime=True)
-    driver = JoyConDriver(lambda: sim, sensor_id=_sensor_id(args))
+    driver = JoyConDriver(lambda: sim, sensor_id=imu_sensor_id(args, "joycon"))
     stop = threading.Event()
     t = threading.Thread(target=run_imu_driver, args=(driver, args), kwargs=dict(stop=stop))
     t.start()

@@ -106,6 +106,18 @@ def test_user_errors_are_one_line(args, message):
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
+@pytest.mark.parametrize("segments, message", [
+    ("pelvis,tail", "unknown segment(s) tail"),
+    ("r_hand", "lacks the joints to build segment(s) r_hand"),   # DJ1 has no hand markers
+])
+def test_bad_simulator_segments_are_one_line(segments, message):
+    trc = shared_file("optical/opencap-subject4/DJ1.trc")
+    p = _cli("simulate", "xbus", str(trc), "--segments", segments, env={**os.environ})
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 2
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
 def test_suit_with_a_shared_port_builds_one_bus_device(tmp_path):
     import argparse
 

@@ -16,11 +16,9 @@ from pathlib import Path
 
 from coach_live.errors import DeviceError
 from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
-from drivers.hid_imu import (SuitFrames, add_imu_driver_arguments, run_imu_driver,
-                             suit_sensor_id)
+from drivers.hid_imu import SuitFrames, add_imu_driver_arguments, imu_sensor_id, run_imu_cli
 from drivers.hid_socket import SocketTransport
 from drivers.hid_transport import HidapiTransport, HidTransport
-from drivers.publish import open_frames_publisher
 
 from . import protocol
 from .driver import DualSenseDriver, DualSenseSession
@@ -45,23 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_imu_driver_arguments(parser)
 
 
-def _sensor_id(args: argparse.Namespace) -> str:
-    if args.sensor_id:
-        return args.sensor_id
-    return suit_sensor_id(args.suit, args.serial, "dualsense") if args.suit else "dualsense"
-
-
 def run(args: argparse.Namespace) -> int:
-    # before the controller is opened: a bad endpoint, config or missing keys stop here
-    publisher = open_frames_publisher(args) if args.suit else None
-    try:
-        driver = DualSenseDriver(lambda: open_transport(args.serial, args.device),
-                                 sensor_id=_sensor_id(args))
-    except BaseException:
-        if publisher is not None:
-            publisher.close()
-        raise
-    return run_imu_driver(driver, args, publisher=publisher)
+    return run_imu_cli(args, lambda: DualSenseDriver(lambda: open_transport(args.serial, args.device),
+                                                     sensor_id=imu_sensor_id(args, "dualsense")))
 
 
 def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:

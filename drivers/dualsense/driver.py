@@ -12,12 +12,10 @@ import time
 from typing import Callable
 
 from coach_live.errors import DecodeError, DeviceError
-from coach_live.model import Frame, ImuSample
+from coach_live.model import ImuSample
 from drivers.base import Driver, DriverStats
-from drivers.hid_imu import HidImuDriver
+from drivers.hid_imu import HidImuDriver, SampleConsumer
 from drivers.hid_transport import HidTransport
-
-SampleConsumer = Callable[[list[ImuSample]], list[Frame]]
 
 from . import protocol as p
 

@@ -14,20 +14,15 @@ import argparse
 from pathlib import Path
 
 from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
-from drivers.hid_imu import (SuitFrames, add_imu_driver_arguments, run_imu_driver,
-                             suit_sensor_id)
+from drivers.hid_imu import SuitFrames, add_imu_driver_arguments, imu_sensor_id, run_imu_cli
 from drivers.hid_socket import SocketTransport
 from drivers.hid_transport import HidapiTransport, HidTransport
-from drivers.publish import open_frames_publisher
 
 from . import protocol
 from .driver import JoyConDriver, JoyConSession
 
 __all__ = ["JoyConDriver", "JoyConSession", "protocol", "add_arguments", "run", "open_transport",
            "conformance_setup"]
-
-_PRODUCTS = {"left": protocol.PRODUCT_JOYCON_LEFT, "right": protocol.PRODUCT_JOYCON_RIGHT,
-             "pro": protocol.PRODUCT_PRO}
 
 
 def open_transport(serial: str | None = None, device: str | None = None) -> tuple[HidTransport, dict]:
@@ -38,20 +33,14 @@ def open_transport(serial: str | None = None, device: str | None = None) -> tupl
     """
     if device:
         return SocketTransport(device), {}
-    ids = (protocol.PRODUCT_JOYCON_LEFT, protocol.PRODUCT_JOYCON_RIGHT, protocol.PRODUCT_PRO)
-    return HidapiTransport.find(protocol.VENDOR_ID, ids, serial, what="Joy-Con or Pro Controller")
+    return HidapiTransport.find(protocol.VENDOR_ID, tuple(protocol.PRODUCT_CHOICES.values()), serial,
+                                what="Joy-Con or Pro Controller")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_imu_driver_arguments(parser)
-    parser.add_argument("--product", choices=sorted(_PRODUCTS),
+    parser.add_argument("--product", choices=sorted(protocol.PRODUCT_CHOICES),
                         help="which controller it is (default: from the device)")
-
-
-def _sensor_id(args: argparse.Namespace) -> str:
-    if args.sensor_id:
-        return args.sensor_id
-    return suit_sensor_id(args.suit, args.serial, "joycon") if args.suit else "joycon"
 
 
 def _open_driver(args: argparse.Namespace) -> JoyConDriver:
@@ -61,21 +50,13 @@ def _open_driver(args: argparse.Namespace) -> JoyConDriver:
     def reopen() -> HidTransport:
         return first.pop() if first else open_transport(args.serial, args.device)[0]
 
-    product = _PRODUCTS[args.product] if args.product else info.get("product_id")
+    product = protocol.PRODUCT_CHOICES[args.product] if args.product else info.get("product_id")
     usb = product == protocol.PRODUCT_PRO and info.get("bus_type") == 1  # hidapi: 1 = USB
-    return JoyConDriver(reopen, product_id=product, sensor_id=_sensor_id(args), usb=usb)
+    return JoyConDriver(reopen, product_id=product, sensor_id=imu_sensor_id(args, "joycon"), usb=usb)
 
 
 def run(args: argparse.Namespace) -> int:
-    # before the controller is opened: a bad endpoint, config or missing keys stop here
-    publisher = open_frames_publisher(args) if args.suit else None
-    try:
-        driver = _open_driver(args)
-    except BaseException:
-        if publisher is not None:
-            publisher.close()
-        raise
-    return run_imu_driver(driver, args, publisher=publisher)
+    return run_imu_cli(args, lambda: _open_driver(args))
 
 
 def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:

@@ -29,6 +29,9 @@ PRODUCT_JOYCON_LEFT, PRODUCT_JOYCON_RIGHT, PRODUCT_PRO, PRODUCT_GRIP = 0x2006, 0
 PRODUCT_NAMES: dict[int, str] = {PRODUCT_JOYCON_LEFT: "Joy-Con (L)", PRODUCT_JOYCON_RIGHT: "Joy-Con (R)",
                                  PRODUCT_PRO: "Pro Controller", PRODUCT_GRIP: "Charging Grip"}
 PRODUCT_IDS: tuple[int, ...] = tuple(PRODUCT_NAMES)
+#: The controllers a user can name (``--product``): the IMU-bearing ones, not the grip.
+PRODUCT_CHOICES: dict[str, int] = {"left": PRODUCT_JOYCON_LEFT, "right": PRODUCT_JOYCON_RIGHT,
+                                   "pro": PRODUCT_PRO}
 
 OUTPUT_SUBCOMMAND = 0x01          # output report: rumble + subcommand
 OUTPUT_USB = 0x80                 # USB-only commands (Pro / Grip): 80 02 handshake, 80 04 no timeout

@@ -53,6 +53,9 @@ class ReceivedFrame:
 
 
 class NatNetClient:
+    """One NatNet connection (unicast, or multicast data): handshake, keep-alives, MODELDEF
+    requests and frame decoding, all done inside :meth:`poll` (see the module docstring)."""
+
     def __init__(self, server: str = "127.0.0.1", *, command_port: int = 1510, data_port: int = 1511,
                  local: str = "", multicast: bool = False, multicast_group: str = "239.255.42.99",
                  bitstream: P.Version | None = None) -> None:
@@ -191,10 +194,8 @@ class NatNetClient:
                 for _ in range(MAX_BATCH):
                     try:
                         data, addr = s.recvfrom(65535)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:          # ICMP error for an earlier send: server not up yet
-                        break
+                    except OSError:          # nothing left, or an ICMP error for an earlier send
+                        break                # (server not up yet)
                     now_ns = time.monotonic_ns()
                     if s is self._sock and addr[0] != self.server_ip:
                         continue             # not from our server
@@ -202,7 +203,7 @@ class NatNetClient:
                     self._handle(data, now_ns, out)
                     if out:
                         return out
-            if out or time.monotonic() >= deadline:
+            if time.monotonic() >= deadline:    # (a frame returned above already)
                 return out
 
     def close(self) -> None:

@@ -89,11 +89,12 @@ class _Mapper:
         if source in ("auto", "skeleton"):
             self.bones = skeleton_bones(model)
             if self.bones is not None:
-                jset = set(self.bones[1].values())
+                bone_joints = self.bones[1]
+                jset = set(bone_joints.values())
                 self.joints = tuple(j for j in JOINTS if j in jset)
-                self._bone_col = {bid: self.joints.index(j) for bid, j in self.bones[1].items()}
-                self._bone_ids = np.array(sorted(self._bone_col), dtype=np.int64)
-                self._bone_cols = np.array([self._bone_col[b] for b in self._bone_ids])
+                # the same id lookup as labelled markers: bone id → entry → joint column
+                self._bone_table = MarkerTable(list(bone_joints), list(bone_joints.values()))
+                self._bone_cols = np.array([self.joints.index(j) for j in bone_joints.values()])
                 return
         raise MarkerSetError("the NatNet stream has neither labelled markers that a marker set "
                              "matches nor a skeleton; choose a marker set with --markerset or "
@@ -115,15 +116,12 @@ class _Mapper:
         if skel is None:
             return None
         rbs = skel.rigid_bodies
-        low = rbs["id"].astype(np.int64) & 0xFFFF
+        hit, entries = self._bone_table.columns(rbs["id"].astype(np.int64) & 0xFFFF)
+        tracked = (rbs["params"][hit] & 0x01) != 0
+        cols = self._bone_cols[entries[tracked]]
         pos = np.full((len(self.joints), 3), np.nan)
         valid = np.zeros(len(self.joints), bool)
-        k = np.searchsorted(self._bone_ids, low)
-        k = np.minimum(k, len(self._bone_ids) - 1)
-        hit = self._bone_ids[k] == low
-        ok = hit & ((rbs["params"] & 0x01) != 0)
-        cols = self._bone_cols[k[ok]]
-        pos[cols] = rbs["pos"][ok].astype(np.float64)
+        pos[cols] = rbs["pos"][hit][tracked].astype(np.float64)
         valid[cols] = True
         return pos, valid
 

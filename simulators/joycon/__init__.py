@@ -23,9 +23,6 @@ from .recording import load_imu_recording
 
 __all__ = ["SimulatedJoyCon", "add_arguments", "run", "add_hid_simulator_arguments"]
 
-_PRODUCTS = {"left": protocol.PRODUCT_JOYCON_LEFT, "right": protocol.PRODUCT_JOYCON_RIGHT,
-             "pro": protocol.PRODUCT_PRO}
-
 
 def add_hid_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by the simulated HID controllers."""
@@ -38,13 +35,13 @@ def add_hid_simulator_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_hid_simulator_arguments(parser)
-    parser.add_argument("--product", choices=sorted(_PRODUCTS), default="right",
+    parser.add_argument("--product", choices=sorted(protocol.PRODUCT_CHOICES), default="right",
                         help="which controller to simulate (default right)")
 
 
 def run(args: argparse.Namespace) -> int:
     recording = load_imu_recording(args.recording)
-    product = _PRODUCTS[args.product]
+    product = protocol.PRODUCT_CHOICES[args.product]
     try:
         serve(lambda: SimulatedJoyCon(recording, product_id=product, loop=args.loop), args.host, args.port)
     except KeyboardInterrupt:

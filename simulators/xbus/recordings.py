@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coach_live.errors import FormatError
+from coach_live.errors import ConfigError, FormatError
+from coach_live.inertial.body import SEGMENTS
 from simulators.imu_synth import LOWER_BODY_8, NoiseModel, ImuRecording, synthesize
 
 
@@ -79,5 +80,13 @@ def load_recordings(path: str | Path, *, segments: tuple[str, ...] = LOWER_BODY_
     if suffix == ".txt":
         return [load_xsens_text(p)]
     from coach_live.io import load_motion
-    syn = synthesize(load_motion(p), segments, noise=noise, quaternion=quaternion)
+
+    unknown = [s for s in segments if s not in SEGMENTS]
+    if unknown:
+        raise ConfigError(f"unknown segment(s) {', '.join(unknown)}; use some of {', '.join(SEGMENTS)}")
+    motion = load_motion(p)
+    try:
+        syn = synthesize(motion, segments, noise=noise, quaternion=quaternion)
+    except ValueError as exc:  # the motion has no joints for a segment asked for
+        raise ConfigError(f"'{p}': {exc}; choose other segments with --segments") from None
     return list(syn.recordings.values())
