@@ -37,9 +37,6 @@ VERSION_MINOR = 0
 #: Message types (header byte 6).
 MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6}
 _TYPE_NAMES = {v: k for k, v in MESSAGE_TYPES.items()}
-#: The topic family each message type travels under.
-_TOPIC_FAMILY = {"frame": "frame", "feedback": "feedback", "status": "status", "event": "event",
-                 "hello": "hello"}
 
 #: Header flags.
 FLAG_END_OF_STREAM = 0x0001  #: the stream named by the topic ends here (replay/file end)
@@ -397,11 +394,18 @@ def split(data: bytes) -> tuple[str, int]:
         raise DecodeError("message topic is not UTF-8; is the sender a coach_live process?") from None
 
 
-def peek(data: bytes) -> tuple[str, str, int, int]:
-    """(topic, kind, seq, flags) from the header alone: cheap routing without decoding the payload."""
+def _header_at(data: bytes) -> tuple[str, int]:
+    """Like :func:`split`, and a DecodeError when the message is too short to hold its header."""
     topic, off = split(data)
     if len(data) < off + HEADER_SIZE:
-        raise DecodeError(f"message on '{topic}' is shorter than its {HEADER_SIZE}-byte header")
+        raise DecodeError(f"message on '{topic}' is {len(data)} bytes, shorter than its "
+                          f"{HEADER_SIZE}-byte header; is the sender a coach_live process?")
+    return topic, off
+
+
+def peek(data: bytes) -> tuple[str, str, int, int]:
+    """(topic, kind, seq, flags) from the header alone: cheap routing without decoding the payload."""
+    topic, off = _header_at(data)
     magic, major, _minor, mtype, _source, flags, _count, seq = struct.unpack_from("<4sBBBBHHq", data, off)
     if magic != MAGIC or major != VERSION_MAJOR or mtype not in _TYPE_NAMES:
         raise DecodeError(f"message on '{topic}' is not a coach_live {VERSION_MAJOR}.x message; is the "
@@ -411,18 +415,13 @@ def peek(data: bytes) -> tuple[str, str, int, int]:
 
 def timestamps(data: bytes) -> tuple[int, int]:
     """(capture_ns, send_ns) from the header alone: latency without decoding the payload."""
-    _, off = split(data)
-    if len(data) < off + HEADER_SIZE:
-        raise DecodeError(f"message is shorter than its {HEADER_SIZE}-byte header; is the sender a "
-                          "coach_live process?")
+    _, off = _header_at(data)
     return _TIMES.unpack_from(data, off + _CAPTURE_AT)
 
 
 def restamp(data: bytes, *, capture_ns: int | None = None, send_ns: int | None = None) -> bytes:
     """The same message with new capture/send timestamps (a replay stamps with this host's clock)."""
-    _, off = split(data)
-    if len(data) < off + HEADER_SIZE:
-        raise DecodeError("message is shorter than its header; is the sender a coach_live process?")
+    _, off = _header_at(data)
     buf = bytearray(data)
     if capture_ns is not None:
         struct.pack_into("<q", buf, off + _CAPTURE_AT, capture_ns)
@@ -436,10 +435,7 @@ def decode(data: bytes) -> Message:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise DecodeError(f"cannot decode a {type(data).__name__}; expected bytes")
     data = bytes(data)
-    topic, off = split(data)
-    if len(data) < off + HEADER_SIZE:
-        raise DecodeError(f"message on '{topic}' is {len(data)} bytes, shorter than its "
-                          f"{HEADER_SIZE}-byte header")
+    topic, off = _header_at(data)
     magic, major, minor, mtype, source, flags, count, seq, capture_ns, send_ns, length = \
         _HEADER.unpack_from(data, off)
     if magic != MAGIC:
@@ -453,7 +449,8 @@ def decode(data: bytes) -> Message:
     if kind is None:
         raise DecodeError(f"message on '{topic}' has unknown type {mtype}{_FORMAT_HINT}")
     family, _, name = topic.partition("/")
-    expected = ("frame", "feedback") if kind == "end" else (_TOPIC_FAMILY[kind],)
+    # a message travels under the family of its own kind; an end closes a frame or feedback stream
+    expected = ("frame", "feedback") if kind == "end" else (kind,)
     if family not in expected or not name:
         raise DecodeError(f"{kind} message on topic '{topic}'; expected '{expected[0]}/<name>'")
     payload = memoryview(data)[off + HEADER_SIZE:]

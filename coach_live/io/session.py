@@ -49,7 +49,7 @@ class SessionWriter:
                               "or delete it first (sessions are never overwritten)") from None
         except OSError as exc:
             raise FormatError(f"cannot create session file '{self.path}': {exc.strerror}") from None
-        body = json.dumps({"format": "coach_live session", "protocol": list(wire_version()),
+        body = json.dumps({"format": "coach_live session", "protocol": [wire.VERSION_MAJOR, wire.VERSION_MINOR],
                            **(meta or {})}).encode()
         self._fh.write(_FILE_HEADER.pack(MAGIC, FORMAT_MAJOR, FORMAT_MINOR, len(body)) + body)
         self._fh.flush()
@@ -89,10 +89,6 @@ class SessionWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def wire_version() -> tuple[int, int]:
-    return wire.VERSION_MAJOR, wire.VERSION_MINOR
 
 
 @dataclass

@@ -181,9 +181,9 @@ class EngineProcess:
 
     # ------------------------------------------------------------------ frames
 
-    def _error(self, perf: _Performer | None, exc: Exception) -> None:
-        if perf is not None:
-            perf.errors += 1
+    def _error(self, perf: _Performer, exc: Exception) -> None:
+        """Count a comparator failure against ``perf`` and keep its message for status."""
+        perf.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, CoachLiveError) else str(exc)
 
     def _publish(self, perf: _Performer, outputs: list[Feedback], capture_ns: int) -> None:

@@ -31,13 +31,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..config import check_keys, load_toml
 from ..errors import ConfigError
 from .bus import (BROKER_BACKEND, BROKER_FRONTEND, CONTROL_ENDPOINT, FEEDBACK_ENDPOINT,
                   FRAMES_ENDPOINT)
 from .security import CurveKeys, load_keys
+
+if TYPE_CHECKING:  # the engine is imported only when a config asks for it
+    from ..engine.config import EngineConfig
 
 #: Rigid placements a performer may pin (``EngineConfig.placement``).
 PLACEMENTS = ("once", "per_frame", "none")
@@ -71,7 +74,7 @@ class SessionConfig:
         """Keys for the connecting side, or None when the config names no key folder."""
         return load_keys(self.keys_dir, "client", self.client) if self.keys_dir else None
 
-    def engine_config(self):  # -> EngineConfig | None (the engine is imported only when needed)
+    def engine_config(self) -> EngineConfig | None:
         """The ``[engine.settings]`` table as an EngineConfig, or None to use the defaults."""
         if not self.engine_settings:
             return None

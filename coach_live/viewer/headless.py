@@ -45,11 +45,15 @@ class OffscreenViewer:
         self.state = ViewState()
         self.camera = OrbitCamera()
 
-    def draw(self, feedback: Feedback | None, info: HudInfo | None = None) -> np.ndarray:
-        """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top."""
+    def _render(self, feedback: Feedback | None, info: HudInfo) -> None:
+        """Draw one frame into the offscreen framebuffer (the window's draw, minus the swap)."""
         self.fbo.use()
         scene = build_scene(feedback, self.state) if feedback is not None else None
-        self.renderer.render(self.size, scene, self.state, self.camera, info or HudInfo())
+        self.renderer.render(self.size, scene, self.state, self.camera, info)
+
+    def draw(self, feedback: Feedback | None, info: HudInfo | None = None) -> np.ndarray:
+        """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top."""
+        self._render(feedback, info or HudInfo())
         if self.samples:
             self.ctx.copy_framebuffer(self.resolve, self.fbo)
         raw = self.resolve.read(components=3, alignment=1)
@@ -61,9 +65,7 @@ class OffscreenViewer:
         the GPU (``ctx.finish()``: headless, that is when a frame is *shown*; nothing is read
         back).  Returns the Feedback drawn, to pass back as ``shown`` next time."""
         shown = next_feedback(source, info, shown, time.monotonic())
-        self.fbo.use()
-        scene = build_scene(shown, self.state) if shown is not None else None
-        self.renderer.render(self.size, scene, self.state, self.camera, info)
+        self._render(shown, info)
         self.ctx.finish()
         return shown
 

@@ -10,6 +10,7 @@ and only the visibility is decided here.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,11 +116,11 @@ def timing_colours(timing: np.ndarray, tempo: np.ndarray) -> np.ndarray:
     return out
 
 
-def build_body(joints: tuple[str, ...], positions: np.ndarray, rgb: np.ndarray, alpha: float = 1.0) -> Body:
-    """A mannequin for ``positions`` (J, 3); ``rgb`` is (3,) or per joint (J, 3)."""
+def build_body(joints: tuple[str, ...], positions: np.ndarray, rgb: np.ndarray) -> Body:
+    """An opaque mannequin for ``positions`` (J, 3); ``rgb`` is (3,) or per joint (J, 3)."""
     pos = np.asarray(positions, dtype=np.float64)
     rgb = np.broadcast_to(np.asarray(rgb, dtype=np.float64), (len(joints), 3))
-    colours = np.hstack([rgb, np.full((len(joints), 1), alpha)])
+    colours = np.hstack([rgb, np.ones((len(joints), 1))])
     radii = np.array([JOINT_RADIUS.get(j, DEFAULT_JOINT_RADIUS) for j in joints])
     sk = Skeleton(joints)
     index = {j: i for i, j in enumerate(joints)}
@@ -133,6 +134,12 @@ def build_body(joints: tuple[str, ...], positions: np.ndarray, rgb: np.ndarray, 
         bone_col[:, :3] = colours[ci, :3]  # a limb part takes its distal joint's timing colour
     return Body(tuple(joints), pos, radii, colours, pos[pi].reshape(-1, 3), pos[ci].reshape(-1, 3),
                 bone_r, bone_col.reshape(-1, 4))
+
+
+def _recoloured(body: Body, rgba: np.ndarray) -> Body:
+    """``body`` in one RGBA colour, sharing its geometry (the ghost is the expert's mannequin)."""
+    return dataclasses.replace(body, colours=np.tile(rgba, (len(body.joints), 1)),
+                               bone_colours=np.tile(rgba, (len(body.bone_radii), 1)))
 
 
 def _group_means(values: np.ndarray, members: list[int], usable: np.ndarray) -> np.ndarray | None:
@@ -190,10 +197,11 @@ def build_scene(fb: Feedback, state: ViewState) -> Scene:
     """Everything both views draw for one feedback frame."""
     joints = tuple(fb.joints)
     learner_rgb = timing_colours(fb.timing, fb.tempo)
+    expert = build_body(joints, fb.expert, BODY_RGB)
     return Scene(
-        expert=build_body(joints, fb.expert, BODY_RGB),
+        expert=expert,
         learner=build_body(joints, fb.learner, learner_rgb),
-        ghost=build_body(joints, fb.expert, GHOST_RGBA[:3], alpha=float(GHOST_RGBA[3])),
+        ghost=_recoloured(expert, GHOST_RGBA),
         expert_arrows=expert_arrows(fb, state),
         learner_arrows=learner_arrows(fb, state),
     )

@@ -14,13 +14,16 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from ..errors import CoachLiveError
 from ..model import Feedback
 from .hud import HudInfo
+
+if TYPE_CHECKING:
+    from ..runtime.security import CurveKeys
 
 #: Seconds without feedback after which the picture is declared stale (and why).
 STALE_S = 1.5
@@ -146,7 +149,7 @@ class ControlClient:
     non-loopback endpoint without keys is refused here, at start, in one line.
     """
 
-    def __init__(self, endpoint: str, timeout_s: float = 0.5, keys=None):
+    def __init__(self, endpoint: str, timeout_s: float = 0.5, keys: CurveKeys | None = None) -> None:
         from ..runtime.control import ControlClient as RequestClient
 
         self.endpoint = endpoint
@@ -209,7 +212,8 @@ class LiveSource:
     viewer without the keys of a keyed engine receives nothing and says it is waiting for data.
     """
 
-    def __init__(self, endpoint: str, performer: str | None = None, control: str | None = None, keys=None):
+    def __init__(self, endpoint: str, performer: str | None = None, control: str | None = None,
+                 keys: CurveKeys | None = None) -> None:
         self.endpoint = endpoint
         self.performer = performer
         self.keys = keys
