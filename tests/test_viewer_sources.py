@@ -120,13 +120,18 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         seen = src.last_fb_wall
         assert src.connection_state(seen) == ""
         assert "engine not running" in src.connection_state(seen + STALE_S + 1)
-        pub.send_status("engine", {"frames": 3})
+        pub.send_status("engine", {"frames": 3, "lost": 2, "late": 1, "dropped": 1})  # dropped counts the late one
         for _ in range(200):
             src.poll(seen + STALE_S + 1)
             if src.last_status_wall is not None:
                 break
             time.sleep(0.01)
         assert "stopped" in src.connection_state(seen + STALE_S + 1.5)
+        from coach_live.viewer.hud import HudInfo
+
+        info = HudInfo()
+        src.fill(info)
+        assert info.dropped == 3                           # lost + dropped, late not counted twice
         from coach_live.model import RepetitionEvent
 
         pub.send_event(RepetitionEvent("p1", 3, "end", 1.0, 0.0, 1.0, 0.2, 64.0))

@@ -101,7 +101,7 @@ class HudInfo:
     score: float = float("nan")
     fps: float = float("nan")
     latency_ms: float = float("nan")
-    dropped: int = 0               # frames lost or dropped upstream (engine status: lost + dropped + late)
+    dropped: int = 0               # frames lost or dropped upstream (engine status: lost + dropped; dropped includes late)
     skipped: int = 0               # feedback frames never shown because a newer one arrived (CONFLATE)
     time_s: float = float("nan")
     duration_s: float = float("nan")

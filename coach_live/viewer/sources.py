@@ -300,7 +300,7 @@ class LiveSource:
         info.mode = "live"
         info.connection = self.connection_state(now)
         st = self.engine_status
-        info.dropped = int(sum(st.get(k, 0) or 0 for k in ("lost", "dropped", "late")))
+        info.dropped = int(sum(st.get(k, 0) or 0 for k in ("lost", "dropped")))  # the engine's dropped includes late
         info.skipped = self.skipped
         info.last_rep = self.last_rep
         info.latency_ms = float(self.latencies_ms[-1]) if self.latencies_ms else float("nan")
