@@ -91,6 +91,36 @@ def test_recorder_killed_keeps_everything_up_to_the_kill(tmp_path):
     assert [wire.decode(d).seq for _, d in r.records()][:200] == list(range(200))
 
 
+def test_recorder_counts_a_restarted_stream_without_false_late_frames(tmp_path):
+    """A stream that ends and starts again from sequence 0 (a looping replay) is not counted late."""
+    import threading
+
+    from coach_live.runtime.recorder import Recorder
+
+    ep = ipc(tmp_path, "out")
+    pub = Publisher(ep, bind=True)
+    rec = Recorder(tmp_path / "rec.session", ep)
+    halt = threading.Event()
+    worker = threading.Thread(target=rec.run, args=(halt,))
+    worker.start()
+    try:
+        assert pub.wait_subscribed("frame/", 10)
+        for k in range(20):                     # first pass
+            pub.send_frame(_frame(k))
+        pub.send_end("p1")
+        for k in range(20):                     # second pass, numbered from 0 again
+            pub.send_frame(_frame(k))
+        pub.send_frame(_frame(5))               # a really late frame within the second pass
+        pub.send_end("p1")
+        time.sleep(0.3)
+    finally:
+        halt.set()
+        worker.join(10)
+        pub.close()
+    stream = rec.stats()["streams"]["frame/p1"]
+    assert stream["received"] == 41 and stream["late"] == 1 and stream["lost"] == 0
+
+
 def test_replay_republishes_recorded_bytes_with_end_of_stream(tmp_path):
     motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
     path = tmp_path / "s.session"

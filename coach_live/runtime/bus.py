@@ -215,16 +215,23 @@ class Subscriber:
             data = self.recv_raw(left)
             if data is None:
                 return None
-            try:
-                msg = wire.decode(data)
-            except DecodeError as exc:
-                self.counters.bad(str(exc))
-                continue
-            if msg.kind in ("frame", "feedback"):
-                self.counters.observe(msg.topic, msg.seq)
-            elif msg.kind == "end" and msg.topic in self.counters.streams:
-                self.counters.streams[msg.topic].reset()  # the next stream may number from 0
-            return msg
+            msg = self.note(data)
+            if msg is not None:
+                return msg
+
+    def note(self, data: bytes) -> wire.Message | None:
+        """Decode and count one received message (sequence gaps per stream, malformed ones);
+        None when it does not decode.  For callers that read raw bytes (the recorder)."""
+        try:
+            msg = wire.decode(data)
+        except DecodeError as exc:
+            self.counters.bad(str(exc))
+            return None
+        if msg.kind in ("frame", "feedback"):
+            self.counters.observe(msg.topic, msg.seq)
+        elif msg.kind == "end" and msg.topic in self.counters.streams:
+            self.counters.streams[msg.topic].reset()  # the next stream may number from 0
+        return msg
 
     def close(self) -> None:
         self.socket.close(0)

@@ -16,12 +16,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from .. import wire
-from ..errors import DecodeError
 from ..io.session import SessionWriter
 from .bus import Subscriber
 from .security import CurveKeys
-from .stats import RateMeter, StreamCounters
+from .stats import RateMeter
 
 FLUSH_S = 0.05
 
@@ -35,22 +33,12 @@ class Recorder:
                                            else list(endpoints), "topics": list(topics)})
         self.sub = Subscriber(endpoints, topics, bind=bind, keys=keys, hwm=100_000)
         self.flush_s = flush_s
-        self.counters = StreamCounters()
         self.rate = RateMeter()
 
     def stats(self) -> dict:
         return {"process": "recorder", "path": str(self.writer.path), "records": self.writer.records
                 + self.writer.pending, "chunks": self.writer.chunks, "rate": round(self.rate.rate, 1),
-                **self.counters.summary()}
-
-    def _note(self, data: bytes) -> None:
-        try:
-            msg = wire.decode(data)
-        except DecodeError as exc:
-            self.counters.bad(str(exc))
-            return
-        if msg.kind in ("frame", "feedback"):
-            self.counters.observe(msg.topic, msg.seq)
+                **self.sub.counters.summary()}
 
     def run(self, stop: threading.Event, max_s: float | None = None) -> None:
         """Record until ``stop`` is set (or ``max_s`` seconds pass), then flush and close."""
@@ -65,7 +53,7 @@ class Recorder:
                 if data is not None:
                     self.writer.write(time.monotonic_ns(), data)
                     self.rate.tick()
-                    self._note(data)
+                    self.sub.note(data)
                     if next_flush is None:
                         next_flush = now + self.flush_s
                 if next_flush is not None and now >= next_flush:
