@@ -93,6 +93,11 @@ def _norm_spec(spec: Any, where: str, allow_harrington: bool) -> tuple[str, Any]
     raise MarkerSetError(f"{where}: cannot understand {spec!r}; use {kinds}")
 
 
+def _label_keys(labels: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The labels lower-cased, and their parts after any subject prefix (what :func:`_resolve` compares)."""
+    return [s.lower() for s in labels], [s.rsplit(":", 1)[-1].lower() for s in labels]
+
+
 def _resolve(name: str, labels: Sequence[str], lower: list[str], tails: list[str]) -> list[int]:
     """Indices of the file labels that ``name`` matches (exact, then case-insensitive, then after a prefix)."""
     exact = [i for i, s in enumerate(labels) if s == name]
@@ -218,7 +223,7 @@ class MarkerSet:
 
     def _markers_of(self, spec: tuple[str, Any]) -> list[str]:
         out: list[str] = []
-        for n in self._names(spec):
+        for n in self._spec_names(spec):
             out.extend(self._markers_of(self.virtual[n]) if n in self.virtual else [n])
         return out
 
@@ -232,15 +237,13 @@ class MarkerSet:
 
     def missing(self, labels: Sequence[str]) -> list[str]:
         """Required markers that ``labels`` lacks."""
-        lower = [s.lower() for s in labels]
-        tails = [s.rsplit(":", 1)[-1].lower() for s in labels]
+        lower, tails = _label_keys(labels)
         return [n for n in self.required_markers() if not _resolve(n, labels, lower, tails)]
 
     def compile(self, labels: Sequence[str]) -> CompiledMarkerSet:
         """Bind the set to a file's labels; MarkerSetError lists missing or ambiguous markers."""
         labels = tuple(labels)
-        lower = [s.lower() for s in labels]
-        tails = [s.rsplit(":", 1)[-1].lower() for s in labels]
+        lower, tails = _label_keys(labels)
         m = len(labels)
         index: dict[str, int] = {}
         missing: list[str] = []
@@ -261,10 +264,10 @@ class MarkerSet:
             raise MarkerSetError(f"marker set '{self.name}' does not match: missing labels "
                                  f"{', '.join(missing)}; pass a set that fits this file (--markerset)")
         # Basis = the M file markers, then one column per non-linear (harrington) virtual marker.
-        needed = {n for j in joints for n in self._names(self.joints[j])}
+        needed = {n for j in joints for n in self._spec_names(self.joints[j])}
         for name in reversed(list(self.virtual)):
             if name in needed:
-                needed.update(self._names(self.virtual[name]))
+                needed.update(self._spec_names(self.virtual[name]))
         nonlinear = [n for n, (k, _) in self.virtual.items() if k == "harrington" and n in needed]
         size = m + len(nonlinear)
         expansions: dict[str, np.ndarray] = {}
@@ -302,18 +305,18 @@ class MarkerSet:
 
     @staticmethod
     def _spec_names(spec: tuple[str, Any]) -> list[str]:
+        """The marker (or virtual-marker) names one checked definition reads."""
         kind, body = spec
         return list(body) if kind == "linear" else [body["rasis"], body["lasis"], *body["psis"]]
-
-    _names = _spec_names
 
 
 def load_markerset(name_or_path: str | Path) -> MarkerSet:
     """A shipped set by name (``cmu41``) or a TOML file by path."""
     p = Path(name_or_path)
-    if p.suffix != ".toml" or not p.exists():
-        if p.suffix == ".toml":
+    if p.suffix == ".toml":
+        if not p.exists():
             raise MarkerSetError(f"marker-set file '{p}' does not exist; check the path")
+    else:
         p = markersets_dir() / f"{name_or_path}.toml"
         if not p.exists():
             names = available_markersets()
@@ -346,16 +349,15 @@ def select_markerset(labels: Sequence[str]) -> MarkerSet:
         raise MarkerSetError(f"the markers are unnamed ({shown}); label them in the capture software, "
                              "or write a marker set for these labels and pass it with --markerset")
     sets = all_markersets()
-    fits = [(len(s.joints), -len(s.required_markers()), s) for s in sets if not s.missing(labels)]
+    if not sets:
+        raise MarkerSetError(f"no marker sets found in {markersets_dir()}; reinstall coach_live")
+    scored = [(s, s.missing(labels), len(s.required_markers())) for s in sets]
+    fits = [(len(s.joints), -n_req, s) for s, miss, n_req in scored if not miss]
     if fits:
         fits.sort(key=lambda t: (t[0], t[1]))
         return fits[-1][2]
-    scored = sorted(sets, key=lambda s: len(s.missing(labels)) / max(len(s.required_markers()), 1))
-    if not scored:
-        raise MarkerSetError(f"no marker sets found in {markersets_dir()}; reinstall coach_live")
-    best = scored[0]
-    miss = best.missing(labels)
-    if len(miss) == len(best.required_markers()):
+    best, miss, n_req = min(scored, key=lambda t: len(t[1]) / max(t[2], 1))
+    if len(miss) == n_req:
         shown = ", ".join(labels[:4]) + (" …" if len(labels) > 4 else "")
         raise MarkerSetError(f"no marker set uses these labels ({shown}); shipped sets: "
                              f"{', '.join(s.name for s in sets)}; write a set for them (docs/formats.md) "

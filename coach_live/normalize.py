@@ -352,9 +352,7 @@ class Normalizer(Stage):
 
     def _emit(self, frame: Frame, pos: np.ndarray, valid: np.ndarray) -> Frame:
         out, ok = self._kernel.apply_one(self.calibration, pos, valid)
-        est = None
-        if frame.estimated is not None:
-            est = self._estimated(frame)
+        est = None if frame.estimated is None else self._estimated(frame)
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
                      out, ok, frame.source, est)
 
@@ -451,7 +449,7 @@ def normalize_motion(learner: Motion, expert: Motion, *, calibration_s: float = 
     m = learner.select(joints)
     kernel = _Kernel(ref, placement, retarget)
     valid = m.valid & np.all(np.isfinite(m.positions), axis=2)
-    n = _window_count(m.times - (m.times[0] if len(m.times) else 0.0), calibration_s)
+    n = _window_count(m.times, calibration_s)
     cal = kernel.calibrate(m.positions[:n], valid[:n])
     pos, ok = kernel.apply(cal, m.positions, valid)
     meta = dict(m.meta)

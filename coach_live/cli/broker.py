@@ -20,10 +20,10 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime.broker import Broker
 
     stop = stop_on_signals()
-    broker = Broker(args.frontend or cfg.endpoints["broker_frontend"],
-                    args.backend or cfg.endpoints["broker_backend"], keys=cfg.server_keys())
-    print(f"coach-live broker: publishers -> {args.frontend or cfg.endpoints['broker_frontend']}, "
-          f"subscribers -> {args.backend or cfg.endpoints['broker_backend']}", file=sys.stderr, flush=True)
+    frontend = args.frontend or cfg.endpoints["broker_frontend"]
+    backend = args.backend or cfg.endpoints["broker_backend"]
+    broker = Broker(frontend, backend, keys=cfg.server_keys())
+    print(f"coach-live broker: publishers -> {frontend}, subscribers -> {backend}", file=sys.stderr, flush=True)
     broker.run(stop)
     print(f"coach-live broker: forwarded {broker.forwarded} messages", file=sys.stderr)
     return 0

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import CoachLiveError
 from ..paths import bundled_data_dir
+from .view import _size
 
 TRIAL = "cmu_02_05.c3d"
 EXPERT_NAME = "cmu_02_05_first_strike"
@@ -42,9 +43,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how long to run (headless default 20 s; with a window: until it is closed)")
     parser.add_argument("--out", default="coach-live-demo", metavar="DIR",
                         help="folder for the logs, snapshot.png and summary.json (default ./coach-live-demo)")
-    parser.add_argument("--size", default="1280x720", metavar="WxH", help="window / snapshot size")
+    parser.add_argument("--size", type=_size_text, default="1280x720", metavar="WxH", help="window / snapshot size")
     parser.add_argument("--sensitivity", type=float, default=0.08, metavar="M",
                         help="smallest difference shown as an arrow, metres (default 0.08: the big errors only)")
+
+
+def _size_text(text: str) -> str:
+    """``--size`` checked like the viewer's (a usage error, not a traceback), kept as text for the viewer child."""
+    _size(text)
+    return text
 
 
 def first_strike(times: np.ndarray, hand: np.ndarray, rate_hz: float) -> tuple[float, float]:
@@ -219,8 +226,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .view import _size
-
     size = _size(args.size)
     out = Path(args.out)
     headless = args.headless or not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

@@ -55,13 +55,18 @@ def _lookup(table: dict, path: Path, verb: str):
     return table[suffix]
 
 
+def _existing_reader(table: dict, path: Path, verb: str):
+    """``table``'s reader for ``path``'s suffix; FormatError for an unknown suffix or a missing file."""
+    reader = _lookup(table, path, verb)
+    if not path.exists():
+        raise FormatError(f"cannot read '{path}': no such file; check the path")
+    return reader
+
+
 def load_motion(path: str | Path, markerset: str | Path | None = None, up: str | None = None) -> Motion:
     """Joint-centre motion (metres, Y up) from any supported file; FormatError/MarkerSetError if not."""
     p = Path(path)
-    reader = _lookup(READERS, p, "read")
-    if not p.exists():
-        raise FormatError(f"cannot read '{p}': no such file; check the path")
-    return reader(p, markerset=markerset, up=up)
+    return _existing_reader(READERS, p, "read")(p, markerset=markerset, up=up)
 
 
 def save_motion(motion: Motion, path: str | Path) -> None:
@@ -117,10 +122,7 @@ def load_markers(path: str | Path, up: str | None = None, max_gap_s: float = DEF
     wrong (the Qualisys sample says -Z), which is why the pose comes first.
     """
     p = Path(path)
-    reader = _lookup(MARKER_READERS, p, "read markers from")
-    if not p.exists():
-        raise FormatError(f"cannot read '{p}': no such file; check the path")
-    data = reader(p)
+    data = _existing_reader(MARKER_READERS, p, "read markers from")(p)
     meta = dict(data.meta)
     if not data.valid.any():
         raise FormatError(f"cannot read '{p}': no usable frames (all {data.valid.size} marker samples are "

@@ -52,6 +52,14 @@ def to_y_up(points: np.ndarray, axis: int, sign: int) -> np.ndarray:
     return points @ rotation_to_y_up(axis, sign).T
 
 
+def rotate_up(points: np.ndarray, up: str | None) -> np.ndarray:
+    """``points`` rotated so that the axis ``up`` names (``'Z'``, ``'-Y'``...) becomes +Y; as they are for None.
+
+    For joint-centre files (CSV, npz, BVH), which are Y up unless the user says otherwise.
+    """
+    return points if up is None else to_y_up(points, *parse_up(up))
+
+
 def unit_scale(units: str | None, points: np.ndarray) -> tuple[float, str]:
     """Metres per file unit and the unit name; detected from the data when ``units`` is missing.
 

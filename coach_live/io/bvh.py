@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..model import JOINTS, Motion
-from .axes import parse_up, to_y_up, unit_scale
+from .axes import rotate_up, unit_scale
 
 #: Our joint → BVH names tried in order (compared lower-case, with ``_``/``.``/prefixes removed).
 NAME_MAP: dict[str, tuple[str, ...]] = {
@@ -166,9 +166,7 @@ def read_bvh(path: Path, markerset: object = None, up: str | None = None) -> Mot
     names = [j for j in JOINTS if j in picked]
     out = pos[:, [picked[j] for j in names]]
     scale, units = unit_scale(None, out)
-    out = out * scale
-    if up is not None:
-        out = to_y_up(out, *parse_up(up))
+    out = rotate_up(out * scale, up)
     valid = np.isfinite(out).all(axis=2)
     times = np.arange(len(out)) * dt
     meta = {"format": "bvh", "source": str(p), "units": units, "up": "+Y" if up is None else up,

@@ -31,12 +31,11 @@ def fill_gaps(points: np.ndarray, valid: np.ndarray, max_frames: int) -> tuple[n
         if not short.any():
             continue
         targets = np.concatenate([np.arange(a + 1, b) for a, b in zip(idx[:-1][short], idx[1:][short])])
-        spline = CubicSpline(idx, points[idx, m], axis=0) if len(idx) >= 3 else None
-        if spline is None:  # two valid samples: a straight line is the only cubic they define
+        if len(idx) == 2:  # two valid samples: a straight line is the only cubic they define
             w = (targets - idx[0]) / (idx[1] - idx[0])
             pts[targets, m] = points[idx[0], m] + w[:, None] * (points[idx[1], m] - points[idx[0], m])
         else:
-            pts[targets, m] = spline(targets)
+            pts[targets, m] = CubicSpline(idx, points[idx, m], axis=0)(targets)
         ok[targets, m] = True
         filled[targets, m] = True
     return pts, ok, filled

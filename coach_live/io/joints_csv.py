@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..model import JOINTS, Motion
+from .axes import rotate_up
 
 
 def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Motion:
@@ -67,10 +68,7 @@ def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Mot
         raise FormatError(f"cannot read '{p}': no usable frames (header only)")
     data = np.asarray(rows, dtype=np.float64)
     times = data[:, 0]
-    pos = data[:, 1:].reshape(len(rows), len(joints), 3)
-    if up is not None:
-        from .axes import parse_up, to_y_up
-        pos = to_y_up(pos, *parse_up(up))
+    pos = rotate_up(data[:, 1:].reshape(len(rows), len(joints), 3), up)
     valid = np.isfinite(pos).all(axis=2)
     pos[~valid] = np.nan
     if rate is None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..model import Motion
+from .axes import rotate_up
 
 FORMAT_VERSION = 1
 
@@ -60,10 +61,7 @@ def read_npz(path: Path, markerset: object = None, up: str | None = None) -> Mot
     meta = json.loads(str(d["meta_json"])) if "meta_json" in d else {}
     if "filled" in d:
         meta["filled"] = d["filled"].astype(bool)
-    pos = d["positions"].astype(np.float64)
-    if up is not None:
-        from .axes import parse_up, to_y_up
-        pos = to_y_up(pos, *parse_up(up))
+    pos = rotate_up(d["positions"].astype(np.float64), up)
     try:
         return Motion(times=d["times"], positions=pos, valid=d["valid"],
                       joints=tuple(str(j) for j in d["joints"]), rate_hz=float(d["rate_hz"]), meta=meta)
