@@ -104,7 +104,7 @@ def stage_breakdown(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> d
     j = len(expert.joints)
     clock = time.perf_counter_ns
     acc: dict[str, list[int]] = {k: [] for k in ("normalize", "spline", "reps", "align", "temporal",
-                                                  "arrows+directive", "feedback")}
+                                                  "arrows+directive")}
     for fr in frames[warm:]:
         t0 = clock()
         nfs = comp.normalizer.update(fr)
@@ -212,7 +212,7 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--quick", action="store_true", help="short runs (a functional check, noisy numbers)")

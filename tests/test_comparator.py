@@ -216,6 +216,17 @@ def test_malformed_frames_are_counted_not_raised(dj1, dj1_expert):
     assert len(out) == dj1.n_frames and all(f.expert_frame == f.frame for f in out)
 
 
+@pytest.mark.parametrize("table, message", [({"band": "abc"}, "check the value types"),
+                                            ({"tolerance": "x"}, "check the value types"),
+                                            ({"bnad": 3}, "did you mean 'band'"),
+                                            ({"band": 2}, "at least 3 expert frames")])
+def test_bad_engine_settings_are_one_line_config_errors(table, message):
+    from coach_live.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        EngineConfig.from_dict(table)
+
+
 def test_reset_repetition_restarts_alignment(dj1, dj1_expert):
     from coach_live.engine.comparator import Comparator
 

@@ -52,6 +52,13 @@ def test_bad_files_are_clear_errors(dj1, tmp_path):
     junk.write_bytes(b"not a zip file at all")
     with pytest.raises(ExpertError, match="corrupt"):
         Expert.load(junk)
+    with pytest.raises(ExpertError, match="corrupt"):
+        resolve_expert(junk)
+    torn = tmp_path / "torn.npz"
+    torn.write_bytes(b"PK\x03\x04" + b"truncated zip" * 3)       # a zip cut short: BadZipFile
+    for read in (Expert.load, resolve_expert):
+        with pytest.raises(ExpertError, match="corrupt"):
+            read(torn)
     other = tmp_path / "other.npz"
     np.savez(other, a=np.zeros(3))
     with pytest.raises(ExpertError, match="not a coach_live expert"):

@@ -95,7 +95,7 @@ class Aggregator(Stage):
             visible &= length > 0
         return origin, vector, visible, length
 
-    def update(self, item) -> list[list[Arrow]]:
+    def update(self, item: tuple[np.ndarray, np.ndarray]) -> list[list[Arrow]]:
         origin, vector, visible, _ = self.arrays(*item)
         return [[Arrow(n, o, v, s) for n, o, v, s in zip(self.names, origin, vector, visible.tolist())]]
 

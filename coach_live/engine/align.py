@@ -206,14 +206,13 @@ class OnlineAligner(Stage):
         self._bp: list[tuple[int, np.ndarray]] = []   # ring of (lo, back-pointers) for the lag
         self._pending: list[Match] = []
 
-    def update(self, item) -> list[Match]:
+    def update(self, item: np.ndarray | tuple[np.ndarray, np.ndarray | None]) -> list[Match]:
         x, valid = (item if isinstance(item, tuple) else (item, None))
         x = np.asarray(x, dtype=np.float64)
         self._t += 1
         n, m = self.n_frames, self.band
         if self._t == 0:
-            lo, hi = 0, max(m, self._lead_in + 1) if self._lead_in else m
-            hi = min(hi, n)
+            lo, hi = 0, min(max(m, self._lead_in + 1), n)     # the band, or up to the last lead-in row
             c = self.cost(x, lo, hi, valid)
             k = self._lead_in + 1
             if self.pattern == "symmetric1":   # paths begin at rows < k, then climb vertically
@@ -261,8 +260,7 @@ class OnlineAligner(Stage):
         if not self.lag or self._t < 0:
             return []
         first = max(0, self._t - self.lag + 1)
-        out = [Match(f, self._backtrack(self._t - f), self._offset) for f in range(first, self._t + 1)]
-        return out
+        return [Match(f, self._backtrack(self._t - f), self._offset) for f in range(first, self._t + 1)]
 
     def _backtrack(self, steps: int) -> int:
         i = self._best

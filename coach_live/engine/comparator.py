@@ -30,7 +30,7 @@ from .align import OnlineAligner
 from .config import EngineConfig
 from .directive import BodyFrame, say
 from .expert import Expert
-from .reps import RepetitionTracker
+from .reps import RepetitionTracker, rep_score
 from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
 
@@ -117,7 +117,7 @@ class Comparator:
             out += self._resampled(self.spline.update(self._spline_item(nf)))
         out += self._resampled(self.spline.finish())
         for ru in self.reps.finish():
-            self._rep_events(ru, self._time_of_last())
+            self._rep_events(ru, self._last_time)
         out += self._aligned(self.aligner.finish())
         if self._events and out:
             out[-1].events.extend(self._events)
@@ -126,17 +126,21 @@ class Comparator:
 
     # --- run-time controls --------------------------------------------------------------------
     def set_sensitivity(self, metres: float) -> None:
+        """Hide arrows shorter than ``metres`` from the next output frame on."""
         self.aggregator.set_sensitivity(float(metres))
 
     def set_level(self, level: str) -> None:
+        """Aggregate arrows per joint, segment or limb (ValueError naming the levels otherwise)."""
         self.aggregator.set_level(level)
 
     def set_tolerance(self, tolerance: float) -> None:
+        """Tempo within 1 ± ``tolerance`` is 'ok' from the next output frame on."""
         if not tolerance > 0:
             raise ValueError(f"tolerance must be positive, got {tolerance!r}")
         self.temporal.set_tolerance(float(tolerance))
 
     def set_joint_enabled(self, name: str, enabled: bool) -> None:
+        """Show or hide joint ``name``'s arrow (a disabled joint leaves its group's average)."""
         self.aggregator.set_joint_enabled(name, enabled)
 
     def reset_repetition(self) -> None:
@@ -148,6 +152,7 @@ class Comparator:
                                             self._last_time))
 
     def stats(self) -> dict:
+        """Counters and current settings, as the engine process reports them in its status."""
         return {**self._counts, "repetitions": len(self.repetitions), "rep_id": self._rep_id,
                 "calibrated": self.normalizer.calibration is not None, "spline_dropped": self.spline_dropped,
                 "dtw_distance": self.aligner.distance, "progress": self._progress,
@@ -155,7 +160,8 @@ class Comparator:
 
     @property
     def spline_dropped(self) -> int:
-        return int(getattr(self.spline, "dropped", 0))
+        """Learner frames the resampler dropped because their time did not increase."""
+        return self.spline.dropped
 
     # --- the stages ---------------------------------------------------------------------------
     def _spline_item(self, nf: Frame) -> tuple[float, np.ndarray, np.ndarray]:
@@ -167,9 +173,6 @@ class Comparator:
 
     def _k_next(self) -> int:
         return self._counts["frames_out"] + len(self._meta)
-
-    def _time_of_last(self) -> float:
-        return self._last_time
 
     def _resampled(self, items: list) -> list[Feedback]:
         out: list[Feedback] = []
@@ -238,10 +241,7 @@ class Comparator:
         elif valid.any():
             self._sq_sum += float(sq[valid].sum())
             self._sq_n += int(valid.sum())
-        score = float("nan")
-        if self._sq_n:
-            rms = math.sqrt(self._sq_sum / self._sq_n)
-            score = min(100.0, max(0.0, 100.0 * (1.0 - rms / self.reps.truncation_m)))
+        score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
         agg = self.aggregator
         origin, vector, visible, length = agg.arrays(pose, diff, finite=complete)
         shown = visible.tolist()

@@ -110,5 +110,5 @@ class EngineConfig:
             values["rep_joints"] = tuple(values["rep_joints"])
         try:
             return cls(**values)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:     # e.g. band = "abc": int() raises ValueError
             raise ConfigError(f"{where}: {exc}; check the value types") from None

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from .align import column_symmetric1
 from .extrema import END, PEAK, START, VALLEY  # codes 0..3 index TABLE_4_1
 from ..stage import Stage
 
@@ -46,17 +47,9 @@ def event_cost(kind: int, value: float, time: float, kinds: np.ndarray, values: 
 
 
 def _column(prev: np.ndarray | None, c: np.ndarray) -> np.ndarray:
-    """One symmetric1 DTW column from the previous one (None for the first)."""
-    s = np.cumsum(c)
-    if prev is None:
-        return s
-    a = np.empty_like(prev)
-    a[0] = prev[0]
-    np.minimum(prev[1:], prev[:-1], out=a[1:])
-    a[1:] -= s[:-1]                      # a − (s shifted down by one, 0 in front)
-    np.minimum.accumulate(a, out=a)
-    s += a
-    return s
+    """One symmetric1 DTW column from the previous one (None for the first): the frame
+    aligner's prefix-sum / running-minimum column, row 0 continuing horizontally from ``prev[0]``."""
+    return np.cumsum(c) if prev is None else column_symmetric1(prev, c, prev[0])
 
 
 def event_dtw(learner: tuple[np.ndarray, np.ndarray, np.ndarray], expert: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -161,8 +154,8 @@ class OnlineEventDTW(Stage):
         return col.index(min(col))
 
     def _match_numpy(self, kind: int, value: float, time: float) -> int:
-        """:meth:`match` for long expert sequences: :func:`event_cost` then :func:`_column`,
-        written out with in-place operations (the same arithmetic, so the same numbers)."""
+        """:meth:`match` for long expert sequences: :func:`event_cost` written out in place (the
+        same arithmetic, so the same numbers), then :func:`_column`."""
         dv = self.values - value
         dt = self.times - time
         if self.time_scale != 1.0:
@@ -172,17 +165,8 @@ class OnlineEventDTW(Stage):
         dv += dt
         np.sqrt(dv, out=dv)
         dv *= self._row_arrays[kind]
-        s = np.cumsum(dv, out=dv)
-        prev = self._col
-        if prev is not None:
-            a = np.empty_like(s)
-            a[0] = prev[0]
-            np.minimum(prev[1:], prev[:-1], out=a[1:])
-            a[1:] -= s[:-1]
-            np.minimum.accumulate(a, out=a)
-            s += a
-        self._col = s
-        return int(s.argmin())
+        self._col = col = _column(self._col, dv)
+        return int(col.argmin())
 
     def batch(self, items: list) -> list[tuple[int, np.ndarray]]:
         if not items:

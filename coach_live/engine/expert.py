@@ -13,12 +13,13 @@ from __future__ import annotations
 import json
 import re
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import CoachLiveError, ExpertError
+from ..errors import ExpertError
 from ..model import Motion
 from ..normalize import ExpertReference, expert_reference, normalize_motion
 from ..paths import user_data_dir
@@ -29,6 +30,8 @@ from .temporal import expert_timing_profile
 
 #: Version of the expert file layout; a file with another major version is refused.
 EXPERT_VERSION = 1
+#: What reading a damaged ``.npz`` raises (a truncated zip is a BadZipFile, not an OSError).
+_UNREADABLE = (OSError, ValueError, EOFError, zipfile.BadZipFile)
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -135,7 +138,7 @@ class Expert:
                 data = {k: z[k] for k in z.files}
         except FileNotFoundError:
             raise ExpertError(f"expert file '{p}' does not exist; check the path or 'coach-live expert list'") from None
-        except (OSError, ValueError, EOFError) as exc:
+        except _UNREADABLE as exc:
             raise ExpertError(f"expert file '{p}' is corrupt ({exc}); rebuild it with 'coach-live expert add'") from None
         if "expert_version" not in data:
             raise ExpertError(f"'{p}' is not a coach_live expert file; build one with 'coach-live expert add'")
@@ -203,6 +206,7 @@ def check_name(name: str) -> str:
 
 
 def stored_path(name: str) -> Path:
+    """The file of stored expert ``name`` (the name is checked first)."""
     return experts_dir() / f"{check_name(name)}.npz"
 
 
@@ -221,10 +225,21 @@ def store(expert: Expert, *, overwrite: bool = False) -> Path:
 
 
 def remove(name: str) -> None:
+    """Delete stored expert ``name``; an unknown name is an ExpertError listing the stored ones."""
     p = stored_path(name)
     if not p.exists():
         raise ExpertError(f"no stored expert named '{name}'; stored: {', '.join(list_experts()) or 'none'}")
     p.unlink()
+
+
+def _is_expert_file(p: Path) -> bool:
+    """Whether ``.npz`` file ``p`` is an expert file.  One numpy cannot read counts as one, so
+    :meth:`Expert.load` turns it into a one-line 'corrupt' error instead of a traceback."""
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return "expert_version" in z.files
+    except _UNREADABLE:
+        return True
 
 
 def resolve_expert(name_or_path: str | Path, config: EngineConfig | None = None) -> Expert:
@@ -232,17 +247,10 @@ def resolve_expert(name_or_path: str | Path, config: EngineConfig | None = None)
     s = str(name_or_path)
     p = Path(s)
     if p.is_file():
-        if p.suffix == ".npz":
-            with np.load(p, allow_pickle=False) as z:
-                is_expert = "expert_version" in z.files
-            if is_expert:
-                return Expert.load(p)
+        if p.suffix == ".npz" and _is_expert_file(p):
+            return Expert.load(p)
         from ..io import load_motion
-        try:
-            motion = load_motion(p)
-        except CoachLiveError:
-            raise
-        return Expert.build(motion, p.stem, config=config)
+        return Expert.build(load_motion(p), p.stem, config=config)
     if _NAME.match(s) and stored_path(s).exists():
         return Expert.load(stored_path(s))
     if any(ch in s for ch in "/\\") or p.suffix:

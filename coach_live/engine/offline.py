@@ -67,6 +67,11 @@ def _num(x: float) -> str:
     return "nan" if not np.isfinite(x) else repr(float(x))
 
 
+def _json_list(x: np.ndarray) -> list:
+    """Nested lists with None where ``x`` is not finite (JSON has no NaN)."""
+    return np.where(np.isfinite(x), x, None).tolist()
+
+
 def write_diff(feedbacks: list[Feedback], path: str | Path, format: str = "csv") -> Path:
     """Write the difference dataset; ``format`` is csv, npz or json."""
     if format not in FORMATS:
@@ -81,9 +86,8 @@ def write_diff(feedbacks: list[Feedback], path: str | Path, format: str = "csv")
     if format == "json":
         doc = {"columns": list(CSV_COLUMNS), "joints": joints, "frames": [
             {"frame": int(a["frame"][k]), "time": float(a["time"][k]), "expert_frame": int(a["expert_frame"][k]),
-             "diff": np.where(np.isfinite(a["diff"][k]), a["diff"][k], None).tolist(),
-             "distance": np.where(np.isfinite(a["distance"][k]), a["distance"][k], None).tolist(),
-             "tempo": np.where(np.isfinite(a["tempo"][k]), a["tempo"][k], None).tolist(),
+             "diff": _json_list(a["diff"][k]), "distance": _json_list(a["distance"][k]),
+             "tempo": _json_list(a["tempo"][k]),
              "timing": [TIMING_NAMES[int(c)] for c in a["timing"][k]]} for k in range(len(a["frame"]))]}
         p.write_text(json.dumps(doc))
         return p

@@ -82,6 +82,7 @@ def _f(x: float) -> float | None:
 
 
 def write_summary(doc: dict, path: str | Path) -> Path:
+    """Write :func:`summary`'s document as indented JSON (parent folders are created)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(doc, indent=2))

@@ -104,7 +104,7 @@ class Spring(Stage):
         self._s = np.zeros(self.n, dtype=np.int64)
         self._dmin, self._ts, self._te = _INF, -1, -1
 
-    def update(self, item) -> list[SpringMatch]:
+    def update(self, item: np.ndarray | tuple[np.ndarray, bool]) -> list[SpringMatch]:
         x, armed = item if isinstance(item, tuple) else (item, True)
         return self.step(seen_cost(self.cost, np.asarray(x, dtype=np.float64)), armed)
 
@@ -156,11 +156,6 @@ class Spring(Stage):
             self._d[self._s <= got[0].end] = _INF
         return got[0] if got else None
 
-    @property
-    def pending(self) -> SpringMatch | None:
-        """The best candidate not yet reported."""
-        return SpringMatch(self._ts, self._te, self._dmin) if self._dmin <= self.threshold else None
-
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
         rng = np.random.default_rng(3)
@@ -192,7 +187,7 @@ class RestDetector(Stage):
         self._still = 0
         self.speed = 0.0
 
-    def update(self, item) -> list[bool]:
+    def update(self, item: np.ndarray) -> list[bool]:
         x = np.asarray(item, dtype=np.float64)
         if self._prev is not None:
             d = x - self._prev
@@ -229,11 +224,12 @@ class RepUpdate(NamedTuple):
 
 
 def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: float) -> float:
-    """0–100 from a match cost: 100 × (1 − RMS joint distance / truncation), clipped to 0..100."""
-    if not np.isfinite(distance) or frames <= 0 or weight_sum <= 0:
+    """0–100 from a match cost: 100 × (1 − RMS joint distance / truncation), clipped to 0..100
+    (also the comparator's running score; plain floats, it runs every output frame)."""
+    if not math.isfinite(distance) or frames <= 0 or weight_sum <= 0:
         return 0.0
-    rms = float(np.sqrt(distance / (frames * weight_sum)))
-    return float(np.clip(100.0 * (1.0 - rms / truncation_m), 0.0, 100.0))
+    rms = math.sqrt(distance / (frames * weight_sum))
+    return min(100.0, max(0.0, 100.0 * (1.0 - rms / truncation_m)))
 
 
 def still_rms(template: np.ndarray, cost: LocalCost, weight_sum: float) -> float:
@@ -306,7 +302,7 @@ class RepetitionTracker(Stage):
         self._leaves: deque[int] = deque(maxlen=64)    # recent frames where the learner left rest
         self._arrives: deque[int] = deque(maxlen=64)   # ... and where it came to rest
 
-    def update(self, item) -> list[RepUpdate]:
+    def update(self, item: tuple[np.ndarray, float]) -> list[RepUpdate]:
         x, progress = item
         self._t += 1
         at_rest = self.rest.update(x)[0]

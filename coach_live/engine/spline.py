@@ -175,19 +175,26 @@ class BSplineResampler(Stage):
         return [(float(times[i]), x[i], valid[i]) for i in range(n) if keep[i]]
 
     def batch(self, items: list) -> list:
-        times: list[float] = []
-        xs, vs = [], []
-        for t, x, v in items:
-            if np.isfinite(t) and (not times or float(t) > times[-1]):
-                times.append(float(t))
-                xs.append(np.asarray(x, dtype=np.float64))
-                vs.append(np.asarray(v, dtype=bool))
-        if not times:
+        if not items:
             return []
-        values = np.array(xs).reshape(len(times), self.n_channels)
-        valid = np.array(vs).reshape(len(times), self.n_channels)
-        tk, yk, vk = _resample(np.array(times), values, valid, self.rate_hz)
+        times = np.array([float(t) for t, _, _ in items])
+        keep = _increasing(times)
+        if not keep.any():
+            return []
+        values = np.array([np.asarray(x, dtype=np.float64).reshape(self.n_channels) for _, x, _ in items])
+        valid = np.array([np.asarray(v, dtype=bool).reshape(self.n_channels) for _, _, v in items])
+        tk, yk, vk = _resample(times[keep], values[keep], valid[keep], self.rate_hz)
         return [(k, float(tk[k]), yk[k], vk[k]) for k in range(len(tk))]
+
+
+def _increasing(times: np.ndarray) -> np.ndarray:
+    """Which samples the stream accepts: finite times above every earlier accepted one."""
+    keep = np.zeros(len(times), dtype=bool)
+    last = -np.inf
+    for i, t in enumerate(times):
+        if np.isfinite(t) and t > last:
+            keep[i], last = True, t
+    return keep
 
 
 def _resample(times: np.ndarray, values: np.ndarray, valid: np.ndarray,
@@ -247,11 +254,7 @@ def canonical_form(times: np.ndarray, values: np.ndarray, rate_hz: float,
         valid = np.asarray(valid, dtype=bool).reshape(len(times), -1)
         if valid.shape != values.shape:            # per-joint flags (T, J) for (T, J, 3) values
             valid = np.repeat(valid, values.shape[1] // valid.shape[1], axis=1)
-    keep = np.zeros(len(times), dtype=bool)
-    last = -np.inf
-    for i, t in enumerate(times):
-        if np.isfinite(t) and t > last:
-            keep[i], last = True, t
+    keep = _increasing(times)
     if not keep.any():
         return np.empty(0), np.empty((0,) + shape)
     tk, y, _ = _resample(times[keep], values[keep], valid[keep], rate_hz)

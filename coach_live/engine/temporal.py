@@ -92,21 +92,19 @@ class TemporalAnalyzer(Stage):
         self.min_delta = float(min_delta)
         self.still_speed = float(still_speed)
         self.anchor_tol = anchor_tol_s * self.rate_hz
-        self._activity = np.asarray(profile["activity"], dtype=np.float64)
-        self._moving = self._activity >= self.still_speed     # (T, J): the expert joint moves there
+        activity = np.asarray(profile["activity"], dtype=np.float64)
+        self._moving = activity >= self.still_speed            # (T, J): the expert joint moves there
         offsets = np.asarray(profile["offsets"])
         if len(offsets) != self.n_joints * 3 + 1:
             raise ValueError(f"timing profile has {len(offsets) - 1} signals, expected {self.n_joints * 3}")
         kinds = np.asarray(profile["event_kind"])
         index = np.asarray(profile["event_index"])
         values = np.asarray(profile["event_value"], dtype=np.float64)
-        self._expert_index = [index[offsets[s]:offsets[s + 1]] for s in range(self.n_joints * 3)]
-        self._expert_kind = [kinds[offsets[s]:offsets[s + 1]] for s in range(self.n_joints * 3)]
-        self._dtw = [OnlineEventDTW(self._expert_kind[s], values[offsets[s]:offsets[s + 1]],
-                                    self._expert_index[s] / self.rate_hz, self.weights, time_scale)
-                     for s in range(self.n_joints * 3)]
-        self._kind_list = [k.tolist() for k in self._expert_kind]      # plain ints for the per-event checks
-        self._index_list = [i.tolist() for i in self._expert_index]
+        spans = [slice(offsets[s], offsets[s + 1]) for s in range(self.n_joints * 3)]
+        self._dtw = [OnlineEventDTW(kinds[sl], values[sl], index[sl] / self.rate_hz, self.weights, time_scale)
+                     for sl in spans]
+        self._kind_list = [kinds[sl].tolist() for sl in spans]      # plain ints for the per-event checks
+        self._index_list = [index[sl].tolist() for sl in spans]
         self._tracker = ExtremumTracker(self.n_joints * 3, self.threshold, self.min_delta)
         # the path must still hold a learner frame when its event is confirmed (threshold later, or more)
         hold = int(round(max(max_segment_s * self.rate_hz, 4 * self.threshold + 2)))
