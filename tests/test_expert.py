@@ -43,6 +43,7 @@ def test_save_load_round_trip(dj1, tmp_path):
     for k in e.profile:
         assert np.array_equal(back.profile[k], e.profile[k])
     assert back.meta["from_s"] == 0.2 and back.describe()["frames"] == 181
+    assert back.describe()["profile_signals"] == 3 * len(back.joints)   # x, y, z of every joint
 
 
 def test_bad_files_are_clear_errors(dj1, tmp_path):

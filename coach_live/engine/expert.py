@@ -168,7 +168,8 @@ class Expert:
         return {"name": self.name, "version": EXPERT_VERSION, "rate_hz": self.rate_hz,
                 "frames": self.n_frames, "duration_s": round(self.motion.duration, 6),
                 "joints": list(self.joints), "lead_in_frames": self.lead_in,
-                "profile_signals": len(self.profile), **self.meta}
+                "profile_signals": len(self.profile["offsets"]) - 1,
+                "profile_events": int(len(self.profile["event_signal"])), **self.meta}
 
 
 def _bridge_gaps(times: np.ndarray, pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
