@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 from coach_live.errors import DeviceError
 from coach_live.model import Frame, ImuSample
 from drivers.hid_transport import HidTransport
-from drivers.publish import open_frames_publisher, publish_frames
+from drivers.publish import add_publisher_arguments, open_frames_publisher, publish_frames
 
 if TYPE_CHECKING:
     import argparse
@@ -128,11 +128,7 @@ def add_imu_driver_arguments(parser: "argparse.ArgumentParser") -> None:
     parser.add_argument("--device", metavar="tcp://HOST:PORT",
                         help="use a simulated controller served by 'coach-live simulate' instead of hidapi")
     parser.add_argument("--performer", default="p1", help="performer id of the published frames (default p1)")
-    parser.add_argument("--frames", default=None, metavar="EP",
-                        help="endpoint to publish frame/<performer> on (default: the session config's, "
-                             "else tcp://127.0.0.1:5560)")
-    parser.add_argument("--config", metavar="SESSION.toml",
-                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
+    add_publisher_arguments(parser, bind=False)
     parser.add_argument("--suit", metavar="TOML",
                         help="suit config placing this controller on a body segment; frames are "
                              "published only with a suit (without one the samples are printed)")

@@ -8,6 +8,7 @@ once a second, and ``end`` when it stops, so the engine can flush that performer
 from __future__ import annotations
 
 import argparse
+import signal
 import threading
 from typing import TYPE_CHECKING
 
@@ -15,6 +16,18 @@ from .base import Driver
 
 if TYPE_CHECKING:
     from coach_live.runtime.bus import Publisher
+
+
+def add_publisher_arguments(parser: argparse.ArgumentParser, *, bind: bool = True) -> None:
+    """The options every driver shares for where its frames go: ``--frames``, ``--config``
+    (session config: endpoint and CurveZMQ keys) and, where the driver offers it, ``--bind``."""
+    parser.add_argument("--frames", default=None, metavar="EP",
+                        help="ZeroMQ endpoint to publish frame/<performer> on (default: the session config's, "
+                             "else tcp://127.0.0.1:5560)")
+    parser.add_argument("--config", metavar="SESSION.toml",
+                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
+    if bind:
+        parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
 
 
 def open_frames_publisher(args: argparse.Namespace) -> "Publisher":
@@ -32,12 +45,16 @@ def open_frames_publisher(args: argparse.Namespace) -> "Publisher":
 
 def publish_frames(driver: Driver, pub: "Publisher", performer_id: str,
                    stop: threading.Event | None = None) -> None:
-    """Run ``driver`` until ``stop`` (or Ctrl-C), publishing hello, frames, status and end on ``pub``.
+    """Run ``driver`` until ``stop`` (or Ctrl-C, or SIGTERM when run in the main thread), publishing
+    hello, frames, status and end on ``pub``.
 
-    ``pub`` is closed at the end.
+    ``pub`` is closed at the end.  SIGTERM ends the loop like ``stop`` so that ``end`` still goes
+    out and the engine flushes this performer's stream.
     """
     stop = stop or threading.Event()
     announced: list[tuple[str, ...]] = []
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if in_main else None
 
     def sink(frame) -> None:
         if not announced or announced[-1] != frame.joints:
@@ -50,6 +67,8 @@ def publish_frames(driver: Driver, pub: "Publisher", performer_id: str,
     except KeyboardInterrupt:
         stop.set()
     finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
         if announced:
             pub.send_end(performer_id)
         pub.close()

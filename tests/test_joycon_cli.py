@@ -63,3 +63,35 @@ def test_driver_without_device_is_one_line_error():
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "simulate" in out.stderr
+
+
+def test_sigterm_ends_the_published_stream(tmp_path):
+    """A driver process stopped with SIGTERM (how the demo and service managers stop it) still says
+    ``end``, so the engine flushes that performer's last frames."""
+    from coach_live.runtime.bus import Subscriber
+    from drivers.conformance import one_sensor_suit
+
+    sim, endpoint = _start_simulator("joycon", str(shared_file("imu/scikit-kinematics/data_xsens.txt")))
+    suit = one_sensor_suit(tmp_path, "SIM-JC-0001", "jc")
+    sub = Subscriber("tcp://127.0.0.1:0", ("frame/", "hello/"), bind=True)
+    drv = subprocess.Popen(CLI + ["drive", "joycon", "--device", endpoint, "--suit", str(suit),
+                                  "--sensor-id", "jc", "--performer", "ath1", "--frames", sub.endpoint],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        kinds = []
+        while kinds.count("frame") < 20:
+            msg = sub.recv(30.0)
+            assert msg is not None, "no frames from the driver: " + (drv.stderr.read() if drv.poll() else "")
+            kinds.append(msg.kind)
+        assert kinds[0] == "hello"
+        drv.send_signal(signal.SIGTERM)
+        assert drv.wait(20) == 0
+        while (msg := sub.recv(5.0)) is not None and msg.kind != "end":
+            pass
+        assert msg is not None and msg.kind == "end" and msg.topic == "frame/ath1"
+    finally:
+        if drv.poll() is None:
+            drv.kill()
+        sim.send_signal(signal.SIGINT)
+        sim.wait(10)
+        sub.close()

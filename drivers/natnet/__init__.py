@@ -11,10 +11,10 @@ keys the frames endpoint must be on loopback.
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from drivers.publish import add_publisher_arguments
 
 if TYPE_CHECKING:
     from drivers.conformance import ConformanceRig, SharedFile
@@ -25,12 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--markerset", default=None,
                         help="marker-set config (name or path); default: chosen from the labels")
     parser.add_argument("--performer", default="p1", help="performer id in the topic (default p1)")
-    parser.add_argument("--frames", default=None, metavar="EP",
-                        help="ZeroMQ endpoint to publish frames on (default: the session config's, "
-                             "else tcp://127.0.0.1:5560)")
-    parser.add_argument("--config", metavar="SESSION.toml",
-                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
-    parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
+    add_publisher_arguments(parser)
     parser.add_argument("--multicast", action="store_true",
                         help="receive Motive's multicast stream instead of unicast")
     parser.add_argument("--multicast-group", default="239.255.42.99")
@@ -61,11 +56,9 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         pub.close()
         raise
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"natnet: reading {args.server}:{args.command_port}, publishing frame/{args.performer} on "
           f"{pub.endpoint}", flush=True)
-    publish_frames(driver, pub, args.performer, stop)
+    publish_frames(driver, pub, args.performer)
     return 0
 
 

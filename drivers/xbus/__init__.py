@@ -13,10 +13,10 @@ keys; without keys the frames endpoint must be on loopback.  A frame's ``capture
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from ..publish import add_publisher_arguments
 
 if TYPE_CHECKING:
     from ..conformance import ConformanceRig, SharedFile
@@ -39,12 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="several sensors on one port, bus ids 1, 2, ... in the order given")
     parser.add_argument("--suit", default=None, help="suit config TOML (sensor → segment, lengths)")
     parser.add_argument("--performer", default=None, help="performer id in the topic (default: suit's, or p1)")
-    parser.add_argument("--frames", default=None, metavar="EP",
-                        help="ZeroMQ endpoint to publish frames on (default: the session config's, "
-                             "else tcp://127.0.0.1:5560)")
-    parser.add_argument("--config", metavar="SESSION.toml",
-                        help="session config: frames endpoint and CurveZMQ keys ([security] keys_dir)")
-    parser.add_argument("--bind", action="store_true", help="bind the frames endpoint instead of connecting")
+    add_publisher_arguments(parser)
     parser.add_argument("--baud", type=int, default=115200)
     parser.add_argument("--precision", choices=sorted(_PRECISIONS), default="float32",
                         help="MTData2 precision to request (default float32)")
@@ -120,11 +115,9 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         pub.close()
         raise
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
           f"frame/{driver.performer_id} on {pub.endpoint}", flush=True)
-    publish_frames(driver, pub, driver.performer_id, stop)
+    publish_frames(driver, pub, driver.performer_id)
     return 0
 
 
