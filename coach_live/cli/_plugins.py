@@ -16,10 +16,12 @@ def add_registry(parser: argparse.ArgumentParser, registry: dict[str, str], what
             continue
         try:
             mod = importlib.import_module(module)
-            mod.add_arguments
-        except (ImportError, AttributeError) as exc:  # a device library is missing: say so when used
-            p = sub.add_parser(name, help=f"{what} '{name}' (unavailable: {exc})")
-            p.set_defaults(_plugin=None, _unavailable=str(exc))
+            problem = None if hasattr(mod, "add_arguments") else "the module defines no add_arguments"
+        except ImportError as exc:  # a device library is missing: say so when the command is used
+            problem = str(exc)
+        if problem is not None:
+            p = sub.add_parser(name, help=f"{what} '{name}' (unavailable: {problem})")
+            p.set_defaults(_plugin=None, _unavailable=problem)
             continue
         p = sub.add_parser(name, help=(mod.__doc__ or name).strip().splitlines()[0])
         mod.add_arguments(p)
