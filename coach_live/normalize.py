@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .jit import kernel
 from .stage import Stage
 from .model import TORSO_JOINTS, Frame, Motion, Skeleton
 
@@ -103,7 +104,6 @@ def _median_lengths(positions: np.ndarray, valid: np.ndarray, parents: np.ndarra
     return out
 
 
-_ONES3 = np.ones(3)          # sums the three coordinates of (J, 3) squares in one product
 
 
 class _Tree:
@@ -126,7 +126,8 @@ class _Tree:
         self.bone_len = np.zeros(n)
         self.bone_len[self.has_parent] = lengths
         self.all_finite = bool(np.isfinite(self.bone_len).all())
-        self.root_one = (~self.has_parent).astype(np.float64)   # 1 at roots: a divisor for their zero bone
+        depth = self.path.sum(axis=1)
+        self.order = np.argsort(depth, kind="stable")      # every parent before its children
 
 
 def retarget(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray,
@@ -230,6 +231,40 @@ def expert_reference(expert: Motion, joints: Sequence[str] | None = None,
 
 # -- the learner side --------------------------------------------------------------------------
 
+@kernel
+def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
+                    bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+                    out: np.ndarray) -> bool:
+    """One frame retargeted root-outward onto ``bone_len`` and placed (rotation, translation)
+    into ``out``; False (``out`` undefined) when a joint is invalid or not finite or a bone has
+    zero length — the cases :func:`retarget` handles in full."""
+    j = pos.shape[0]
+    shaped = np.empty((j, 3))
+    for c in order:
+        if not valid[c]:
+            return False
+        p = parent[c]
+        if p == c:                                  # a root stays where it is
+            for k in range(3):
+                if not np.isfinite(pos[c, k]):
+                    return False
+                shaped[c, k] = pos[c, k]
+            continue
+        d0, d1, d2 = pos[c, 0] - pos[p, 0], pos[c, 1] - pos[p, 1], pos[c, 2] - pos[p, 2]
+        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if not n > 0 or not np.isfinite(n):
+            return False
+        f = bone_len[c] / n
+        shaped[c, 0] = shaped[p, 0] + d0 * f
+        shaped[c, 1] = shaped[p, 1] + d1 * f
+        shaped[c, 2] = shaped[p, 2] + d2 * f
+    for c in range(j):
+        for r in range(3):
+            out[c, r] = (shaped[c, 0] * rotation[r, 0] + shaped[c, 1] * rotation[r, 1]
+                         + shaped[c, 2] * rotation[r, 2]) + translation[r]
+    return True
+
+
 class _Kernel:
     """Calibrate on a window of frames, then apply to any frames (shared by stream and batch)."""
 
@@ -262,23 +297,13 @@ class _Kernel:
         return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation)
 
     def apply_one(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``apply`` on one frame (J, 3), (J,): the same numbers up to rounding (the same steps on
-        2-D arrays with matrix products and in-place updates, which a live stream pays for every
-        frame), falling back to ``apply`` off the common case (a joint missing, a zero-length
-        bone, placement other than once)."""
+        """``apply`` on one frame (J, 3), (J,): the same numbers up to rounding, in one compiled
+        call in the common case (placement once, every joint valid and every bone non-zero),
+        falling back to ``apply`` off it."""
         tr = self.tree
-        if self.placement == "once" and self.retarget_bones and tr.all_finite and valid.all():
-            d = pos - pos[tr.parent]
-            n = d * d
-            n = np.sqrt(n @ _ONES3)
-            n += tr.root_one                             # roots have no bone (d = 0): any divisor
-            if n.min() > 0:                              # False for a zero-length bone or NaN
-                np.divide(tr.bone_len, n, out=n)
-                d *= n[:, None]
-                shaped = tr.path @ d
-                shaped += pos[tr.root]
-                out = shaped @ cal.rotation.T
-                out += cal.translation
+        if self.placement == "once" and self.retarget_bones and tr.all_finite:
+            out = np.empty_like(pos)
+            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, cal.rotation, cal.translation, out):
                 return out, valid.copy()
         out, ok = self.apply(cal, pos[None], valid[None])
         return out[0], ok[0]

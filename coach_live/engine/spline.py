@@ -27,6 +27,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 from scipy.signal import lfilter
 
+from ..jit import kernel
 from ..stage import Stage
 
 #: The source design's basis matrix: ``Q(s) = [s³ s² s 1] · M · [P_{i-1} P_i P_{i+1} P_{i+2}]ᵀ``.
@@ -39,12 +40,84 @@ BASIS = np.array([[-1.0, 3.0, -3.0, 1.0],
 #: multiples of the period only up to rounding must not shift an output into the next segment).
 KNOT_SNAP = 1e-6
 
-_KNOT_TAPS = np.array([1.0, 4.0, 1.0]) / 6.0
+#: The curve at a knot: this FIR of the samples before, at and after it.
+KNOT_TAPS = np.array([1.0, 4.0, 1.0]) / 6.0
 
 
-def _segment_weights(s: float) -> np.ndarray:
-    """Weights on the 4 control points of a segment at local parameter ``s`` in (0, 1)."""
-    return np.array([s ** 3, s ** 2, s, 1.0]) @ BASIS
+@kernel
+def _slot(index: int, n: int) -> int:
+    """Ring slot of control point ``index``, clamped to the samples 0..n−1 (edges repeated)."""
+    return min(max(index, 0), n - 1) % 4
+
+
+@kernel
+def _push(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, slot: int, t: float, x: np.ndarray,
+          valid: np.ndarray) -> None:
+    """Store a sample in ring ``slot``: a channel is valid when flagged so and finite (invalid
+    values are stored as 0 so that zero weights never meet NaN)."""
+    tb[slot] = t
+    for ch in range(len(x)):
+        ok = valid[ch] and np.isfinite(x[ch])
+        vb[slot, ch] = ok
+        xb[slot, ch] = x[ch] if ok else 0.0
+
+
+@kernel
+def _emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, k: int, t0: float, rate_hz: float,
+          last_knot: int, ys: np.ndarray, vs: np.ndarray, ts: np.ndarray) -> int:
+    """Outputs ``k, k+1, ...`` up to parameter ``u = last_knot`` (every control point they weight
+    is present), at most ``len(ts)`` of them, into ``ys``/``vs``/``ts``; returns how many.
+
+    ``tb``/``xb``/``vb`` hold the last four samples in a ring (sample i in slot i % 4), ``n``
+    samples accepted so far.  Control points past the buffered ones are clamped (the first and
+    last samples repeated at the edges).
+    """
+    held = min(n, 4)
+    first = n - held
+    c = xb.shape[1]
+    count = 0
+    while count < len(ts):
+        tk = t0 + (k + count) / rate_hz
+        if n == 1:
+            i, s = 0, (0.0 if k + count == 0 else np.inf)
+        else:
+            j = held - 2                              # last buffered segment start with t_j <= tk
+            while j > 0 and tb[(first + j) % 4] > tk:
+                j -= 1
+            i = first + j
+            s = (tk - tb[i % 4]) / (tb[(i + 1) % 4] - tb[i % 4])
+        u = i + s
+        if not np.isfinite(u):
+            return count
+        near = int(np.rint(u))
+        if abs(u - near) <= KNOT_SNAP:                # the knot: FIR [1, 4, 1] / 6
+            if near > last_knot:
+                return count
+            a, b, e = _slot(near - 1, n), _slot(near, n), _slot(near + 1, n)
+            for ch in range(c):
+                y = KNOT_TAPS[0] * xb[a, ch]
+                y += KNOT_TAPS[1] * xb[b, ch]
+                y += KNOT_TAPS[2] * xb[e, ch]
+                ok = vb[a, ch] and vb[b, ch] and vb[e, ch]
+                ys[count, ch] = y if ok else np.nan
+                vs[count, ch] = ok
+        else:
+            seg = math.floor(u)
+            if seg + 1 > last_knot:
+                return count
+            f = u - seg
+            w = np.empty(4)                           # [f³ f² f 1] · BASIS
+            for m in range(4):
+                w[m] = f ** 3 * BASIS[0, m] + f ** 2 * BASIS[1, m] + f * BASIS[2, m] + BASIS[3, m]
+            p0, p1, p2, p3 = _slot(seg - 1, n), _slot(seg, n), _slot(seg + 1, n), _slot(seg + 2, n)
+            for ch in range(c):
+                y = w[0] * xb[p0, ch] + w[1] * xb[p1, ch] + w[2] * xb[p2, ch] + w[3] * xb[p3, ch]
+                ok = vb[p0, ch] and vb[p1, ch] and vb[p2, ch] and vb[p3, ch]
+                ys[count, ch] = y if ok else np.nan
+                vs[count, ch] = ok
+        ts[count] = tk
+        count += 1
+    return count
 
 
 class BSplineResampler(Stage):
@@ -56,6 +129,9 @@ class BSplineResampler(Stage):
     of input ``k``.  State: the last four samples only.
     """
 
+    #: Outputs one kernel call writes at most (a long input gap takes several calls).
+    CHUNK = 16
+
     def __init__(self, rate_hz: float, n_channels: int):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
@@ -64,100 +140,48 @@ class BSplineResampler(Stage):
         self.reset()
 
     def reset(self) -> None:
-        self._t: list[float] = []          # times of the last <= 4 samples
-        self._x: list[np.ndarray] = []     # values (NaN-free: invalid entries zeroed)
-        self._v: list[np.ndarray] = []     # validity
-        self._n = 0                        # samples accepted so far
+        c = self.n_channels
+        self._tb = np.zeros(4)                 # times of the last <= 4 samples (ring: sample i at i % 4)
+        self._xb = np.zeros((4, c))            # values (NaN-free: invalid entries zeroed)
+        self._vb = np.zeros((4, c), dtype=bool)    # validity
+        self._n = 0                            # samples accepted so far
         self._t0 = 0.0
-        self._k = 0                        # next output index
+        self._k = 0                            # next output index
         self.dropped = 0
-        self._all_valid = np.ones(self.n_channels, dtype=bool)   # shared 'every channel valid' flags
-        self._all_valid.flags.writeable = False
 
-    # -- helpers -------------------------------------------------------------------------
-    def _time(self, k: int) -> float:
-        return self._t0 + k / self.rate_hz
-
-    def _point(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """Control point ``index`` (global sample index), edges clamped to what is buffered."""
-        first = self._n - len(self._t)
-        j = min(max(index, 0), self._n - 1) - first
-        return self._x[j], self._v[j]
-
-    def _knot(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        (a, va), (b, vb), (c, vc) = self._point(i - 1), self._point(i), self._point(i + 1)
-        y = _KNOT_TAPS[0] * a
-        y += _KNOT_TAPS[1] * b
-        y += _KNOT_TAPS[2] * c
-        if va is vb is vc is self._all_valid:        # every channel valid: nothing to AND
-            return y, va
-        return y, va & vb & vc
-
-    def _emit(self, last_knot: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
-        """Outputs up to parameter ``u = last_knot`` (every control point they weight is present)."""
+    def _release(self, last_knot: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         out = []
-        first = self._n - len(self._t)
         while True:
-            tk = self._time(self._k)
-            if self._n == 1:
-                i, s = 0, (0.0 if self._k == 0 else np.inf)
-            else:
-                j = len(self._t) - 2                 # last buffered segment start with t_j <= tk
-                while j > 0 and self._t[j] > tk:
-                    j -= 1
-                i = first + j
-                s = (tk - self._t[j]) / (self._t[j + 1] - self._t[j])
-            u = i + s
-            finite = math.isfinite(u)
-            near = round(u) if finite else -1
-            if finite and abs(u - near) <= KNOT_SNAP:
-                if near > last_knot:
-                    return out
-                y, v = self._knot(near)
-            else:
-                if not finite or math.floor(u) + 1 > last_knot:
-                    return out
-                seg = math.floor(u)
-                w = _segment_weights(u - seg)
-                pts = [self._point(seg - 1 + m) for m in range(4)]
-                y = w[0] * pts[0][0] + w[1] * pts[1][0] + w[2] * pts[2][0] + w[3] * pts[3][0]
-                v = pts[0][1] & pts[1][1] & pts[2][1] & pts[3][1]
-            if v is self._all_valid:
-                v = v.copy()
-            else:
-                y = np.where(v, y, np.nan)
-            out.append((self._k, tk, y, v))
-            self._k += 1
+            ys = np.empty((self.CHUNK, self.n_channels))
+            vs = np.empty((self.CHUNK, self.n_channels), dtype=bool)
+            ts = np.empty(self.CHUNK)
+            got = _emit(self._tb, self._xb, self._vb, self._n, self._k, self._t0, self.rate_hz,
+                        last_knot, ys, vs, ts)
+            out += zip(range(self._k, self._k + got), ts[:got].tolist(), ys[:got], vs[:got])
+            self._k += got
+            if got < self.CHUNK:
+                return out
 
     # -- Stage protocol ------------------------------------------------------------------
     def update(self, item: tuple[float, np.ndarray, np.ndarray]) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         t, x, valid = item
         t = float(t)
-        if not math.isfinite(t) or (self._n and not t > self._t[-1]):
+        if not math.isfinite(t) or (self._n and not t > self._tb[(self._n - 1) % 4]):
             self.dropped += 1
             return []
-        x = np.asarray(x, dtype=np.float64).reshape(self.n_channels)
-        valid = np.asarray(valid, dtype=bool).reshape(self.n_channels)
+        slot = self._n % 4
         if self._n == 0:
             self._t0 = t
-        self._t.append(t)
-        if math.isfinite(x.sum()) and valid.all():   # shared flag: knots of valid samples skip the ANDs
-            self._x.append(np.array(x))
-            self._v.append(self._all_valid)
-        else:
-            v = valid & np.isfinite(x)
-            self._x.append(np.where(v, x, 0.0))
-            self._v.append(v)
+        _push(self._tb, self._xb, self._vb, slot, t, np.asarray(x, dtype=np.float64).reshape(self.n_channels),
+              np.asarray(valid, dtype=bool).reshape(self.n_channels))
         self._n += 1
-        if len(self._t) > 4:
-            del self._t[0], self._x[0], self._v[0]
         # with samples 0..n-1 present: knot n-2 and every segment before it are complete
-        return self._emit(self._n - 2)
+        return self._release(self._n - 2)
 
     def finish(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         if self._n == 0:
             return []
-        return self._emit(self._n - 1)
+        return self._release(self._n - 1)
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
@@ -218,7 +242,7 @@ def _resample(times: np.ndarray, values: np.ndarray, valid: np.ndarray,
     # padded control points P_{-1} = P_0, P_n = P_{n-1}
     padded = np.concatenate([x[:1], x, x[-1:]])
     padded_v = np.concatenate([valid[:1], valid, valid[-1:]])
-    knot_vals = lfilter(_KNOT_TAPS, [1.0], padded, axis=0)[2:]           # knot i at row i
+    knot_vals = lfilter(KNOT_TAPS, [1.0], padded, axis=0)[2:]           # knot i at row i
     knot_valid = padded_v[:-2] & padded_v[1:-1] & padded_v[2:]
     y = np.empty((n_out, d))
     v = np.empty((n_out, d), dtype=bool)
