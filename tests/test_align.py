@@ -150,3 +150,102 @@ def test_robust_cost_aligns_where_the_rest_of_the_body_matches(shared):
     frames = np.arange(100, 180)
     assert np.array_equal(aligned("truncated")[frames], frames)
     assert not np.array_equal(aligned("euclidean", (1.0, 1.0, 1.0))[frames], frames)
+
+
+def _engine_case(shared):
+    """OpenCap DJ2 against DJ1 as the expert, with joints missing: every 5th frame one joint
+    flagged invalid, every 7th frame one joint NaN (as a dropped marker arrives)."""
+    from coach_live.io import load_motion
+
+    expert = np.nan_to_num(load_motion(shared("optical/opencap-subject4/DJ1.trc")).positions)
+    learner = load_motion(shared("optical/opencap-subject4/DJ2.trc")).positions.copy()
+    t_len, j = learner.shape[:2]
+    valid = np.ones((t_len, j), dtype=bool)
+    valid[::5, 3] = False
+    learner[::7, 11] = np.nan
+    seen = valid & np.isfinite(learner).all(axis=2)
+    # the reference cost, row by row from explicit differences with the missing joints' weight 0
+    cost = np.vstack([direct_cost_matrix(np.nan_to_num(learner[t:t + 1]), expert, weights=seen[t] * 1.0)
+                      for t in range(t_len)])
+    return expert, learner, valid, cost
+
+
+def test_engine_config_on_real_data_equals_the_offline_path(shared):
+    """The engine's default step weights and lag, full band (exact): the live match of every
+    frame is the argmin of the offline open-end column, the final distance the offline one, and
+    the lagged path ends on the offline path."""
+    expert, learner, valid, cost = _engine_case(shared)
+    w, lag = (1.5, 1.0, 1.5), 3
+    live = OnlineAligner(expert, band=len(expert), step_weights=w)
+    lagged = OnlineAligner(expert, band=len(expert), step_weights=w, lag=lag)
+    got_live, got_lag = [], []
+    for x, v in zip(learner, valid):
+        got_live += live.update((x, v))
+        got_lag += lagged.update((x, v))
+    got_lag += lagged.finish()
+    path, dist = offline_path(cost, step_weights=w)
+    assert lagged.distance == pytest.approx(dist, rel=1e-12)
+    assert [m.frame for m in got_lag] == list(range(len(learner)))
+    assert [m.expert_frame for m in got_lag[-lag:]] == list(path[-lag:])
+    for t in range(0, len(learner), 9):
+        p, d = offline_path(cost[:t + 1], step_weights=w)
+        assert got_live[t].expert_frame == p[-1]
+        assert got_live[t].distance == pytest.approx(d, rel=1e-12)
+
+
+def test_band_and_lag_on_real_data_keep_the_full_band_path(shared):
+    """The default band (a quarter behind, three quarters ahead) with a lag gives the same
+    frames as the full band while the path stays inside it."""
+    expert, learner, valid, _ = _engine_case(shared)
+    kw = dict(step_weights=(1.5, 1.0, 1.5), lag=3)
+    full = _stream(OnlineAligner(expert, band=len(expert), **kw), list(zip(learner, valid)))
+    banded = _stream(OnlineAligner(expert, band=120, **kw), list(zip(learner, valid)))
+    assert [m.expert_frame for m in banded] == [m.expert_frame for m in full]
+
+
+def test_symmetric1_column_equals_the_cell_by_cell_recurrence():
+    from coach_live.engine.align import symmetric1_column
+
+    rng = np.random.default_rng(11)
+    prev, c = rng.uniform(0, 5, size=50), rng.uniform(0, 1, size=50)
+    out = np.empty(50)
+    symmetric1_column(prev, c, 0.7, out)
+    want = np.empty(50)
+    want[0] = c[0] + 0.7
+    for i in range(1, 50):
+        want[i] = c[i] + min(want[i - 1], prev[i], prev[i - 1])
+    assert np.allclose(out, want, rtol=1e-12, atol=0)
+
+
+def test_weights_and_missing_joints_together():
+    """Per-joint weights, a joint flagged invalid and another NaN: both carry no weight."""
+    expert, learner = _pair(seed=12, joints=6)
+    w = np.array([1.0, 0.5, 2.0, 1.5, 0.0, 1.0])
+    x = learner[20].copy()
+    x[1] = np.nan
+    valid = np.ones(6, dtype=bool)
+    valid[3] = False
+    for loss in ("truncated", "squared", "euclidean"):
+        cost = LocalCost(expert, loss=loss, truncation_m=0.05, weights=w)
+        want = direct_cost_matrix(np.nan_to_num(x)[None], expert, loss=loss, truncation_m=0.05,
+                                  weights=w * [1, 0, 1, 0, 1, 1])[0]
+        assert np.allclose(cost(x, 0, len(expert), valid), want, rtol=1e-12, atol=1e-15)
+        assert np.allclose(cost(x, 7, 30, valid), want[7:30], rtol=1e-12, atol=1e-15)
+
+
+def test_joint_sq_equals_explicit_differences():
+    expert, learner = _pair(seed=13)
+    got = LocalCost(expert).joint_sq(learner[4], 10, 40)
+    assert np.allclose(got, ((expert[10:40] - learner[4]) ** 2).sum(axis=2), rtol=1e-12, atol=0)
+
+
+def test_mismatched_poses_are_refused():
+    """The kernels index without bounds checks, so a pose of another skeleton must not reach them."""
+    expert, learner = _pair(seed=14, joints=5)
+    al = OnlineAligner(expert, band=30)
+    with pytest.raises(ValueError, match="poses must be"):
+        al.update(learner[0, :4])
+    with pytest.raises(ValueError, match="valid flags"):
+        al.update((learner[0], np.ones(4, dtype=bool)))
+    with pytest.raises(ValueError, match="outside"):
+        LocalCost(expert)(learner[0], 10, len(expert) + 1)

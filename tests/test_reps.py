@@ -271,7 +271,8 @@ def test_standing_still_in_any_pose_of_a_one_arm_template_is_no_repetition(cmu_s
 
     _, expert, _ = cmu_strike
     comp = Comparator(expert)
-    tpl = comp._rep_feature(comp._expert_pos)
+    pos = comp._expert_pos
+    tpl = pos - pos[:, :1] * np.array([1.0, 0.0, 1.0])     # the comparator's matching pose: root's horizontal removed
     cost = direct_cost_matrix(tpl, tpl, truncation_m=0.25)       # holding pose k against the template
     best = int(np.argmin(cost.sum(axis=1)))
 
@@ -302,3 +303,84 @@ def test_spring_cost_of_a_frame_with_gaps_is_not_lower():
     direct = np.minimum(((tpl[:, seen] - x[seen]) ** 2).sum(axis=2), 0.25).sum(axis=1) * 4 / 3
     assert np.allclose(part, direct) and np.allclose(full[3], 4 * 0.03)
     assert np.all(seen_cost(cost, np.full((4, 3), np.nan)) == 4 * 0.25)
+
+
+def _with_gaps(positions: np.ndarray) -> np.ndarray:
+    """A copy with joints missing as dropped markers are: one joint NaN on every 9th frame, a
+    second one for a stretch, and one frame with nothing seen."""
+    p = positions.copy()
+    p[::9, 2] = np.nan
+    p[300:340, 7] = np.nan
+    p[500] = np.nan
+    return p
+
+
+def test_rest_detector_speed_equals_numpy_on_real_data_with_gaps(shared):
+    """Per frame: the mean speed of the joints seen in both frames (numpy), and at rest once it
+    has stayed below the threshold for rest_s."""
+    _, stream, _ = _rest_and_reps(shared)
+    pos = _with_gaps(stream.positions)
+    norms = np.linalg.norm(np.diff(pos, axis=0), axis=2)
+    seen = np.isfinite(norms)
+    want = np.where(seen.any(axis=1), np.nansum(norms, axis=1) / np.maximum(seen.sum(axis=1), 1), 0.0) * 100.0
+    det = RestDetector(100.0, speed_mps=0.12, rest_s=0.2)
+    flags, speeds = [], []
+    for x in pos:
+        flags += det.update(x)
+        speeds.append(det.speed)
+    assert np.allclose(speeds[1:], want, rtol=1e-12, atol=0)
+    still = 0
+    for k, v in enumerate(want):                     # the rest rule, from the numpy speeds
+        still = still + 1 if v < 0.12 else 0
+        assert flags[k + 1] == (still >= det.frames)
+    assert not flags[0] and any(flags) and not all(flags)
+
+
+def test_tracker_root_option_equals_removing_the_root_beforehand(shared):
+    """``root`` removes the root's horizontal position inside the kernel: the same updates as
+    feeding the tracker poses with it removed (template and stream), also across gaps."""
+    ms, stream, _ = _rest_and_reps(shared)
+    h = np.array([1.0, 0.0, 1.0])
+    tpl = np.nan_to_num(ms[0].positions)
+    pos = _with_gaps(stream.positions) + [0.7, 0.0, -1.2]          # somewhere else in the room
+    feature = lambda p: p - p[..., :1, :] * h
+    raw = RepetitionTracker(tpl, 100.0, root=0)
+    pre = RepetitionTracker(feature(tpl), 100.0)
+    a = [raw.update((x, 0.5))[0] for x in pos] + raw.finish()
+    b = [pre.update((x, 0.5))[0] for x in feature(pos)] + pre.finish()
+    assert a == b
+    assert sum(len(u.ended) for u in a) >= 1
+
+
+@pytest.mark.parametrize("max_template", [300, 100])
+def test_tracker_on_real_data_with_gaps_equals_spring_and_the_rest_detector(shared, max_template):
+    """The tracker's one-kernel frame against its parts run on their own, on rest + DJ1 + rest +
+    DJ2 + rest + DJ3 with gaps (matched at stride 1 and 3): the same at-rest flags and speeds as
+    a RestDetector, and the three repetitions end where SPRING alone (fed every stride-th frame)
+    reports its matches, with the same distances."""
+    ms, stream, _ = _rest_and_reps(shared)
+    tpl = np.nan_to_num(ms[0].positions)
+    pos = _with_gaps(stream.positions)
+    tr = RepetitionTracker(tpl, 100.0, max_template=max_template)
+    det = RestDetector(100.0)
+    ended = []
+    for t, x in enumerate(pos):
+        u = tr.update((x, (t % 400) / 400))[0]
+        assert u.at_rest == det.update(x)[0]
+        assert tr.rest.speed == pytest.approx(det.speed, rel=1e-12, abs=0)
+        ended += u.ended
+    sp = Spring(tpl[::tr.stride], threshold=tr.spring.threshold, truncation_m=0.25, step_weights=(2.0, 1.0, 2.0))
+    found = sum((sp.update(x) for x in pos[::tr.stride]), []) + sp.finish()
+    assert len(ended) == len(found) == 3
+    for (_, _, end, dist, _), m in zip(ended, found):
+        assert end == m.end * tr.stride
+        assert dist == pytest.approx(m.distance, rel=1e-12, abs=1e-12)
+
+
+def test_tracker_refuses_poses_of_another_skeleton():
+    tpl = np.cumsum(np.random.default_rng(4).normal(scale=0.03, size=(25, 3, 3)), axis=0)
+    tr = RepetitionTracker(tpl, 100.0)
+    with pytest.raises(ValueError, match="poses must be"):
+        tr.update((tpl[0, :2], 0.0))
+    with pytest.raises(ValueError, match="local costs"):
+        tr.spring.step(np.zeros(5))

@@ -35,6 +35,11 @@ the leaving that precedes the match when the match began just after it (within `
 else the first leaving after the match start (the match began during the rest).  The reported
 end is SPRING's match end.  With no rest near the match (continuous motion, a forced start)
 the SPRING start is kept.
+
+Speed.  The numeric work of a frame — rest detector, start-pose cost, the ``seen_cost`` column
+and the SPRING step every ``stride`` frames — and the state machine above are one compiled
+kernel call (``coach_live.jit``) on state kept in preallocated arrays; ``Spring``,
+``RestDetector`` and :func:`seen_cost` run the same kernels on their own.
 """
 
 from __future__ import annotations
@@ -45,11 +50,33 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .align import LocalCost
+from ..jit import kernel
+from .align import LocalCost, local_cost_into, sq3
 from ..stage import Stage
 
 _INF = np.inf
-_ONES3 = np.ones(3)          # sums the coordinates of (J, 3) squares in one product
+_HORIZONTAL = np.array([1.0, 0.0, 1.0])      # the coordinates of a position along the floor (Y up)
+
+
+@kernel
+def seen_cost_into(planes: np.ndarray, x: np.ndarray, valid: np.ndarray, weights: np.ndarray, loss: int,
+                   tau2: float, hi: int, out: np.ndarray) -> None:
+    """``out[:hi]`` = :func:`seen_cost` of pose ``x`` against template frames 0..hi−1 (``valid``
+    all True: :class:`LocalCost`'s kernel arguments)."""
+    seen = local_cost_into(planes, x, valid, weights, loss, tau2, 0, hi, out)
+    total = 0.0
+    complete = True
+    for j in range(x.shape[0]):
+        total += weights[j]
+        complete = complete and np.isfinite(x[j, 0]) and np.isfinite(x[j, 1]) and np.isfinite(x[j, 2])
+    if complete:
+        return
+    if seen > 0:
+        f = total / seen
+        for k in range(hi):
+            out[k] *= f
+    else:
+        out[:hi] = tau2 * total if loss == 0 else _INF
 
 
 def seen_cost(cost: LocalCost, x: np.ndarray) -> np.ndarray:
@@ -57,15 +84,86 @@ def seen_cost(cost: LocalCost, x: np.ndarray) -> np.ndarray:
     are left out and the others scaled up to the full weight, so a frame with gaps costs what
     its seen joints say (not less, which would let gaps pass for a match); a frame with no joint
     seen costs the most a frame can (τ² per unit weight; infinite for the unbounded losses)."""
-    c = cost(x, 0, cost.n_frames)
-    if math.isfinite(float(x.sum())):
-        return c
-    ok = np.isfinite(x).all(axis=1)
-    w = cost.weights
-    seen, total = float(w[ok].sum()), float(w.sum())
-    if seen > 0:
-        return c * (total / seen)
-    return np.full(cost.n_frames, cost.tau2 * total if cost.loss == "truncated" else _INF)
+    out = np.empty(cost.n_frames)
+    seen_cost_into(cost.planes, cost.check(x, None), cost.all_valid, cost.weights, cost.loss_code,
+                   cost.tau2, cost.n_frames, out)
+    return out
+
+
+@kernel
+def spring_step(c: np.ndarray, armed: bool, wh: float, wd: float, wv: float, threshold: float,
+                d: np.ndarray, s: np.ndarray, state: np.ndarray, fstate: np.ndarray) -> bool:
+    """One SPRING column in place (see :meth:`Spring.step`); True when it reports a match.
+
+    ``d`` / ``s`` are the column and the start frame of each cell's best path, ``state`` =
+    (t, ts, te, reported ts, reported te), ``fstate`` = (dmin, reported distance).  One pass:
+    the arrival from the previous column (horizontal, or diagonal where better; a new path at
+    row 0 when armed), then the vertical steps inside the column as prefix sum + running
+    minimum (algorithms.md §2.2), whose argmin carries the start frame.
+    """
+    t = state[0] + 1
+    state[0] = t
+    n = len(d)
+    dmin, ts, te = fstate[0], state[1], state[2]
+    acc = 0.0               # prefix sum of wv · c
+    g = _INF                # running minimum of b − acc
+    start = 0               # the start frame of the arrival where it was reached (the path climbs from there)
+    beaten = True           # every cell either costs at least dmin or started after te
+    prev_d, prev_s = 0.0, 0
+    for i in range(n):
+        ci = c[i]
+        di, si = d[i], s[i]
+        b, origin = di + wh * ci, si
+        wdc = wd * ci
+        if i == 0:
+            if armed and wdc <= b:
+                b, origin = wdc, t               # a new match starts here (the star row)
+        elif prev_d + wdc < b:
+            b, origin = prev_d + wdc, prev_s
+        acc += wv * ci
+        v = b - acc
+        if v <= g:
+            start = origin
+        if v < g:
+            g = v
+        prev_d, prev_s = di, si
+        d[i] = acc + g
+        s[i] = start
+        if not (d[i] >= dmin or s[i] > te):
+            beaten = False
+    reported = dmin <= threshold and beaten
+    if reported:
+        fstate[1], state[3], state[4] = dmin, ts, te
+        for i in range(n):
+            if s[i] <= te:
+                d[i] = _INF
+        dmin = _INF
+    if d[n - 1] <= threshold and d[n - 1] < dmin:
+        dmin, ts, te = d[n - 1], s[n - 1], t
+    fstate[0], state[1], state[2] = dmin, ts, te
+    return reported
+
+
+@kernel
+def spring_take(threshold: float, state: np.ndarray, fstate: np.ndarray) -> bool:
+    """Report SPRING's pending candidate now (state and fstate as in :func:`spring_step`);
+    False when there is none."""
+    if not fstate[0] <= threshold:
+        return False
+    fstate[1], state[3], state[4] = fstate[0], state[1], state[2]
+    fstate[0] = _INF
+    return True
+
+
+@kernel
+def spring_flush(threshold: float, d: np.ndarray, s: np.ndarray, state: np.ndarray, fstate: np.ndarray) -> bool:
+    """:func:`spring_take`, and end the paths the reported match overlaps."""
+    if not spring_take(threshold, state, fstate):
+        return False
+    for i in range(len(d)):
+        if s[i] <= state[4]:
+            d[i] = _INF
+    return True
 
 
 class SpringMatch(NamedTuple):
@@ -95,66 +193,49 @@ class Spring(Stage):
         self.cost = LocalCost(template, loss=loss, truncation_m=truncation_m, weights=weights)
         self.n = self.cost.n_frames
         self.threshold = float(threshold)
-        self._idx = np.arange(self.n)
+        self._column = np.empty(self.n)                   # update's local costs
+        # the state, reset in place (RepetitionTracker holds references to it)
+        self._d = np.empty(self.n)                         # the last column
+        self._s = np.empty(self.n, dtype=np.int64)         # the start frame of each cell's best path
+        self._state = np.empty(5, dtype=np.int64)          # t, ts, te, reported ts, reported te
+        self._fstate = np.empty(2)                         # dmin, reported distance
         self.reset()
 
     def reset(self) -> None:
-        self._t = -1
-        self._d = np.full(self.n, _INF)
-        self._s = np.zeros(self.n, dtype=np.int64)
-        self._dmin, self._ts, self._te = _INF, -1, -1
+        self._d.fill(_INF)
+        self._s.fill(0)
+        self._state.fill(-1)
+        self._fstate.fill(_INF)
 
     def update(self, item: np.ndarray | tuple[np.ndarray, bool]) -> list[SpringMatch]:
         x, armed = item if isinstance(item, tuple) else (item, True)
-        return self.step(seen_cost(self.cost, np.asarray(x, dtype=np.float64)), armed)
+        cost = self.cost
+        seen_cost_into(cost.planes, cost.check(x, None), cost.all_valid, cost.weights,
+                       cost.loss_code, cost.tau2, self.n, self._column)
+        return self.step(self._column, armed)
 
     def step(self, c: np.ndarray, armed: bool = True) -> list[SpringMatch]:
         """One stream frame given its local costs ``c`` (N,) against the template (see update)."""
-        self._t += 1
-        t = self._t
-        dp, sp = self._d, self._s
+        c = np.asarray(c, dtype=np.float64)
+        if c.shape != (self.n,):
+            raise ValueError(f"SPRING needs {self.n} local costs (one per template frame), got {c.shape}")
         wh, wd, wv = self.step_weights
-        # b[i]: best arrival into cell i from the previous column (horizontal, or diagonal where better)
-        b = dp + wh * c
-        wdc = c if wd == 1.0 else wd * c         # 1.0 · c is c exactly
-        diag = dp[:-1] + wdc[1:]
-        take = diag < b[1:]
-        src = sp.copy()
-        np.copyto(b[1:], diag, where=take)
-        np.copyto(src[1:], sp[:-1], where=take)
-        if armed and wdc[0] <= b[0]:
-            b[0], src[0] = wdc[0], t             # a new match starts here (the star row)
-        # vertical steps inside the column: prefix sum + running minimum (algorithms.md §2.2)
-        s = np.cumsum(wv * c)
-        v = b - s
-        g = np.minimum.accumulate(v)
-        k = np.maximum.accumulate(np.where(v <= g, self._idx, 0))
-        d = s + g
-        st = src[k]
-        out: list[SpringMatch] = []
-        if self._dmin <= self.threshold and np.all((d >= self._dmin) | (st > self._te)):
-            out.append(SpringMatch(self._ts, self._te, self._dmin))
-            d[st <= self._te] = _INF
-            self._dmin = _INF
-        if d[-1] <= self.threshold and d[-1] < self._dmin:
-            self._dmin, self._ts, self._te = float(d[-1]), int(st[-1]), t
-        self._d, self._s = d, st
-        return out
+        if spring_step(c, bool(armed), wh, wd, wv, self.threshold, self._d, self._s,
+                       self._state, self._fstate):
+            return [SpringMatch(int(self._state[3]), int(self._state[4]), float(self._fstate[1]))]
+        return []
 
     def finish(self) -> list[SpringMatch]:
         """The pending candidate, if any: the stream ended before the reporting rule confirmed it."""
-        if self._dmin <= self.threshold:
-            m = SpringMatch(self._ts, self._te, self._dmin)
-            self._dmin = _INF
-            return [m]
+        if spring_take(self.threshold, self._state, self._fstate):
+            return [SpringMatch(int(self._state[3]), int(self._state[4]), float(self._fstate[1]))]
         return []
 
     def flush(self) -> SpringMatch | None:
         """Report the pending candidate now (e.g. the learner came to rest), or None."""
-        got = self.finish()
-        if got:
-            self._d[self._s <= got[0].end] = _INF
-        return got[0] if got else None
+        if spring_flush(self.threshold, self._d, self._s, self._state, self._fstate):
+            return SpringMatch(int(self._state[3]), int(self._state[4]), float(self._fstate[1]))
+        return None
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
@@ -172,6 +253,25 @@ class Spring(Stage):
         return out[:n]
 
 
+@kernel
+def rest_step(x: np.ndarray, prev: np.ndarray, state: np.ndarray, speed: np.ndarray, rate_hz: float,
+              speed_mps: float, frames: int) -> bool:
+    """One frame of :class:`RestDetector`: the mean joint speed from ``prev`` (the last pose,
+    overwritten with ``x``) into ``speed[0]``, ``state`` = (frames seen, still frames); at rest?"""
+    if state[0]:
+        total, seen = 0.0, 0
+        for j in range(x.shape[0]):
+            v = np.sqrt(sq3(x[j, 0] - prev[j, 0], x[j, 1] - prev[j, 1], x[j, 2] - prev[j, 2]))
+            if np.isfinite(v):                    # joints that are NaN in either pose are left out
+                total += v
+                seen += 1
+        speed[0] = total / seen * rate_hz if seen else 0.0
+        state[1] = state[1] + 1 if speed[0] < speed_mps else 0
+    state[0] += 1
+    prev[:, :] = x
+    return state[1] >= frames
+
+
 class RestDetector(Stage):
     """Still or not: ``update(pose)`` → ``[at_rest]``; still = mean joint speed < ``speed_mps``
     for ``rest_s`` seconds (joints that are NaN are left out)."""
@@ -180,28 +280,35 @@ class RestDetector(Stage):
         self.rate_hz = float(rate_hz)
         self.speed_mps = float(speed_mps)
         self.frames = max(1, int(round(rest_s * self.rate_hz)))
+        # the state, reset in place (RepetitionTracker holds references to it)
+        self._prev = np.empty((0, 3))                  # the last pose (shaped by the first one)
+        self._state = np.zeros(2, dtype=np.int64)      # frames seen, still frames
+        self._speed = np.zeros(1)
         self.reset()
 
     def reset(self) -> None:
-        self._prev: np.ndarray | None = None
-        self._still = 0
-        self.speed = 0.0
+        self._state.fill(0)
+        self._speed.fill(0.0)
+
+    @property
+    def speed(self) -> float:
+        """Mean joint speed (m/s) at the last frame."""
+        return float(self._speed[0])
+
+    def fit(self, shape: tuple[int, ...]) -> None:
+        """Shape the state for poses of ``shape`` (J, 3): at the first pose, or a new skeleton
+        (which then has no speed yet); ``rest_step`` relies on it."""
+        if len(shape) != 2 or shape[1] != 3:
+            raise ValueError(f"poses must be (J, 3) joint positions, got shape {shape}")
+        if self._prev.shape != shape:
+            self._prev = np.empty(shape)
+            self._state[0] = 0
 
     def update(self, item: np.ndarray) -> list[bool]:
         x = np.asarray(item, dtype=np.float64)
-        if self._prev is not None:
-            d = x - self._prev
-            d *= d
-            v = np.sqrt(d @ _ONES3)
-            total = float(v.sum())
-            if math.isfinite(total):                  # no NaN joint: the mean of all (as v.mean())
-                self.speed = total / len(v) * self.rate_hz if len(v) else 0.0
-            else:
-                v = v[np.isfinite(v)]
-                self.speed = float(v.mean()) * self.rate_hz if len(v) else 0.0
-            self._still = self._still + 1 if self.speed < self.speed_mps else 0
-        self._prev = x
-        return [self._still >= self.frames]
+        if x.shape != self._prev.shape:
+            self.fit(x.shape)
+        return [rest_step(x, self._prev, self._state, self._speed, self.rate_hz, self.speed_mps, self.frames)]
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
@@ -230,6 +337,90 @@ def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: flo
         return 0.0
     rms = math.sqrt(distance / (frames * weight_sum))
     return min(100.0, max(0.0, 100.0 * (1.0 - rms / truncation_m)))
+
+
+# RepetitionTracker's state: integers (``_st``) and floats (``_fs``), by index
+_T, _REP, _ACTIVE, _CHAIN, _WAS_REST, _WAS_NEAR, _RISES, _REALIGNED, _ENDED_REP = range(9)
+_C0, _APEX, _LOW = range(3)
+# bits of _tracker_step's result
+_AT_REST, _STARTED, _REALIGN, _LEAVING, _ARRIVING, _ENDED = 1, 2, 4, 8, 16, 32
+
+
+@kernel
+def _close(st: np.ndarray) -> bool:
+    """Close the current repetition with the match SPRING just reported (its id into
+    ``st[_ENDED_REP]``); a match with no start seen (e.g. moving from the first frame) is a
+    repetition of its own."""
+    if not st[_ACTIVE]:
+        st[_REP] += 1
+    st[_ACTIVE] = 0
+    st[_ENDED_REP] = st[_REP]
+    return True
+
+
+@kernel
+def _tracker_step(x: np.ndarray, progress: float, prev: np.ndarray, rest_state: np.ndarray, speed: np.ndarray,
+                  rate_hz: float, speed_mps: float, frames: int, planes: np.ndarray, valid: np.ndarray,
+                  weights: np.ndarray, loss: int, tau2: float, column: np.ndarray, d: np.ndarray, s: np.ndarray,
+                  sp_state: np.ndarray, sp_fstate: np.ndarray, wh: float, wd: float, wv: float,
+                  threshold: float, stride: int, near_cost: float, root: int, pose: np.ndarray,
+                  st: np.ndarray, fs: np.ndarray) -> int:
+    """One frame of :class:`RepetitionTracker` (its docstring and the module's say what and why):
+    the pose as matched (``x`` less the horizontal position of joint ``root`` when root ≥ 0, into
+    ``pose``), the rest detector, the start-pose cost (the whole ``seen_cost`` column on stride frames,
+    then a SPRING step), and the repetition state machine.  Returns the ``_AT_REST`` ...
+    ``_ENDED`` bits.  At most one repetition ends per frame (SPRING's report or a flush): after
+    a flush no candidate is pending, so the step cannot report, and the flush on arriving needs
+    none to have ended.
+    """
+    t = st[_T] + 1
+    st[_T] = t
+    on_stride = t % stride == 0
+    for j in range(x.shape[0]):
+        for k in range(3):
+            pose[j, k] = x[j, k] - x[root, k] * _HORIZONTAL[k] if root >= 0 else x[j, k]
+    at_rest = rest_step(pose, prev, rest_state, speed, rate_hz, speed_mps, frames)
+    seen_cost_into(planes, pose, valid, weights, loss, tau2, len(column) if on_stride else 1, column)
+    c0 = column[0]
+    near = c0 <= near_cost
+    st[_RISES] = st[_RISES] + 1 if c0 > fs[_C0] else 0
+    fs[_C0] = c0
+    if c0 > fs[_APEX]:                      # farthest from the start pose in this attempt ...
+        fs[_APEX] = fs[_LOW] = c0
+    if c0 < fs[_LOW]:                       # ... and closest to it since
+        fs[_LOW] = c0
+    was_rest, active, chain = st[_WAS_REST] != 0, st[_ACTIVE] != 0, st[_CHAIN] != 0
+    leaving = was_rest and not at_rest
+    arriving = at_rest and not was_rest
+    moving = speed[0] >= speed_mps
+    departing = st[_WAS_NEAR] != 0 and not near and moving    # moving off the start pose
+    # in continuous motion the learner may never come near the start pose: having passed its
+    # closest to it (3 frames moving away) at the end of the template also begins the next
+    # (it came back from the attempt's farthest point to 0.7 of its cost, not a drift away)
+    turn = chain and st[_RISES] == 3 and moving and fs[_LOW] <= 0.7 * fs[_APEX]
+    fresh = t - st[_REALIGNED] <= frames    # progress still from before a realign
+    done = (leaving or departing or turn) and active and progress >= 0.9 and not fresh
+    ended = done and spring_flush(threshold, d, s, sp_state, sp_fstate) and _close(st)
+    if on_stride and spring_step(column, True, wh, wd, wv, threshold, d, s, sp_state, sp_fstate):
+        ended = _close(st)
+    started = False
+    if not st[_ACTIVE]:
+        if leaving:
+            started, st[_CHAIN] = True, 0
+        elif departing or ((ended or done) and chain and not at_rest):
+            started, st[_CHAIN] = True, 1
+    if started:
+        st[_REP] += 1
+        st[_ACTIVE] = 1
+    elif arriving and st[_ACTIVE] and progress >= 0.9 and not ended:
+        ended = spring_flush(threshold, d, s, sp_state, sp_fstate) and _close(st)
+    st[_WAS_REST], st[_WAS_NEAR] = at_rest, near
+    realign = (started and st[_REP] >= 1) or (done and (departing or turn))   # a new attempt
+    if realign:
+        st[_REALIGNED] = t
+        fs[_APEX] = fs[_LOW] = 0.0
+    return (at_rest * _AT_REST + started * _STARTED + realign * _REALIGN + leaving * _LEAVING
+            + arriving * _ARRIVING + ended * _ENDED)
 
 
 def still_rms(template: np.ndarray, cost: LocalCost, weight_sum: float) -> float:
@@ -261,14 +452,24 @@ class RepetitionTracker(Stage):
     leaving the neighbourhood of the template's start pose (RMS within ``near_ratio`` × the
     template's largest RMS excursion from it); and, in continuous motion, right after the
     previous repetition ended.
+
+    ``root`` (a joint index): the horizontal position of that joint is removed from every pose,
+    template and stream alike, so where in the room a repetition happens does not matter (its
+    vertical path, e.g. a jump, still does); the stream's poses then come in as they are.  Each
+    frame is one kernel call (:func:`_tracker_step`); only the rare frames where the learner
+    leaves or comes to rest or a repetition ends do more in Python.
     """
 
     def __init__(self, template: np.ndarray, rate_hz: float, *, speed_mps: float = 0.12,
                  rest_s: float = 0.2, accept_rms_m: float = 0.15, truncation_m: float = 0.25,
                  weights: np.ndarray | None = None,
                  step_weights: tuple[float, float, float] = (2.0, 1.0, 2.0),
-                 max_template: int = 300, still_ratio: float = 0.8, near_ratio: float = 0.25) -> None:
+                 max_template: int = 300, still_ratio: float = 0.8, near_ratio: float = 0.25,
+                 root: int | None = None) -> None:
         template = np.asarray(template, dtype=np.float64)
+        self.root = -1 if root is None else int(root)
+        if root is not None:
+            template = template - template[:, root:root + 1] * _HORIZONTAL
         self.stride = max(1, int(np.ceil(len(template) / max_template)))
         template = template[::self.stride]
         w = np.ones(template.shape[1]) if weights is None else np.asarray(weights, dtype=np.float64)
@@ -279,107 +480,66 @@ class RepetitionTracker(Stage):
         self.still_rms_m = still_rms(template, self.spring.cost, self.weight_sum)
         self.accept_rms_m = min(float(accept_rms_m), float(still_ratio) * self.still_rms_m)
         self.spring.threshold = self.accept_rms_m ** 2 * len(template) * self.weight_sum
-        self._pose0, self._w = template[0].copy(), w
         excursion = self.spring.cost(template[0], 0, len(template)).max() / self.weight_sum
         self.near_m = float(near_ratio) * math.sqrt(excursion)
         self._near_cost = self.near_m ** 2 * self.weight_sum
         self.rest = RestDetector(rate_hz, speed_mps=speed_mps, rest_s=rest_s)
         self.n_template = len(template)
+        self._shape = template.shape[1:]              # (J, 3): the poses it takes
+        self.rest.fit(self._shape)
+        self._column = np.empty(self.n_template)     # this frame's local costs against the template
+        self._pose = np.empty(self._shape)           # this frame's pose as matched (root removed)
+        # t, rep (−1 before the first), active, chain (the current repetition began without rest:
+        # chain the next), was at rest, was near the start pose, frames the start-pose cost has
+        # risen, the frame of the last realignment, the id of the repetition that ended last
+        self._st = np.empty(9, dtype=np.int64)
+        # start-pose cost of the last frame; its largest since the last realignment; its least since
+        self._fs = np.empty(3)
+        # _tracker_step's arguments after the pose and progress: parameters and state arrays, which
+        # every reset (this one's, the detector's, SPRING's) fills in place
+        rest, cost, sp = self.rest, self.spring.cost, self.spring
+        self._args = (rest._prev, rest._state, rest._speed, rest.rate_hz, rest.speed_mps, rest.frames,
+                      cost.planes, cost.all_valid, cost.weights, cost.loss_code, cost.tau2, self._column,
+                      sp._d, sp._s, sp._state, sp._fstate, *sp.step_weights, sp.threshold,
+                      self.stride, self._near_cost, self.root, self._pose, self._st, self._fs)
         self.reset()
 
     def reset(self) -> None:
         self.spring.reset()
         self.rest.reset()
-        self._t = -1
-        self._rep = -1
-        self._active = False
-        self._chain = False          # the current repetition began without rest: chain the next
-        self._was_rest = False
-        self._was_near = False
-        self._c0, self._rises = _INF, 0   # start-pose cost of the last frame; frames it has risen
-        self._realigned = -(10 ** 9)      # the frame of the last realignment
-        self._c0_apex = self._c0_low = 0.0    # largest start-pose cost since the last realignment; least since
+        self._st[:] = (-1, -1, 0, 0, 0, 0, 0, -(10 ** 9), -1)
+        self._fs[:] = (_INF, 0.0, 0.0)
         self._leaves: deque[int] = deque(maxlen=64)    # recent frames where the learner left rest
         self._arrives: deque[int] = deque(maxlen=64)   # ... and where it came to rest
 
     def update(self, item: tuple[np.ndarray, float]) -> list[RepUpdate]:
         x, progress = item
-        self._t += 1
-        at_rest = self.rest.update(x)[0]
         x = np.asarray(x, dtype=np.float64)
-        column = seen_cost(self.spring.cost, x) if self._t % self.stride == 0 else None
-        c0 = float(column[0]) if column is not None else self._start_pose_cost(x)
-        near = c0 <= self._near_cost
-        self._rises = self._rises + 1 if c0 > self._c0 else 0
-        self._c0 = c0
-        if c0 > self._c0_apex:                 # farthest from the start pose in this attempt ...
-            self._c0_apex, self._c0_low = c0, c0
-        self._c0_low = min(self._c0_low, c0)   # ... and closest to it since
-        leaving = self._was_rest and not at_rest
-        arriving = at_rest and not self._was_rest
-        moving = self.rest.speed >= self.rest.speed_mps
-        departing = self._was_near and not near and moving    # moving off the start pose
-        if leaving:
-            self._leaves.append(self._t)
-        elif arriving:
-            self._arrives.append(self._t)
+        if x.shape != self._shape:
+            raise ValueError(f"poses must be {self._shape} like the template's, got {x.shape}")
+        r = _tracker_step(x, float(progress), *self._args)
         ended = []
-        # in continuous motion the learner may never come near the start pose: having passed its
-        # closest to it (3 frames moving away) at the end of the template also begins the next
-        # (it came back from the attempt's farthest point to 0.7 of its cost, not a drift away)
-        turn = (self._chain and self._rises == 3 and moving and self._c0_low <= 0.7 * self._c0_apex)
-        fresh = self._t - self._realigned <= self.rest.frames    # progress still from before a realign
-        done = (leaving or departing or turn) and self._active and progress >= 0.9 and not fresh
-        if done:
-            ended += self._flush()
-        chain = self._chain
-        if column is not None:
-            ended += [self._close(m) for m in self.spring.step(column)]
-        started = False
-        if not self._active:
-            if leaving:
-                started, self._chain = True, False
-            elif departing or ((ended or done) and chain and not at_rest):
-                started, self._chain = True, True
-        if started:
-            self._rep += 1
-            self._active = True
-        elif arriving and self._active and progress >= 0.9 and not ended:
-            ended += self._flush()
-        self._was_rest, self._was_near = at_rest, near
-        realign = (started and self._rep >= 1) or (done and (departing or turn))   # a new attempt
-        if realign:
-            self._realigned = self._t
-            self._c0_apex = self._c0_low = 0.0
-        return [RepUpdate(started, ended, at_rest, self._rep, realign)]
-
-    def _start_pose_cost(self, x: np.ndarray) -> float:
-        """``seen_cost`` of ``x`` against the template's first pose alone, without LocalCost's
-        set-up (this runs every frame; the full column only every ``stride`` frames)."""
-        d = x - self._pose0
-        d *= d
-        d2 = np.minimum(d @ _ONES3, self.spring.cost.tau2)
-        total = float(d2 @ self._w)
-        if math.isfinite(total):
-            return total
-        ok = np.isfinite(d2)
-        seen = float(self._w[ok].sum())
-        return float(d2[ok] @ self._w[ok]) * self.weight_sum / seen if seen > 0 else \
-            self.spring.cost.tau2 * self.weight_sum
+        if r >= _LEAVING:                     # rare: a rest boundary or a repetition ended
+            if r & _LEAVING:
+                self._leaves.append(int(self._st[_T]))
+            elif r & _ARRIVING:
+                self._arrives.append(int(self._st[_T]))
+            if r & _ENDED:
+                ended = [self._report()]
+        return [RepUpdate._make((r & _STARTED != 0, ended, r & _AT_REST != 0, int(self._st[_REP]), r & _REALIGN != 0))]
 
     def force_start(self) -> int:
         """A repetition starts now (a user reset): returns its id."""
-        self._rep += 1
-        self._active = True
-        return self._rep
-
-    def _flush(self) -> list:
-        m = self.spring.flush()
-        return [] if m is None else [self._close(m)]
+        self._st[_REP] += 1
+        self._st[_ACTIVE] = 1
+        return int(self._st[_REP])
 
     def finish(self) -> list[RepUpdate]:
-        ended = [self._close(m) for m in self.spring.finish()]
-        return [RepUpdate(False, ended, self._was_rest, self._rep)] if ended else []
+        sp = self.spring
+        if not sp.finish():
+            return []
+        _close(self._st)
+        return [RepUpdate(False, [self._report()], bool(self._st[_WAS_REST]), int(self._st[_REP]))]
 
     def start_of(self, start: int, end: int) -> int:
         """The repetition start for a match over frames ``start..end``: where the learner left
@@ -391,21 +551,21 @@ class RepetitionTracker(Stage):
         later = [f for f in self._leaves if start < f <= end]
         return later[0] if later else start
 
-    def _close(self, m: SpringMatch) -> tuple[int, int, int, float, float]:
-        if not self._active:                 # a match with no start seen (e.g. moving from the first frame)
-            self._rep += 1
-        rep = self._rep
-        self._active = False
-        frames = max(self.n_template, m.end - m.start + 1)
-        start, end = m.start * self.stride, m.end * self.stride
-        return (rep, self.start_of(start, end), end, m.distance,
-                rep_score(m.distance, frames, self.weight_sum, self.truncation_m))
+    def _report(self) -> tuple[int, int, int, float, float]:
+        """The repetition that ended this frame as (rep id, start frame, end frame, distance, score)."""
+        rep, ts, te = int(self._st[_ENDED_REP]), int(self.spring._state[3]), int(self.spring._state[4])
+        dist = float(self.spring._fstate[1])
+        frames = max(self.n_template, te - ts + 1)
+        start, end = ts * self.stride, te * self.stride
+        return (rep, self.start_of(start, end), end, dist,
+                rep_score(dist, frames, self.weight_sum, self.truncation_m))
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
         rng = np.random.default_rng(5)
         tpl = np.cumsum(rng.normal(scale=0.03, size=(25, 3, 3)), axis=0)
-        return [dict(template=tpl, rate_hz=100.0, rest_s=0.05)]
+        return [dict(template=tpl, rate_hz=100.0, rest_s=0.05),
+                dict(template=tpl + [0.4, 0.0, -0.3], rate_hz=100.0, rest_s=0.05, root=1)]
 
     @classmethod
     def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
