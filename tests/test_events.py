@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from coach_live.engine.events import TABLE_4_1, OnlineEventDTW, event_cost, event_dtw
 from coach_live.engine.extrema import END, PEAK, START, VALLEY, find_extrema
@@ -64,3 +65,33 @@ def test_real_pair_online_equals_offline_columns():
         assert match == int(np.argmin(d[i]))
     # the two drop jumps have the same structure: the optimal path pairs like types throughout
     assert all(lea[0][a] == exp[0][b] for a, b in path)
+
+
+def test_online_columns_equal_offline_bit_for_bit_long_sequences():
+    """Random typed sequences, expert longer than a repetition's, a time scale and random weights."""
+    rng = np.random.default_rng(7)
+    for m in (1, 5, 80):
+        ek = np.concatenate([[START], rng.integers(0, 2, m - 1)]) if m > 1 else np.array([START])
+        ev, et = rng.normal(0, 0.3, m), np.sort(rng.uniform(0, 8, m))
+        w = rng.uniform(0, 9, (4, 4))
+        n = 30
+        lk, lv, lt = rng.integers(0, 4, n), rng.normal(0, 0.3, n), np.sort(rng.uniform(0, 8, n))
+        d, _ = event_dtw((lk, lv, lt), (ek, ev, et), w, 0.4)
+        online = OnlineEventDTW(ek, ev, et, w, 0.4)
+        for i in range(n):
+            (match, col), = online.update((int(lk[i]), float(lv[i]), float(lt[i])))
+            assert np.array_equal(col, d[i]) and match == int(np.argmin(d[i]))
+        online.reset()
+        assert online.match(int(lk[0]), float(lv[0]), float(lt[0])) == int(np.argmin(d[0]))
+    assert OnlineEventDTW(np.array([], int), np.array([]), np.array([])).update((START, 0.0, 0.0))[0][0] == -1
+
+
+def test_kinds_outside_the_weight_table_are_refused():
+    with pytest.raises(ValueError, match="kinds"):
+        OnlineEventDTW(np.array([START, 4]), np.zeros(2), np.arange(2.0))
+    with pytest.raises(ValueError, match="square"):
+        OnlineEventDTW(np.array([START]), np.zeros(1), np.zeros(1), np.ones((4, 3)))
+    online = OnlineEventDTW(np.array([START, PEAK, END]), np.zeros(3), np.arange(3.0))
+    with pytest.raises(ValueError, match="kind"):
+        online.match(7, 0.0, 0.0)
+    assert online.match(START, 0.0, 0.0) == 0

@@ -74,3 +74,26 @@ def test_peaks_and_valleys_alternate():
         assert all(a != b for a, b in zip(kinds, kinds[1:]))
         assert [e.kind for e in ev if e.signal == s][0] == START
         assert [e.kind for e in ev if e.signal == s][-1] == END
+
+
+def test_masked_samples_and_the_every_finite_default():
+    """Samples hidden by ``valid`` are skipped like NaN; ``valid`` None is "every finite value"."""
+    from coach_live.io import load_motion
+    m = load_motion(shared_file("optical/hamner-subject04/run200.trc"))
+    x = m.positions.reshape(m.n_frames, -1).copy()
+    rng = np.random.default_rng(2)
+    valid = rng.uniform(size=x.shape) > 0.05
+    x[rng.uniform(size=x.shape) < 0.01] = np.inf
+    tracker = ExtremumTracker(x.shape[1], 4, 0.002)
+    masked = []
+    for row, v in zip(x, valid):
+        masked += tracker.update((row, v))
+    masked += tracker.finish()
+    ref = tracker.batch([(r, v & np.isfinite(r)) for r, v in zip(x, valid)])
+    assert masked == ref and sum(e.kind == PEAK for e in ref) > 20
+    tracker.reset()
+    default = []
+    for row in x:
+        default += tracker.update((row, None))
+    default += tracker.finish()
+    assert default == tracker.batch([(r, np.isfinite(r)) for r in x]) != ref

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
@@ -120,3 +122,125 @@ def test_event_matches_the_path_contradicts_are_not_segment_boundaries():
     assert ta.anchors > 3 * ta.rejected
     shifted, _, _, _ = _run(expert, learner, true_index + 60)       # a path 0.6 s off
     assert shifted.rejected > 3 * shifted.anchors
+
+
+def _exact_slope(e):
+    """Least-squares slope of e against 0, 1, ... as an exact fraction (the reference)."""
+    n = len(e)
+    x = [Fraction(i) for i in range(n)]
+    y = [Fraction(float(v)) for v in e]
+    mx, my = sum(x) / n, sum(y) / n
+    return sum((a - mx) * (b - my) for a, b in zip(x, y)) / sum((a - mx) ** 2 for a in x)
+
+
+def test_path_slopes_are_the_exact_least_squares_slope_rounded_once():
+    from coach_live.engine.tempo import PathTempo
+    rng = np.random.default_rng(4)
+    path = PathTempo(4, 12)
+    assert np.isnan(path.slopes(0, np.zeros(3, dtype=np.int64))).all() and not path.ready
+    e = np.cumsum(rng.integers(0, 3, 60)) + 0.5 * rng.integers(0, 2, 60)   # integer and half frames
+    for now in range(60):
+        path.push(now, e[now])
+        starts = np.array([now - 20, now - 7, now - 2, now, now + 3])
+        held = min(now + 1, 12)
+        if held < 2:
+            assert np.isnan(path.slopes(now, starts)).all()
+            continue
+        got = path.slopes(now, starts)
+        for start, g in zip(starts, got):
+            m = min(max(now + 1 - start, 4), held)
+            assert g == float(_exact_slope(e[now + 1 - m:now + 1]))
+        assert path.expert_at(now - held + 1) == e[now - held + 1] and path.expert_at(now - held) is None
+    # a window whose exact slope is 1.15 gives exactly 1.15, on the ok side of the 1 + 0.15 edge
+    e = np.round(np.arange(20) * 1.15 * 2) / 2
+    e[[10, 14]] += 0.5
+    assert _exact_slope(e) == Fraction(23, 20) and float(Fraction(23, 20)) == 1.0 + 0.15
+    edge = PathTempo(20, 20)
+    for k, v in enumerate(e):
+        edge.push(k, v)
+    tempo = edge.slopes(19, np.array([0]))
+    assert tempo[0] == 1.15 and classify(tempo, 0.15)[0] == TIMING_OK
+
+
+def _composed(profile, rate, n_joints, items, threshold=5, min_delta=0.005, tolerance=0.15):
+    """TemporalAnalyzer's steps written out with the stand-alone stages (one OnlineEventDTW per
+    signal, numpy for the still-joint rule): the reference for its one-kernel frame."""
+    from coach_live.engine.events import OnlineEventDTW
+    from coach_live.engine.extrema import START, ExtremumTracker
+    from coach_live.engine.tempo import PathTempo
+    o = profile["offsets"]
+    kinds, index, values = profile["event_kind"], profile["event_index"], profile["event_value"]
+    dtw = [OnlineEventDTW(kinds[o[s]:o[s + 1]], values[o[s]:o[s + 1]], index[o[s]:o[s + 1]] / rate)
+           for s in range(3 * n_joints)]
+    tracker = ExtremumTracker(3 * n_joints, threshold, min_delta)
+    path = PathTempo(12, max(20, 4 * threshold + 2))
+    anchor = np.full(n_joints, -10 ** 9)
+    anchors = rejected = 0
+    moving_all = profile["activity"] >= 0.2
+    out = []
+    for now, (_, x, e) in enumerate(items):
+        path.push(now, float(e))
+        for ev in tracker.update((x.reshape(-1), None)):
+            j = dtw[ev.signal].match(ev.kind, ev.value, ev.index / rate)
+            if ev.kind == START or j < 0:
+                continue
+            pe = path.expert_at(ev.index)
+            if kinds[o[ev.signal] + j] == ev.kind and pe is not None and abs(index[o[ev.signal] + j] - pe) <= 10.0:
+                anchor[ev.signal // 3] = max(anchor[ev.signal // 3], ev.index)
+                anchors += 1
+            else:
+                rejected += 1
+        tempo = path.slopes(now, np.maximum(anchor, now - 19))
+        moving = moving_all[min(max(int(e), 0), len(moving_all) - 1)] & np.isfinite(tempo)
+        tempo = np.where(moving, tempo, 1.0)
+        out.append((tempo, classify(tempo, tolerance)))
+    return out, anchors, rejected
+
+
+@pytest.mark.parametrize("shift", [0, 60])
+def test_frame_kernel_equals_the_composed_stages(shift):
+    expert = _expert("optical/hamner-subject04/run200.trc")
+    learner, true_index = _warped(expert, _half_warp((len(expert) - 1) / RATE))
+    idx = np.clip(np.rint(true_index).astype(int) + shift, 0, len(expert) - 1)
+    items = [(50 + k, learner[k], int(idx[k])) for k in range(len(learner))]
+    profile = expert_timing_profile(expert, RATE)
+    ta = TemporalAnalyzer(profile, RATE, expert.shape[1])
+    got = [ta.update(it)[0] for it in items]
+    ref, anchors, rejected = _composed(profile, RATE, expert.shape[1], items)
+    assert (ta.anchors, ta.rejected) == (anchors, rejected) and anchors + rejected > 100
+    for (t, c), (rt, rc) in zip(got, ref):
+        assert np.array_equal(t, rt) and np.array_equal(c, rc) and c.dtype == np.int8
+
+
+def test_inconsistent_profiles_are_refused():
+    expert = _expert("optical/opencap-subject4/DJ1.trc")
+    profile = expert_timing_profile(expert, RATE)
+    j = expert.shape[1]
+    bad = dict(profile, activity=profile["activity"][:, 1:])
+    with pytest.raises(ValueError, match="activity"):
+        TemporalAnalyzer(bad, RATE, j)
+    offsets = profile["offsets"].copy()
+    offsets[-1] += 1
+    with pytest.raises(ValueError, match="offsets"):
+        TemporalAnalyzer(dict(profile, offsets=offsets), RATE, j)
+    kinds = profile["event_kind"].copy()
+    kinds[3] = 9
+    with pytest.raises(ValueError, match="kinds"):
+        TemporalAnalyzer(dict(profile, event_kind=kinds), RATE, j)
+
+
+def test_a_deep_copy_mid_stream_carries_its_own_state():
+    import copy
+    expert = _expert("optical/opencap-subject4/DJ1.trc")
+    learner, true_index = _warped(expert, lambda t: 0.8 * t)
+    items = [(k, learner[k], int(round(true_index[k]))) for k in range(len(learner))]
+    ta = TemporalAnalyzer(expert_timing_profile(expert, RATE), RATE, expert.shape[1])
+    for it in items[:100]:
+        ta.update(it)
+    twin = copy.deepcopy(ta)
+    rest = [ta.update(it)[0] for it in items[100:]]
+    assert ta.anchors > twin.anchors                  # the original's counters moved, the copy's did not
+    for it, (tempo, timing) in zip(items[100:], rest):
+        t2, c2 = twin.update(it)[0]
+        assert np.array_equal(tempo, t2) and np.array_equal(timing, c2)
+    assert (twin.anchors, twin.rejected) == (ta.anchors, ta.rejected)

@@ -8,13 +8,11 @@ the type table (rows/columns V, P, S, E).  Recurrence (symmetric1):
 ``D(i, j) = c(i, j) + min(D(i−1, j), D(i−1, j−1), D(i, j−1))``.
 
 Online (:class:`OnlineEventDTW`), each confirmed learner event adds one column over the expert's
-events, computed with the prefix-sum / running-minimum form (algorithms.md §2.2), so column t
-equals column t of the offline matrix exactly; the live match of the newest learner event is
-``argmin_j D(t, j)`` (open end).  Event sequences are tens of events per repetition: below
-``NUMPY_FROM`` expert events the online column is a plain float loop, above it the numpy form
-(about a dozen array calls, whose cost hardly grows with the length).  Both do the same
-operations in the same order as the offline :func:`event_dtw` (prefix sums and running minima
-are sequential in numpy), hence the same numbers bit for bit.
+events with the compiled :func:`event_column` (the temporal analyser's frame kernel calls it on
+every signal's column, all held in one flat array): the prefix-sum / running-minimum form
+(algorithms.md §2.2) with the operations of the offline :func:`event_dtw` in the same order, so
+column t equals column t of the offline matrix bit for bit; the live match of the newest learner
+event is ``argmin_j D(t, j)`` (open end).
 """
 
 from __future__ import annotations
@@ -23,20 +21,24 @@ import math
 
 import numpy as np
 
-from .align import column_symmetric1
 from .extrema import END, PEAK, START, VALLEY  # codes 0..3 index TABLE_4_1
+from ..jit import kernel
 from ..stage import Stage
-
-#: Expert sequences at least this long take the numpy column (shorter ones the float loop,
-#: whose per-event cost grows with the length while numpy's call overhead stays fixed; they
-#: cost the same at about 36 events).
-NUMPY_FROM = 36
 
 #: Table 4.1 of the source design: rows/columns V, P, S, E.
 TABLE_4_1 = np.array([[1.0, 5.0, 1.0, 1.0],
                       [5.0, 1.0, 1.0, 1.0],
                       [1.0, 1.0, 0.0, 8.0],
                       [1.0, 1.0, 8.0, 0.0]])
+
+
+def check_kinds(kinds: np.ndarray, weights: np.ndarray) -> None:
+    """Raise ValueError unless ``weights`` is a square type table and every expert event kind
+    indexes it (the compiled column reads it unchecked)."""
+    if weights.ndim != 2 or weights.shape[0] != weights.shape[1]:
+        raise ValueError(f"the type weight table must be square, got shape {weights.shape}")
+    if len(kinds) and not (0 <= kinds.min() and kinds.max() < len(weights)):
+        raise ValueError(f"event kinds must lie in 0..{len(weights) - 1}, got {kinds.min()}..{kinds.max()}")
 
 
 def event_cost(kind: int, value: float, time: float, kinds: np.ndarray, values: np.ndarray,
@@ -47,9 +49,18 @@ def event_cost(kind: int, value: float, time: float, kinds: np.ndarray, values: 
 
 
 def _column(prev: np.ndarray | None, c: np.ndarray) -> np.ndarray:
-    """One symmetric1 DTW column from the previous one (None for the first): the frame
-    aligner's prefix-sum / running-minimum column, row 0 continuing horizontally from ``prev[0]``."""
-    return np.cumsum(c) if prev is None else column_symmetric1(prev, c, prev[0])
+    """One symmetric1 DTW column from the previous one (None for the first), in numpy: prefix
+    sums and a running minimum (algorithms.md §2.2), row 0 continuing horizontally from
+    ``prev[0]``.  ``D(i) = s(i) + min_{k≤i} (min(prev(k), prev(k−1)) − s(k−1))``."""
+    s = np.cumsum(c)
+    if prev is None:
+        return s
+    a = np.empty_like(c)
+    a[0] = prev[0]
+    np.minimum(prev[1:], prev[:-1], out=a[1:])
+    a[1:] -= s[:-1]
+    np.minimum.accumulate(a, out=a)
+    return a + s
 
 
 def event_dtw(learner: tuple[np.ndarray, np.ndarray, np.ndarray], expert: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -92,81 +103,32 @@ class OnlineEventDTW(Stage):
 
     def __init__(self, kinds: np.ndarray, values: np.ndarray, times: np.ndarray,
                  weights: np.ndarray | None = None, time_scale: float = 1.0):
-        self.kinds = np.asarray(kinds, dtype=np.int64)
-        self.values = np.asarray(values, dtype=np.float64)
-        self.times = np.asarray(times, dtype=np.float64)
-        self.weights = TABLE_4_1 if weights is None else np.asarray(weights, dtype=np.float64)
+        self.kinds = np.ascontiguousarray(kinds, dtype=np.int64)
+        self.values = np.ascontiguousarray(values, dtype=np.float64)
+        self.times = np.ascontiguousarray(times, dtype=np.float64)
+        self.weights = np.ascontiguousarray(TABLE_4_1 if weights is None else weights, dtype=np.float64)
         self.time_scale = float(time_scale)
-        # per learner event kind: the type weight of every expert event, as plain floats
-        self._rows = [self.weights[k, self.kinds].tolist() for k in range(len(self.weights))]
-        self._values = self.values.tolist()
-        self._times = self.times.tolist()
-        self._vectorised = len(self.kinds) >= NUMPY_FROM
-        self._row_arrays = [np.ascontiguousarray(self.weights[k, self.kinds]) for k in range(len(self.weights))]
+        check_kinds(self.kinds, self.weights)
         self.reset()
 
     def reset(self) -> None:
-        self._col: list[float] | np.ndarray | None = None
+        self._col = np.zeros(len(self.kinds))
+        self._started = False                 # a first column has been computed
 
     def update(self, item: tuple[int, float, float]) -> list[tuple[int, np.ndarray]]:
         if len(self.kinds) == 0:
             return [(-1, np.empty(0))]
         j = self.match(*item)
-        return [(j, np.array(self._col))]
+        return [(j, self._col.copy())]
 
     def match(self, kind: int, value: float, time: float) -> int:
-        """Add one learner event; the expert event it matches (−1 when the expert has none).
-
-        Plain float arithmetic over the expert's few events (tens per repetition): the same
-        operations, in the same order, as :func:`event_cost` and :func:`_column` (so the same
-        numbers), without a dozen numpy calls on ten-element arrays per event.
-        """
-        if not self._values:
-            return -1
-        if self._vectorised:
-            return self._match_numpy(int(kind), float(value), float(time))
-        w = self._rows[int(kind)]
-        ts = self.time_scale
-        cost = []
-        for v, t, wk in zip(self._values, self._times, w):
-            dv, dt = v - value, t - time
-            if ts != 1.0:
-                dt *= ts
-            cost.append(math.sqrt(dv * dv + dt * dt) * wk)
-        prev = self._col
-        col = []
-        acc = 0.0
-        if prev is None:
-            for c in cost:
-                acc += c
-                col.append(acc)
-        else:
-            g = prev[0]
-            for i, c in enumerate(cost):
-                if i:
-                    a = prev[i] if prev[i] < prev[i - 1] else prev[i - 1]
-                    a -= acc                       # acc is the prefix sum up to i − 1 here
-                    if a < g:
-                        g = a
-                acc += c
-                col.append(acc + g)
-        self._col = col
-        return col.index(min(col))
-
-    def _match_numpy(self, kind: int, value: float, time: float) -> int:
-        """:meth:`match` for long expert sequences: :func:`event_cost` written out in place (the
-        same arithmetic, so the same numbers), then :func:`_column`."""
-        dv = self.values - value
-        dt = self.times - time
-        if self.time_scale != 1.0:
-            dt *= self.time_scale                  # time_scale · (times − time), as event_cost
-        dv *= dv
-        dt *= dt
-        dv += dt
-        np.sqrt(dv, out=dv)
-        dv *= self._row_arrays[kind]
-        self._col = col = _column(self._col, dv)
-        return int(col.argmin())
+        """Add one learner event; the expert event it matches (−1 when the expert has none)."""
+        if not 0 <= int(kind) < len(self.weights):
+            raise ValueError(f"event kind {kind} is not a row of the {len(self.weights)}-type weight table")
+        j = event_column(self.kinds, self.values, self.times, self.weights, self.time_scale, self._col,
+                         0, len(self.kinds), not self._started, int(kind), float(value), float(time))
+        self._started = j >= 0
+        return j
 
     def batch(self, items: list) -> list[tuple[int, np.ndarray]]:
         if not items:
@@ -192,3 +154,37 @@ class OnlineEventDTW(Stage):
         kinds = [START] + [int(x) for x in rng.integers(0, 2, n - 1)]
         times = np.cumsum(rng.uniform(0.05, 0.4, n))
         return [(kinds[i], float(rng.normal(0, 0.2)), float(times[i])) for i in range(n)]
+
+
+@kernel
+def event_column(kinds: np.ndarray, values: np.ndarray, times: np.ndarray, weights: np.ndarray,
+                 time_scale: float, col: np.ndarray, lo: int, hi: int, first: bool, kind: int,
+                 value: float, time: float) -> int:
+    """One learner event's DTW column over the expert events ``lo:hi``, in place in ``col[lo:hi]``.
+
+    ``first``: no previous column (the column is the prefix sum of the costs); otherwise
+    ``col[lo:hi]`` holds the previous one.  Returns the open-end match ``argmin_j D(t, j)`` (the
+    first minimum, relative to ``lo``), −1 for an empty range.  The arithmetic of
+    :func:`event_cost` and of :func:`_column`, in their order, one row at a time.
+    """
+    if hi <= lo:
+        return -1
+    acc = 0.0                          # prefix sum of this column's costs up to the row before
+    g = col[lo]                        # running minimum of (predecessor − prefix sum)
+    above = 0.0                        # the previous column's value one row up (overwritten by now)
+    best = 0
+    for r in range(lo, hi):
+        dv = values[r] - value
+        dt = time_scale * (times[r] - time)
+        c = math.sqrt(dv * dv + dt * dt) * weights[kind, kinds[r]]
+        if not first and r > lo:
+            a = col[r] if col[r] < above else above
+            a -= acc
+            if a < g:
+                g = a
+        above = col[r]
+        acc += c
+        col[r] = acc if first else acc + g
+        if col[r] < col[lo + best]:
+            best = r - lo
+    return best

@@ -10,8 +10,9 @@ by ``finish``).  Equal consecutive samples neither extend nor break a run.  An o
 have moved that far, a hysteresis for noisy still signals.  Confirmation costs ``threshold``
 samples of delay.
 
-:class:`ExtremumTracker` is vectorised over channels (one call per frame for all J·3 signals);
-:func:`find_extrema` is the literal per-signal loop, the batch reference.
+:class:`ExtremumTracker` runs the compiled :func:`track_sample` (one call per frame for all J·3
+signals; the temporal analyser's frame kernel calls it too); :func:`find_extrema` is the literal
+per-signal loop, the batch reference.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..jit import kernel
 from ..stage import Stage
 
 #: Event types, in the row/column order of the source design's Table 4.1.
@@ -48,95 +50,44 @@ class ExtremumTracker(Stage):
         self.n_signals = int(n_signals)
         self.threshold = int(threshold)
         self.min_delta = float(min_delta)
+        self._all_valid = np.ones(self.n_signals, dtype=bool)   # the ``valid`` of an item that gives None
         self.reset()
 
     def reset(self) -> None:
         d = self.n_signals
-        self._i = 0                                   # index of the next sample
+        self._i = np.zeros(1, dtype=np.int64)          # index of the next sample
         self._prev = np.zeros(d)
         self._prev_i = np.full(d, -1, dtype=np.int64)  # -1: no valid sample yet
         # signed length of the current run: +r after r rises, −r after r falls (a rise ends a
         # fall run and vice versa; an equal sample changes nothing), and where it began
-        self._run = np.zeros(d)
+        self._run = np.zeros(d, dtype=np.int64)
         self._run_at = np.zeros(d, dtype=np.int64)
         self._run_val = np.zeros(d)
-        self._trend = np.zeros(d)                     # confirmed trend: +1 rising, −1 falling, 0 none
-        self._all_seen = d == 0                        # every signal has had a valid sample
+        self._trend = np.zeros(d, dtype=np.int64)      # confirmed trend: +1 rising, −1 falling, 0 none
+        # this sample's events (at most one per signal), written by the kernel
+        self._ev_signal = np.zeros(d, dtype=np.int64)
+        self._ev_index = np.zeros(d, dtype=np.int64)
+        self._ev_kind = np.zeros(d, dtype=np.int64)
+        self._ev_value = np.zeros(d)
 
     def update(self, item: tuple[np.ndarray, np.ndarray | None]) -> list[Event]:
         """One sample of every signal; ``valid`` None means "every finite value"."""
         x, valid = item
         x = np.asarray(x, dtype=np.float64).reshape(self.n_signals)
-        i = self._i
-        self._i += 1
-        if self._all_seen and valid is None and math.isfinite(x.sum()):   # (an overflow takes the long way)
-            return self._update_all(x, np.sign(x - self._prev), i)
-        ok = np.isfinite(x)
-        if valid is not None:
-            ok &= np.asarray(valid, dtype=bool).reshape(self.n_signals)
-        if self._all_seen and ok.all():
-            return self._update_all(x, np.sign(x - self._prev), i)
-        has_prev = self._prev_i >= 0
-        first = ok & ~has_prev
-        seen = ok & has_prev
-        step = np.sign(np.where(seen, x - self._prev, 0.0))
-        confirm = self._runs(x, step)
-        np.copyto(self._prev, x, where=ok)
-        np.copyto(self._prev_i, i, where=ok)
-        self._all_seen = bool((self._prev_i >= 0).all())
-        if confirm is None:
-            if not first.any():
-                return []
-            confirm = np.zeros(self.n_signals, dtype=bool)
-        return self._events(x, i, first, confirm)
-
-    def _update_all(self, x: np.ndarray, step: np.ndarray, i: int) -> list[Event]:
-        """The common case: every signal has a previous sample and this one is valid."""
-        confirm = self._runs(x, step)
-        self._prev[:] = x
-        self._prev_i.fill(i)
-        if confirm is None:
+        valid = self._all_valid if valid is None else np.asarray(valid, dtype=bool).reshape(self.n_signals)
+        n = track_sample(x, valid, self.threshold, self.min_delta, self._i, self._prev, self._prev_i,
+                         self._run, self._run_at, self._run_val, self._trend,
+                         self._ev_signal, self._ev_index, self._ev_kind, self._ev_value)
+        if n == 0:
             return []
-        return self._events(x, i, None, confirm)
-
-    def _runs(self, x: np.ndarray, step: np.ndarray) -> np.ndarray | None:
-        """Advance the runs by one sample (``step`` = sign of the change, 0 when equal or not
-        seen); which signals confirm a trend in the direction of their step (None when none
-        does: the usual case, decided before the value checks)."""
-        p = step * self._run                 # > 0: the run goes on; ≤ 0 with a step: a new run
-        length = np.maximum(p, 0.0)
-        sq = step * step                     # 1 for a step, 0 for none
-        length += sq                         # the run's length after this sample when stepping, else 0
-        start = length == 1.0                # a run begins at the previous sample
-        np.copyto(self._run_at, self._prev_i, where=start)
-        np.copyto(self._run_val, self._prev, where=start)
-        moved = sq > 0.0
-        np.copyto(self._run, length * step, where=moved)
-        confirm = length >= self.threshold   # a trend is only confirmed on a step in its direction
-        confirm &= step != self._trend
-        if not confirm.any():
-            return None
-        confirm &= np.abs(x - self._run_val) >= self.min_delta
-        return confirm
-
-    def _events(self, x: np.ndarray, i: int, first: np.ndarray | None, confirm: np.ndarray) -> list[Event]:
-        events: list[Event] = []
-        hits = confirm if first is None else first | confirm
-        for s in np.flatnonzero(hits).tolist():
-            if first is not None and first[s]:
-                events.append(Event(s, i, START, float(x[s]), i))
-            elif self._run[s] > 0:
-                if self._trend[s] == -1:
-                    events.append(Event(s, int(self._run_at[s]), VALLEY, float(self._run_val[s]), i))
-                self._trend[s] = 1.0
-            else:
-                if self._trend[s] == 1:
-                    events.append(Event(s, int(self._run_at[s]), PEAK, float(self._run_val[s]), i))
-                self._trend[s] = -1.0
-        return events
+        i = int(self._i[0]) - 1
+        return [Event(s, at, kind, value, i) for s, at, kind, value in
+                zip(self._ev_signal[:n].tolist(), self._ev_index[:n].tolist(),
+                    self._ev_kind[:n].tolist(), self._ev_value[:n].tolist())]
 
     def finish(self) -> list[Event]:
-        return [Event(int(s), int(self._prev_i[s]), END, float(self._prev[s]), self._i)
+        end = int(self._i[0])
+        return [Event(int(s), int(self._prev_i[s]), END, float(self._prev[s]), end)
                 for s in np.flatnonzero(self._prev_i >= 0)]
 
     def batch(self, items: list) -> list[Event]:
@@ -161,6 +112,47 @@ class ExtremumTracker(Stage):
         x = np.sin(2 * np.pi * t * rng.uniform(0.3, 2.0, d)) + rng.normal(0, 0.02, (n, d))
         x[rng.uniform(size=(n, d)) < 0.02] = np.nan
         return [(x[k], np.isfinite(x[k])) for k in range(n)]
+
+
+@kernel
+def track_sample(x: np.ndarray, valid: np.ndarray, threshold: int, min_delta: float, next_i: np.ndarray,
+                 prev: np.ndarray, prev_i: np.ndarray, run: np.ndarray, run_at: np.ndarray,
+                 run_val: np.ndarray, trend: np.ndarray, ev_signal: np.ndarray, ev_index: np.ndarray,
+                 ev_kind: np.ndarray, ev_value: np.ndarray) -> int:
+    """Algorithm 2 for one sample of every signal, on the tracker's state arrays (updated in place).
+
+    ``next_i[0]`` is the sample's index (then advanced); a sample counts where ``valid`` and
+    finite.  The sample's events (START, or a VALLEY/PEAK confirmed now; at most one per signal,
+    in signal order) go to ``ev_*[:n]``; returns ``n``.  Per signal, the steps of
+    :func:`find_extrema` with one signed run length instead of two counters.
+    """
+    i = next_i[0]
+    next_i[0] = i + 1
+    n = 0
+    for s in range(len(x)):
+        v = x[s]
+        if not (valid[s] and math.isfinite(v)):
+            continue
+        if prev_i[s] < 0:
+            ev_signal[n], ev_index[n], ev_kind[n], ev_value[n] = s, i, START, v
+            n += 1
+        elif v != prev[s]:
+            step = 1 if v > prev[s] else -1
+            if step * run[s] > 0:
+                run[s] += step
+            else:                                   # a new run, beginning at the previous sample
+                run[s] = step
+                run_at[s] = prev_i[s]
+                run_val[s] = prev[s]
+            if step * run[s] >= threshold and step != trend[s] and abs(v - run_val[s]) >= min_delta:
+                if trend[s] == -step:               # the trend turns: the run's start is the extremum
+                    ev_signal[n], ev_index[n], ev_value[n] = s, run_at[s], run_val[s]
+                    ev_kind[n] = VALLEY if step > 0 else PEAK
+                    n += 1
+                trend[s] = step
+        prev[s] = v
+        prev_i[s] = i
+    return n
 
 
 def find_extrema(signal: np.ndarray, threshold: int = 5,

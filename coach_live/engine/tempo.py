@@ -10,8 +10,11 @@ and no window is longer than ``max_frames`` (a fresh change of tempo then shows 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ..jit import kernel
 from ..model import TIMING_FAST, TIMING_OK, TIMING_SLOW
 
 assert (TIMING_FAST, TIMING_SLOW, TIMING_OK) == (1, -1, 0), "classify() relies on these codes"
@@ -20,63 +23,108 @@ assert (TIMING_FAST, TIMING_SLOW, TIMING_OK) == (1, -1, 0), "classify() relies o
 def classify(tempo: np.ndarray, tolerance: float) -> np.ndarray:
     """``TIMING_FAST`` above ``1 + tolerance``, ``TIMING_SLOW`` below ``1 − tolerance``, else OK (int8)."""
     tempo = np.asarray(tempo, dtype=np.float64)
-    # the codes are +1 / -1 / 0, so the verdict is (faster) − (slower); NaN is neither
-    return np.subtract(tempo > 1.0 + tolerance, tempo < 1.0 - tolerance, dtype=np.int8)
+    out = np.empty(tempo.shape, dtype=np.int8)
+    classify_into(tempo.reshape(-1), float(tolerance), out.reshape(-1))
+    return out
 
 
 class PathTempo:
     """Ring buffer of the alignment path (one entry per learner frame, consecutive) and per-joint
     least-squares slopes over the last m frames.
 
-    The least-squares slope over the newest m frames is a fixed linear combination of them,
-    ``Σ_b (m·x_b − Σx) / (m·Σx² − (Σx)²) · e_b`` with x_b = −b for the b-th newest frame, so the
-    weights of every window length are precomputed as rows of one matrix and one product gives
-    the slope of every length at once; each joint then picks its own (O(W²) per frame, W ≈ 20).
+    With the newest m entries e_0 (oldest) … e_{m−1} the least-squares slope is
+    ``Σ_b (2b − m + 1)·(e_b − e_0) / ((m − 1)·m·(m + 1)/6)`` (:func:`path_slope`, O(m) per joint):
+    integer coefficients and an integer divisor, so for the integer expert frames the aligner
+    gives, the sum is exact and the slope is the exact ratio rounded once — a tempo exactly on
+    the ok band's edge (1 ± tolerance) is decided the same way on every machine.  State is plain
+    arrays, so the temporal analyser's frame kernel runs the same kernels on it.
     """
 
     def __init__(self, min_frames: int, max_frames: int):
         self.min_frames = max(2, int(min_frames))
-        self.max_frames = w = max(self.min_frames, int(max_frames))
-        weights = np.zeros((w + 1, w))                 # row m: the weights of the newest m frames
-        for m in range(2, w + 1):
-            x = -np.arange(m, dtype=np.float64)
-            sx, sxx = x.sum(), (x * x).sum()
-            weights[m, :m] = (m * x - sx) / (m * sxx - sx * sx)
-        self._weights = np.ascontiguousarray(weights[:, ::-1])   # columns oldest → newest, as stored
+        self.max_frames = max(self.min_frames, int(max_frames))
         self.reset()
 
     def reset(self) -> None:
         # every value is written twice, at pos and pos + W, so the last W are one contiguous slice
         self._buf = np.zeros(2 * self.max_frames)
-        self._pos = 0
-        self._count = 0
-        self._last = -1
+        self._state = np.array([0, 0, -1], dtype=np.int64)    # next position, frames held, last learner frame
 
     def push(self, learner_frame: int, expert_frame: float) -> None:
         """Record the aligned expert frame of the next learner frame (frames must be consecutive)."""
-        w = self.max_frames
-        self._buf[self._pos] = self._buf[self._pos + w] = expert_frame
-        self._pos = (self._pos + 1) % w
-        self._count = min(self._count + 1, w)
-        self._last = int(learner_frame)
+        path_push(self._buf, self._state, int(learner_frame), float(expert_frame))
 
     @property
     def ready(self) -> bool:
         """Two frames or more recorded: every slope is finite."""
-        return self._count >= 2
+        return bool(self._state[1] >= 2)
 
     def expert_at(self, learner_frame: int) -> float | None:
         """The aligned expert frame recorded for ``learner_frame`` (None if no longer held)."""
-        back = self._last - int(learner_frame)
-        if not 0 <= back < self._count:
-            return None
-        return float(self._buf[self._pos + self.max_frames - 1 - back])
+        e = path_expert_at(self._buf, self._state, int(learner_frame))
+        return None if math.isnan(e) else e
 
     def slopes(self, now: int, segment_start: np.ndarray) -> np.ndarray:
         """Slope d(expert)/d(learner) per joint over ``[start_j, now]`` (NaN with < 2 frames)."""
-        if self._count < 2:
-            return np.full(len(segment_start), np.nan)
-        m = np.maximum((now + 1) - segment_start, self.min_frames)
-        np.minimum(m, self._count, out=m)              # the window never exceeds what is held (≤ W)
-        every = self._weights @ self._buf[self._pos:self._pos + self.max_frames]
-        return every[m]
+        start = np.ascontiguousarray(segment_start, dtype=np.int64)
+        out = np.empty(len(start))
+        path_slopes(self._buf, self._state, self.min_frames, int(now), start, out)
+        return out
+
+
+@kernel
+def timing_code(tempo: float, tolerance: float) -> int:
+    """One tempo's verdict: +1 fast, −1 slow, 0 ok (NaN is neither)."""
+    return int(tempo > 1.0 + tolerance) - int(tempo < 1.0 - tolerance)
+
+
+@kernel
+def classify_into(tempo: np.ndarray, tolerance: float, out: np.ndarray) -> None:
+    """:func:`timing_code` of every element of ``tempo`` into ``out`` (int8)."""
+    for i in range(len(tempo)):
+        out[i] = timing_code(tempo[i], tolerance)
+
+
+@kernel
+def path_push(buf: np.ndarray, state: np.ndarray, learner_frame: int, expert_frame: float) -> None:
+    """:meth:`PathTempo.push` on its arrays (``state`` = next position, frames held, last frame)."""
+    w = len(buf) // 2
+    pos = state[0]
+    buf[pos] = expert_frame
+    buf[pos + w] = expert_frame
+    state[0] = (pos + 1) % w
+    state[1] = min(state[1] + 1, w)
+    state[2] = learner_frame
+
+
+@kernel
+def path_expert_at(buf: np.ndarray, state: np.ndarray, learner_frame: int) -> float:
+    """The expert frame recorded for ``learner_frame``; NaN when it is no longer (or not yet) held."""
+    back = state[2] - learner_frame
+    if back < 0 or back >= state[1]:
+        return np.nan
+    return buf[state[0] + len(buf) // 2 - 1 - back]
+
+
+@kernel
+def path_slope(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, start: int) -> float:
+    """Least-squares slope over ``[start, now]``, at least ``min_frames`` and at most what is
+    held (NaN with fewer than two frames held); see :class:`PathTempo` for the form."""
+    held = state[1]
+    if held < 2:
+        return np.nan
+    m = min(max(now + 1 - start, min_frames), held)
+    oldest = state[0] + len(buf) // 2 - m            # buf[oldest:oldest + m]: the newest m, oldest first
+    e0 = buf[oldest]
+    acc = 0.0
+    for b in range(m):
+        acc += (2 * b - m + 1) * (buf[oldest + b] - e0)
+    return acc / ((m - 1) * m * (m + 1) // 6)
+
+
+@kernel
+def path_slopes(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, segment_start: np.ndarray,
+                out: np.ndarray) -> None:
+    """:func:`path_slope` of every joint's segment start into ``out``."""
+    for j in range(len(segment_start)):
+        out[j] = path_slope(buf, state, min_frames, now, segment_start[j])

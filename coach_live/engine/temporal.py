@@ -34,10 +34,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
-from .events import OnlineEventDTW, TABLE_4_1
-from .extrema import START, ExtremumTracker, find_extrema
+from .events import TABLE_4_1, check_kinds, event_column
+from .extrema import START, ExtremumTracker, find_extrema, track_sample
+from ..jit import kernel
 from ..stage import Stage
-from .tempo import PathTempo, classify
+from .tempo import PathTempo, path_expert_at, path_push, path_slope, timing_code
 
 #: Half-width (s) of the window over which the expert's speed decides whether a joint moves.
 ACTIVITY_HALF_WINDOW_S = 0.1
@@ -77,7 +78,12 @@ def expert_timing_profile(positions: np.ndarray, rate_hz: float, *, threshold: i
 
 
 class TemporalAnalyzer(Stage):
-    """Per-joint tempo and fast/slow/ok timing of a learner stream against an expert profile."""
+    """Per-joint tempo and fast/slow/ok timing of a learner stream against an expert profile.
+
+    One frame is one call of the compiled :func:`temporal_frame`, on the state arrays of the
+    extremum tracker, of every signal's event-DTW column (one flat array over the profile's
+    ``offsets``) and of the path buffer.
+    """
 
     def __init__(self, profile: dict[str, np.ndarray], rate_hz: float, n_joints: int, *,
                  threshold: int = 5, tolerance: float = 0.15, weights: np.ndarray | None = None,
@@ -88,23 +94,27 @@ class TemporalAnalyzer(Stage):
         self.n_joints = int(n_joints)
         self.threshold = int(threshold)
         self.tolerance = float(tolerance)
-        self.weights = TABLE_4_1 if weights is None else np.asarray(weights, dtype=np.float64)
+        self.weights = np.ascontiguousarray(TABLE_4_1 if weights is None else weights, dtype=np.float64)
         self.min_delta = float(min_delta)
         self.still_speed = float(still_speed)
+        self.time_scale = float(time_scale)
         self.anchor_tol = anchor_tol_s * self.rate_hz
         activity = np.asarray(profile["activity"], dtype=np.float64)
-        self._moving = activity >= self.still_speed            # (T, J): the expert joint moves there
-        offsets = np.asarray(profile["offsets"])
+        self._moving = np.ascontiguousarray(activity >= self.still_speed)   # (T, J): the expert joint moves there
+        offsets = np.ascontiguousarray(profile["offsets"], dtype=np.int64)
         if len(offsets) != self.n_joints * 3 + 1:
             raise ValueError(f"timing profile has {len(offsets) - 1} signals, expected {self.n_joints * 3}")
-        kinds = np.asarray(profile["event_kind"])
-        index = np.asarray(profile["event_index"])
-        values = np.asarray(profile["event_value"], dtype=np.float64)
-        spans = [slice(offsets[s], offsets[s + 1]) for s in range(self.n_joints * 3)]
-        self._dtw = [OnlineEventDTW(kinds[sl], values[sl], index[sl] / self.rate_hz, self.weights, time_scale)
-                     for sl in spans]
-        self._kind_list = [kinds[sl].tolist() for sl in spans]      # plain ints for the per-event checks
-        self._index_list = [index[sl].tolist() for sl in spans]
+        self._offsets = offsets
+        self._kinds = np.ascontiguousarray(profile["event_kind"], dtype=np.int64)
+        self._index = np.ascontiguousarray(profile["event_index"], dtype=np.int64)
+        self._values = np.ascontiguousarray(profile["event_value"], dtype=np.float64)
+        self._times = self._index / self.rate_hz
+        check_kinds(self._kinds, self.weights)
+        if offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != len(self._kinds) \
+                or not len(self._kinds) == len(self._index) == len(self._values):
+            raise ValueError("timing profile events do not match its offsets; rebuild the expert")
+        if self._moving.shape[1:] != (self.n_joints,):
+            raise ValueError(f"timing profile activity has shape {activity.shape}, expected (T, {self.n_joints})")
         self._tracker = ExtremumTracker(self.n_joints * 3, self.threshold, self.min_delta)
         # the path must still hold a learner frame when its event is confirmed (threshold later, or more)
         hold = int(round(max(max_segment_s * self.rate_hz, 4 * self.threshold + 2)))
@@ -114,51 +124,44 @@ class TemporalAnalyzer(Stage):
 
     def reset(self) -> None:
         self._tracker.reset()
-        for d in self._dtw:
-            d.reset()
         self._path.reset()
+        self._col = np.zeros(len(self._kinds))          # every signal's event-DTW column, by offsets
+        self._started = np.zeros(self.n_joints * 3, dtype=bool)   # the signal's column exists
         self._k0: int | None = None
         self._anchor = np.full(self.n_joints, -10 ** 9, dtype=np.int64)
-        self.anchors = 0          # accepted event matches since the last reset
-        self.rejected = 0         # event matches the frame path contradicted
+        self._counts = np.zeros(2, dtype=np.int64)     # accepted / rejected event matches
+        t, p = self._tracker, self._path
+        # the kernel's state arguments, bound once per reset (the arrays are updated in place)
+        self._kernel_args = (
+            t.threshold, t.min_delta, t._i, t._prev, t._prev_i, t._run, t._run_at, t._run_val, t._trend,
+            t._ev_signal, t._ev_index, t._ev_kind, t._ev_value, t._all_valid,
+            self._kinds, self._values, self._times, self._index, self._offsets, self.weights, self.time_scale,
+            self._col, self._started, self.rate_hz, self.anchor_tol,
+            p._buf, p._state, p.min_frames, self._max_frames, self._anchor, self._counts, self._moving)
+
+    @property
+    def anchors(self) -> int:
+        """Accepted event matches (segment boundaries) since the last reset."""
+        return int(self._counts[0])
+
+    @property
+    def rejected(self) -> int:
+        """Event matches the frame path contradicted since the last reset."""
+        return int(self._counts[1])
 
     def set_tolerance(self, tolerance: float) -> None:
         """Change the ok band (1 ± tolerance) at run time."""
         self.tolerance = float(tolerance)
 
-    def _on_event(self, ev) -> None:
-        s = ev.signal
-        j = self._dtw[s].match(ev.kind, ev.value, ev.index / self.rate_hz)
-        if ev.kind == START or j < 0:
-            return
-        path_e = self._path.expert_at(ev.index)
-        if (self._kind_list[s][j] == ev.kind and path_e is not None
-                and abs(self._index_list[s][j] - path_e) <= self.anchor_tol):
-            joint = s // 3
-            self._anchor[joint] = max(self._anchor[joint], ev.index)
-            self.anchors += 1
-        else:
-            self.rejected += 1
-
     def update(self, item: tuple[int, np.ndarray, int]) -> list[tuple[np.ndarray, np.ndarray]]:
         k, learner, expert_frame = item
         if self._k0 is None:
             self._k0 = int(k)
-        now = int(k) - self._k0
-        self._path.push(now, float(expert_frame))
         x = np.asarray(learner, dtype=np.float64).reshape(self.n_joints * 3)
-        for ev in self._tracker.update((x, None)):
-            self._on_event(ev)
-        start = np.maximum(self._anchor, now - self._max_frames + 1)
-        tempo = self._path.slopes(now, start)
-        if len(self._moving):
-            moving = self._moving[min(max(int(expert_frame), 0), len(self._moving) - 1)]
-        else:
-            moving = np.zeros(self.n_joints, dtype=bool)
-        if not self._path.ready:                     # fewer than two frames: no slope yet (NaN)
-            moving = moving & np.isfinite(tempo)
-        tempo = np.where(moving, tempo, 1.0)
-        return [(tempo, classify(tempo, self.tolerance))]
+        tempo = np.empty(self.n_joints)
+        timing = np.empty(self.n_joints, dtype=np.int8)
+        temporal_frame(x, int(k) - self._k0, float(expert_frame), self.tolerance, *self._kernel_args, tempo, timing)
+        return [(tempo, timing)]
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
@@ -185,3 +188,51 @@ def _demo_positions(n: int, speed: float, phase: float) -> np.ndarray:
     pos[:, 1, 0] = 0.3 * np.sin(2 * np.pi * 1.1 * t[:, 0] + phase)
     pos[:, 2, 2] = 0.25 * np.cos(2 * np.pi * 0.5 * t[:, 0] + phase)
     return pos
+
+
+@kernel
+def temporal_frame(x: np.ndarray, now: int, expert_frame: float, tolerance: float, threshold: int,
+                   min_delta: float, next_i: np.ndarray, prev: np.ndarray, prev_i: np.ndarray,
+                   run: np.ndarray, run_at: np.ndarray, run_val: np.ndarray, trend: np.ndarray,
+                   ev_signal: np.ndarray, ev_index: np.ndarray, ev_kind: np.ndarray, ev_value: np.ndarray,
+                   all_valid: np.ndarray, kinds: np.ndarray, values: np.ndarray, times: np.ndarray,
+                   index: np.ndarray, offsets: np.ndarray, weights: np.ndarray, time_scale: float,
+                   col: np.ndarray, started: np.ndarray, rate_hz: float, anchor_tol: float,
+                   buf: np.ndarray, path_state: np.ndarray, min_frames: int, max_frames: int,
+                   anchor: np.ndarray, counts: np.ndarray, moving: np.ndarray,
+                   tempo: np.ndarray, timing: np.ndarray) -> None:
+    """One learner frame ``now`` (frames since the reset) of :class:`TemporalAnalyzer`, in place.
+
+    Steps 1–4 of the module docstring: record the path, confirm extrema (:func:`track_sample`),
+    match each event in its signal's column (:func:`event_column`) and count it as an anchor or
+    a rejection, then per joint the segment slope (:func:`path_slope`), the still-joint rule
+    and the verdict (:func:`timing_code`) into ``tempo`` / ``timing``.
+    """
+    path_push(buf, path_state, now, expert_frame)
+    n = track_sample(x, all_valid, threshold, min_delta, next_i, prev, prev_i, run, run_at, run_val,
+                     trend, ev_signal, ev_index, ev_kind, ev_value)
+    for e in range(n):
+        s, at, kind = ev_signal[e], ev_index[e], ev_kind[e]
+        lo, hi = offsets[s], offsets[s + 1]
+        j = event_column(kinds, values, times, weights, time_scale, col, lo, hi, not started[s], kind,
+                         ev_value[e], at / rate_hz)
+        if j < 0:
+            continue
+        started[s] = True
+        if kind == START:
+            continue
+        # trusted only when of the same type and near where the frame path put that learner frame
+        if kinds[lo + j] == kind and abs(index[lo + j] - path_expert_at(buf, path_state, at)) <= anchor_tol:
+            anchor[s // 3] = max(anchor[s // 3], at)
+            counts[0] += 1
+        else:
+            counts[1] += 1
+    ready = path_state[1] >= 2                          # fewer than two frames: no slope yet
+    rows = len(moving)
+    row = min(max(int(expert_frame), 0), rows - 1)
+    for jt in range(len(tempo)):
+        v = 1.0
+        if ready and rows > 0 and moving[row, jt]:
+            v = path_slope(buf, path_state, min_frames, now, max(anchor[jt], now - max_frames + 1))
+        tempo[jt] = v
+        timing[jt] = timing_code(v, tolerance)
