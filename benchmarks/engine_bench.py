@@ -117,7 +117,7 @@ def stage_breakdown(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> d
             pose = y.reshape(j, 3)
             valid = v.reshape(j, 3).all(axis=1)
             a = clock()
-            comp.reps.update((comp._rep_feature(pose), 0.5))
+            comp.reps.update((pose, 0.5))
             b = clock()
             m = comp.aligner.update((pose, valid))[0]
             c = clock()

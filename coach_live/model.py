@@ -266,6 +266,46 @@ class Arrow:
     visible: bool
 
 
+class ArrowSet(Sequence[Arrow]):
+    """The arrows of one feedback frame as arrays: ``names`` (G,), ``origins`` and ``vectors``
+    (G, 3), ``visible`` (G,).  A sequence of :class:`Arrow`, built only when one is looked at:
+    the engine makes a set every frame, while most consumers (the wire, a recorder) only read
+    the arrays.  Equal to any sequence of equal arrows."""
+
+    __slots__ = ("names", "origins", "vectors", "visible", "_items")
+
+    def __init__(self, names: Sequence[str], origins: np.ndarray, vectors: np.ndarray, visible: np.ndarray) -> None:
+        self.names, self.origins, self.vectors, self.visible = names, origins, vectors, visible
+        self._items: list[Arrow] | None = None
+
+    def _arrows(self) -> list[Arrow]:
+        if self._items is None:
+            self._items = list(map(Arrow, self.names, list(self.origins), list(self.vectors), self.visible.tolist()))
+        return self._items
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, index):  # type: ignore[override]   (int -> Arrow, slice -> list)
+        return self._arrows()[index]
+
+    def __iter__(self) -> Iterator[Arrow]:
+        return iter(self._arrows())
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Sequence):
+            return NotImplemented
+        return len(self) == len(other) and all(_same_arrow(a, b) for a, b in zip(self, other))
+
+    def __repr__(self) -> str:
+        return f"ArrowSet({self._arrows()!r})"
+
+
+def _same_arrow(a: Arrow, b: object) -> bool:
+    return (isinstance(b, Arrow) and a.name == b.name and bool(a.visible) == bool(b.visible)
+            and np.array_equal(a.origin, b.origin) and np.array_equal(a.vector, b.vector))
+
+
 @dataclass
 class Feedback:
     """The engine's verdict for one output frame of one performer.
@@ -296,7 +336,7 @@ class Feedback:
     score: float = float("nan")
     level: str = "joint"
     sensitivity: float = 0.0
-    arrows: list[Arrow] = field(default_factory=list)
+    arrows: Sequence[Arrow] = field(default_factory=list)
     directive: str = ""
     events: list[RepetitionEvent] = field(default_factory=list)
 

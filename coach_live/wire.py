@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import DecodeError
-from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, Arrow, Feedback, Frame,
+from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, Arrow, ArrowSet, Feedback, Frame,
                     RepetitionEvent)
 
 MAGIC = b"CLWM"
@@ -162,14 +162,20 @@ def _arrows_block(arrows: Sequence[Arrow]) -> bytes:
     """u16 count, then per arrow: u8 name length, name, origin and vector (6 × f64), u8 visible."""
     if not arrows:
         return _U16.pack(0)
-    template, floats, visible = _arrow_layout(tuple([a.name for a in arrows]))
-    values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype="<f8")
-    if values.shape != (6 * len(arrows),):
-        raise ValueError(f"{len(arrows)} arrows carry {values.size} coordinates, expected 3 for each origin "
+    if isinstance(arrows, ArrowSet):                 # the engine's arrays, no Arrow objects
+        names, shown = tuple(arrows.names), arrows.visible
+        values = np.hstack([np.asarray(arrows.origins, dtype="<f8").reshape(-1, 3),
+                            np.asarray(arrows.vectors, dtype="<f8").reshape(-1, 3)]).ravel()
+    else:
+        names, shown = tuple([a.name for a in arrows]), [bool(a.visible) for a in arrows]
+        values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype="<f8")
+    if values.shape != (6 * len(names),):
+        raise ValueError(f"{len(names)} arrows carry {values.size} coordinates, expected 3 for each origin "
                          "and 3 for each vector")
+    template, floats, visible = _arrow_layout(names)
     buf = template.copy()
     buf[floats] = values.view(np.uint8)
-    buf[visible] = [bool(a.visible) for a in arrows]
+    buf[visible] = shown
     return buf.tobytes()
 
 
@@ -355,7 +361,7 @@ def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
                            score=score if present & 4 else None)
 
 
-def _read_arrows(r: _Reader) -> list[Arrow]:
+def _read_arrows(r: _Reader) -> ArrowSet | list[Arrow]:
     """The arrows block: names one by one (they set the offsets), then all numbers in one gather."""
     (count,) = _U16.unpack(r.take(2))
     names, starts = [], []
@@ -368,8 +374,7 @@ def _read_arrows(r: _Reader) -> list[Arrow]:
     raw = np.frombuffer(r.buf, dtype=np.uint8)
     block = raw[np.add.outer(np.array(starts), _ARROW_BYTES)]          # (count, 49) copied out
     values = block[:, :-1].copy().view("<f8").reshape(count, 2, 3)  # origin, vector per arrow
-    visible = block[:, -1].astype(bool).tolist()
-    return [Arrow(name=n, origin=v[0], vector=v[1], visible=b) for n, v, b in zip(names, values, visible)]
+    return ArrowSet(names, values[:, 0], values[:, 1], block[:, -1].astype(bool))
 
 
 def _read_json(r: _Reader) -> dict:

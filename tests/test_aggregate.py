@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coach_live.engine.aggregate import Aggregator, largest
+from coach_live.engine.aggregate import Aggregator
+from coach_live.engine.directive import BodyFrame
 from coach_live.model import JOINTS, Skeleton
 
 
@@ -67,14 +68,22 @@ def test_disabled_joints_leave_the_average_and_hide_their_arrow():
     assert all(a.visible for a in agg.update((learner, diff))[0])
 
 
-def test_largest_picks_the_longest_visible_arrow():
+def test_the_directive_speaks_of_the_longest_visible_arrow():
     learner, diff = _data(3)
-    diff[JOINTS.index("head")] = [0.5, 0.0, 0.0]
+    diff[JOINTS.index("head")] = [0.0, 0.5, 0.0]
     agg = Aggregator(JOINTS, sensitivity_m=0.0)
-    assert largest(agg.update((learner, diff))[0]).name == "head"
+    body = BodyFrame(JOINTS)
+
+    def said() -> str:
+        origin, vector, visible, length = agg.arrays(learner, diff)
+        return body.largest(agg.names, learner, vector, length, visible, min_m=0.0)
+
+    assert said().startswith("head: 50 cm higher")
     agg.set_joint_enabled("head", False)
-    assert largest(agg.update((learner, diff))[0]).name != "head"
-    assert largest([]) is None
+    text = said()
+    assert text and not text.startswith("head")
+    agg.set_sensitivity(10.0)                    # nothing visible: nothing to say
+    assert said() == ""
 
 
 def test_subset_skeleton_drops_empty_groups():

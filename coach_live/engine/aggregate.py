@@ -11,19 +11,47 @@ while the stream runs.
 
 from __future__ import annotations
 
+import math
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..model import Arrow, Skeleton
+from ..jit import kernel
+from ..model import ArrowSet, Skeleton
 from ..stage import Stage
 
 
-_ONES3 = np.ones(3)          # sums the coordinates of (G, 3) squares in one product
+@kernel
+def _group_arrows(matrix: np.ndarray, identity: bool, live: np.ndarray, sensitivity_m: float,
+                  learner: np.ndarray, diff: np.ndarray, origin: np.ndarray, vector: np.ndarray,
+                  length: np.ndarray, visible: np.ndarray) -> None:
+    """Group averages (``matrix`` rows, or the joints themselves at joint level with every joint
+    enabled) of the learner positions and differences, their lengths and visibility; a
+    non-finite joint adds nothing.  A zero threshold still hides zero-length arrows."""
+    g_n, j_n = matrix.shape
+    for g in range(g_n):
+        for k in range(3):
+            if identity:
+                o, v = learner[g, k], diff[g, k]
+                o = o if np.isfinite(o) else 0.0
+                v = v if np.isfinite(v) else 0.0
+            else:
+                o = v = 0.0
+                for j in range(j_n):
+                    w = matrix[g, j]
+                    if w != 0.0:
+                        if np.isfinite(learner[j, k]):
+                            o += w * learner[j, k]
+                        if np.isfinite(diff[j, k]):
+                            v += w * diff[j, k]
+            origin[g, k], vector[g, k] = o, v
+        n = math.sqrt(vector[g, 0] * vector[g, 0] + vector[g, 1] * vector[g, 1] + vector[g, 2] * vector[g, 2])
+        length[g] = n
+        visible[g] = live[g] and n >= sensitivity_m and n > 0.0
 
 
 class Aggregator(Stage):
-    """``update((learner (J,3), diff (J,3)))`` → ``[list[Arrow]]``, one arrow per group."""
+    """``update((learner (J,3), diff (J,3)))`` → ``[ArrowSet]``, one arrow per group."""
 
     def __init__(self, joints: Sequence[str], *, level: str = "joint", sensitivity_m: float = 0.03,
                  enabled: Mapping[str, bool] | None = None,
@@ -76,28 +104,19 @@ class Aggregator(Stage):
         self._identity = mat.shape[0] == mat.shape[1] and bool((mat == np.eye(len(mat))).all())
 
     # --- stream ----------------------------------------------------------------------------
-    def arrays(self, learner: np.ndarray, diff: np.ndarray, *,
-               finite: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def arrays(self, learner: np.ndarray, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(origins (G,3), vectors (G,3), visible (G,), lengths (G,)) without building Arrow objects.
-        NaN joints (not measured this frame) count as no difference at the learner's origin;
-        ``finite=True`` says the caller knows both arrays are finite (skips the check)."""
-        if not finite and not (np.isfinite(learner).all() and np.isfinite(diff).all()):
-            learner, diff = np.nan_to_num(learner), np.nan_to_num(diff)
-        if self._identity:                              # joint level, every joint enabled: no averaging
-            origin, vector = learner.copy(), diff.copy()
-        else:
-            origin, vector = self.matrix @ learner, self.matrix @ diff
-        length = vector * vector
-        length = np.sqrt(length @ _ONES3)
-        visible = length >= self.sensitivity_m
-        visible &= self.live
-        if not self.sensitivity_m > 0:                 # a zero threshold still hides zero-length arrows
-            visible &= length > 0
+        Joints not measured this frame (NaN) count as no difference at the learner's origin."""
+        g = len(self.names)
+        origin, vector = np.empty((g, 3)), np.empty((g, 3))
+        length, visible = np.empty(g), np.empty(g, dtype=bool)
+        _group_arrows(self.matrix, self._identity, self.live, self.sensitivity_m,
+                      learner, diff, origin, vector, length, visible)
         return origin, vector, visible, length
 
-    def update(self, item: tuple[np.ndarray, np.ndarray]) -> list[list[Arrow]]:
+    def update(self, item: tuple[np.ndarray, np.ndarray]) -> list[ArrowSet]:
         origin, vector, visible, _ = self.arrays(*item)
-        return [[Arrow(n, o, v, s) for n, o, v, s in zip(self.names, origin, vector, visible.tolist())]]
+        return [ArrowSet(self.names, origin, vector, visible)]
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
@@ -110,13 +129,3 @@ class Aggregator(Stage):
         j = len(params["joints"])
         return [(rng.normal(size=(j, 3)), rng.normal(scale=0.05, size=(j, 3))) for _ in range(n)]
 
-
-def largest(arrows: list[Arrow]) -> Arrow | None:
-    """The longest visible arrow (the one the directive talks about), or None."""
-    best, best_len = None, -1.0
-    for a in arrows:
-        if a.visible:
-            n = float(np.dot(a.vector, a.vector))
-            if n > best_len:
-                best, best_len = a, n
-    return best

@@ -23,19 +23,17 @@ from collections import deque
 
 import numpy as np
 
-from ..model import Arrow, Feedback, Frame, RepetitionEvent
+from ..jit import kernel
+from ..model import ArrowSet, Feedback, Frame, RepetitionEvent
 from ..normalize import Normalizer
 from .aggregate import Aggregator
 from .align import OnlineAligner
 from .config import EngineConfig
-from .directive import BodyFrame, say
+from .directive import BodyFrame
 from .expert import Expert
 from .reps import RepetitionTracker, rep_score
 from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
-
-
-_ONES3 = np.ones(3)          # sums the coordinates of (J, 3) squares in one product
 
 
 class Comparator:
@@ -61,11 +59,11 @@ class Comparator:
         rep_w = None
         if cfg.rep_joints is not None:
             rep_w = np.array([1.0 if name in cfg.rep_joints else 0.0 for name in self.joints])
-        self._root = 0                          # chest (or the first joint): horizontal reference
-        self._horizontal = np.array([1.0, 0.0, 1.0])
         self._all_joints = np.ones(j, dtype=bool)   # shared 'every joint valid' flags (never written)
         self._all_joints.flags.writeable = False
-        self.reps = RepetitionTracker(self._rep_feature(self._expert_pos), expert.rate_hz,
+        # repetitions match poses less the root's (chest's) horizontal position: where in the room
+        # a repetition happens does not matter, its vertical path (e.g. a jump) does
+        self.reps = RepetitionTracker(self._expert_pos, expert.rate_hz, root=0,
                                       speed_mps=cfg.rest_speed_mps, rest_s=cfg.rest_s,
                                       accept_rms_m=cfg.rep_accept_rms_m, weights=rep_w,
                                       still_ratio=cfg.rep_still_ratio, near_ratio=cfg.rep_near_ratio)
@@ -182,19 +180,13 @@ class Comparator:
             valid = self._all_joints if v.all() else v.reshape(j, 3).all(axis=1)
             time_s = float(t_k) - (self._t_first or 0.0)
             self._last_time = time_s
-            ru = self.reps.update((self._rep_feature(pose), self._progress))[0]
+            ru = self.reps.update((pose, self._progress))[0]
             if ru.realign:
                 out += self._restart(k)
             self._rep_events(ru, time_s)
             self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid))
             out += self._aligned(self.aligner.update((pose, valid)))
         return out
-
-    def _rep_feature(self, pos: np.ndarray) -> np.ndarray:
-        """Poses for repetition matching: horizontal root position removed, so where in the room a
-        repetition happens does not matter (its vertical path, e.g. a jump, still does)."""
-        root = pos[..., self._root:self._root + 1, :] * self._horizontal
-        return pos - root
 
     def _restart(self, k: int) -> list[Feedback]:
         out = self._aligned(self.aligner.finish())
@@ -228,34 +220,44 @@ class Comparator:
                   valid: np.ndarray, i: int) -> Feedback:
         self._counts["frames_out"] += 1
         e = self._expert_pos[i]
-        diff = e - pose
-        sq = diff * diff
-        sq = sq @ _ONES3                              # squared distance per joint
-        dist = np.sqrt(sq)
-        complete = valid is self._all_joints or bool(valid.all())
+        j = len(self.joints)
+        diff, dist = np.empty((j, 3)), np.empty(j)
+        sq_sum, n_valid = _differences(e, pose, valid, diff, dist)
+        complete = n_valid == j
         tempo, timing = self.temporal.update((k, pose if complete else np.where(valid[:, None], pose, e), i))[0]
         self._progress = i / self._last
-        if complete:
-            self._sq_sum += float(sq.sum())
-            self._sq_n += len(dist)
-        elif valid.any():
-            self._sq_sum += float(sq[valid].sum())
-            self._sq_n += int(valid.sum())
+        self._sq_sum += sq_sum
+        self._sq_n += n_valid
         score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
         agg = self.aggregator
-        origin, vector, visible, length = agg.arrays(pose, diff, finite=complete)
-        shown = visible.tolist()
-        arrows = list(map(Arrow, agg.names, list(origin), list(vector), shown))   # rows as views, built in C
-        text = ""
-        if True in shown:
-            g = int(np.argmax(np.where(visible, length, -1.0)))
-            text = say(agg.names[g], vector[g], self.body.axes(pose), min_m=self.config.directive_min_m)
+        origin, vector, visible, length = agg.arrays(pose, diff)
+        text = self.body.largest(agg.names, pose, vector, length, visible, min_m=self.config.directive_min_m)
         events, self._events = self._events, []
         return Feedback(performer_id=pid, seq=seq, frame=k, time_s=time_s, capture_ns=cap, expert_frame=i,
                         joints=self.joints, learner=pose, expert=e, expert_velocity=self._expert_vel[i],
                         diff=diff, distance=dist, tempo=tempo, timing=timing, enabled=agg.enabled.copy(),
                         rep_id=self._rep_id, progress=self._progress, score=score, level=agg.level,
-                        sensitivity=agg.sensitivity_m, arrows=arrows, directive=text, events=events)
+                        sensitivity=agg.sensitivity_m, arrows=ArrowSet(agg.names, origin, vector, visible),
+                        directive=text, events=events)
+
+
+@kernel
+def _differences(expert: np.ndarray, pose: np.ndarray, valid: np.ndarray, diff: np.ndarray,
+                 dist: np.ndarray) -> tuple[float, int]:
+    """expert − learner per joint into ``diff`` and its length into ``dist``; returns the sum of
+    squared distances over the valid joints and their count (the running score's terms)."""
+    sq_sum, n = 0.0, 0
+    for j in range(pose.shape[0]):
+        sq = 0.0
+        for k in range(3):
+            d = expert[j, k] - pose[j, k]
+            diff[j, k] = d
+            sq += d * d
+        dist[j] = math.sqrt(sq)
+        if valid[j]:
+            sq_sum += sq
+            n += 1
+    return sq_sum, n
 
 
 def _well_formed(frame: Frame) -> bool:
