@@ -39,3 +39,15 @@ def shared() -> "type[shared_file]":
 def _isolated_user_data(tmp_path_factory, monkeypatch):
     """Stored experts go to a per-test folder, never the user's real data directory."""
     monkeypatch.setenv("COACH_LIVE_HOME", str(tmp_path_factory.mktemp("coach_live_home")))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels():
+    """Compile (or load) the engine's kernels once before any test, so the engine processes the
+    tests start load them from numba's on-disk cache instead of each compiling them on its own."""
+    from coach_live.engine.expert import Expert
+    from coach_live.engine.warmup import warm_up
+    from coach_live.io import load_motion
+    from coach_live.paths import bundled_data_dir
+
+    warm_up(Expert.build(load_motion(bundled_data_dir() / "cmu_02_05.c3d"), "warm-up"))

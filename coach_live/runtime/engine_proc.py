@@ -41,6 +41,7 @@ from .. import wire
 from ..engine.comparator import Comparator
 from ..engine.config import EngineConfig
 from ..engine.expert import Expert, resolve_expert
+from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
 from ..model import GROUP_LEVELS, JOINTS, Feedback, Frame
 from .bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT, FRAMES_ENDPOINT, Publisher, Subscriber, open_socket
@@ -134,7 +135,9 @@ class EngineProcess:
 
     def _expert(self, spec: str) -> Expert:
         if spec not in self._experts:
-            self._experts[spec] = resolve_expert(spec)
+            expert = resolve_expert(spec)
+            warm_up(expert, self.config)  # compiled kernels ready before this expert's first live frame
+            self._experts[spec] = expert
         return self._experts[spec]
 
     def _performer(self, pid: str) -> _Performer | None:
