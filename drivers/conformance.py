@@ -11,7 +11,6 @@ as python-can's back-to-back tests do for its interfaces.
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -47,33 +46,23 @@ def hid_rig(make_device: "Callable[[], SimulatedHidDevice]",
     ``make_driver(endpoint)`` builds the driver on a ``tcp://`` endpoint; ``bad_report`` is an
     input report the driver's protocol must reject.
     """
-    from simulators.joycon.hidsim import serve
+    from simulators.joycon.hidsim import BackgroundServer
 
     devices: list[SimulatedHidDevice] = []
-    endpoint: list[str] = []
-    stop, ready = threading.Event(), threading.Event()
 
     def device() -> "SimulatedHidDevice":
         devices.append(make_device())
         return devices[-1]
 
-    server = threading.Thread(target=serve, daemon=True, kwargs=dict(
-        make_device=device, port=0, stop=stop, announce=lambda e: (endpoint.append(e), ready.set())))
-    server.start()
-    if not ready.wait(5):
-        raise RuntimeError("the simulated HID device did not start listening within 5 s")
-    driver = make_driver(endpoint[0])
+    server = BackgroundServer(device)
+    driver = make_driver(server.endpoint)
 
     def inject(n: int) -> None:
         for _ in range(n):
             devices[-1].inject(bad_report)
 
-    def close() -> None:
-        stop.set()
-        server.join(5)
-
     return ConformanceRig(driver, getattr(driver.consumer, "performer_id", "p1"), inject,
-                          pause=lambda: devices[-1].drop(10**9), close=close)
+                          pause=lambda: devices[-1].drop(10**9), close=server.close)
 
 
 def one_sensor_suit(tmp_dir: Path, serial: str, sensor_id: str) -> Path:

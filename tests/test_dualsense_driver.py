@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from drivers.dualsense import protocol as p
 from drivers.dualsense.driver import DualSenseDriver, DualSenseSession
 from drivers.hid_socket import SocketTransport
 from simulators.dualsense.device import CALIBRATION, SimulatedDualSense
-from simulators.joycon.hidsim import serve
+from simulators.joycon.hidsim import BackgroundServer
 from simulators.joycon.recording import load_imu_recording
 
 
@@ -96,20 +95,11 @@ def test_bad_calibration_is_a_device_error(recording):
 
 
 def test_driver_over_socket_transport(recording):
-    stop, ready, endpoint = threading.Event(), threading.Event(), []
-    server = threading.Thread(target=serve, daemon=True, kwargs=dict(
-        make_device=lambda: SimulatedDualSense(recording, realtime=True), port=0, stop=stop,
-        announce=lambda e: (endpoint.append(e), ready.set())))
-    server.start()
-    assert ready.wait(5)
-    try:
-        driver = DualSenseDriver(lambda: SocketTransport(endpoint[0]))
+    with BackgroundServer(lambda: SimulatedDualSense(recording, realtime=True)) as server:
+        driver = DualSenseDriver(lambda: SocketTransport(server.endpoint))
         samples = []
         while len(samples) < 100:
             samples += driver.read_samples(0.2)
         driver.close()
         t = _check(samples, recording)
         assert np.allclose(np.diff(t), 0.004)
-    finally:
-        stop.set()
-        server.join(5)

@@ -21,7 +21,7 @@ from drivers.hid_socket import SocketTransport
 from drivers.joycon import protocol as p
 from drivers.joycon.driver import JoyConDriver, JoyConSession
 from simulators.joycon.device import FACTORY_CALIBRATION, SimulatedJoyCon
-from simulators.joycon.hidsim import serve
+from simulators.joycon.hidsim import BackgroundServer
 from simulators.joycon.recording import load_imu_recording
 
 ACC_STEP = 9.80665 / 4096 * 1.02          # one count, with margin for the calibration factor
@@ -170,16 +170,8 @@ def test_driver_run_loop_feeds_frames_to_sink(recording):
 
 def test_driver_over_socket_transport(recording):
     """Driver in this process, simulator served on a loopback TCP port (as the CLI pair runs)."""
-    stop = threading.Event()
-    endpoint: list[str] = []
-    ready = threading.Event()
-    server = threading.Thread(target=serve, daemon=True, kwargs=dict(
-        make_device=lambda: SimulatedJoyCon(recording, realtime=True), port=0, stop=stop,
-        announce=lambda e: (endpoint.append(e), ready.set())))
-    server.start()
-    assert ready.wait(5)
-    try:
-        driver = JoyConDriver(lambda: SocketTransport(endpoint[0]))
+    with BackgroundServer(lambda: SimulatedJoyCon(recording, realtime=True)) as server:
+        driver = JoyConDriver(lambda: SocketTransport(server.endpoint))
         samples = []
         while len(samples) < 60:
             samples += driver.read_samples(0.2)
@@ -188,9 +180,6 @@ def test_driver_over_socket_transport(recording):
         t = _check_against_recording(samples, recording)
         assert np.allclose(np.diff(t), 0.005)
         assert driver.stats.malformed == 0
-    finally:
-        stop.set()
-        server.join(5)
 
 
 def test_cli_prints_samples_from_simulator(recording):

@@ -189,3 +189,30 @@ def serve(make_device: Callable[[], SimulatedHidDevice], host: str = "127.0.0.1"
                 continue
             with conn:
                 serve_transport(make_device(), conn, stop)
+
+
+class BackgroundServer:
+    """:func:`serve` on a daemon thread of this process (tests, the driver conformance rigs):
+    ``endpoint`` is the ``tcp://`` address once the socket listens; ``close()`` stops serving."""
+
+    def __init__(self, make_device: Callable[[], SimulatedHidDevice], host: str = "127.0.0.1",
+                 port: int = 0, timeout_s: float = 5.0) -> None:
+        self._stop, ready, found = threading.Event(), threading.Event(), []
+        self._thread = threading.Thread(target=serve, daemon=True, kwargs=dict(
+            make_device=make_device, host=host, port=port, stop=self._stop,
+            announce=lambda e: (found.append(e), ready.set())))
+        self._thread.start()
+        if not ready.wait(timeout_s):
+            self.close()
+            raise RuntimeError(f"the simulated HID device did not start listening within {timeout_s:g} s")
+        self.endpoint: str = found[0]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+    def __enter__(self) -> "BackgroundServer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
