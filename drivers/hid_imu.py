@@ -13,7 +13,7 @@ import threading
 import time
 from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 
-from coach_live.errors import DeviceError
+from coach_live.errors import DecodeError, DeviceError
 from coach_live.model import Frame, ImuSample
 from drivers.hid_transport import HidTransport
 from drivers.publish import add_publisher_arguments, open_frames_publisher, publish_frames
@@ -34,6 +34,30 @@ class ImuSession(Protocol):
     def setup(self) -> None: ...
 
     def read_samples(self, timeout_s: float) -> "list[ImuSample]": ...
+
+
+def read_reports(transport: HidTransport, size: int, timeout_s: float, max_reports: int,
+                 stats: "DriverStats", samples_of: "Callable[[bytes, int], list[ImuSample]]") -> "list[ImuSample]":
+    """The samples of the input reports available now (at most ``max_reports``), waiting at most
+    ``timeout_s`` for the first: the read loop every HID IMU session shares.
+
+    ``samples_of(report, read_ns)`` decodes one report (``read_ns``: ``time.monotonic_ns()`` as
+    soon as it was read, before any parsing: the capture time); a report it rejects with
+    :class:`~coach_live.errors.DecodeError` is counted in ``stats.malformed`` and skipped.
+    """
+    out: list[ImuSample] = []
+    wait_ms = max(0, int(timeout_s * 1000))
+    for _ in range(max_reports):
+        report = transport.read(size, wait_ms)
+        read_ns = time.monotonic_ns()
+        if not report:
+            break
+        wait_ms = 0
+        try:
+            out += samples_of(report, read_ns)
+        except DecodeError:
+            stats.malformed += 1
+    return out
 
 
 class HidImuDriver:

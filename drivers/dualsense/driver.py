@@ -8,13 +8,12 @@ right after the HID read that returned the report (before parsing).
 
 from __future__ import annotations
 
-import time
 from typing import Callable
 
 from coach_live.errors import DecodeError, DeviceError
 from coach_live.model import ImuSample
 from drivers.base import Driver, DriverStats
-from drivers.hid_imu import HidImuDriver, SampleConsumer
+from drivers.hid_imu import HidImuDriver, SampleConsumer, read_reports
 from drivers.hid_transport import HidTransport
 
 from . import protocol as p
@@ -46,21 +45,8 @@ class DualSenseSession:
 
     def read_samples(self, timeout_s: float) -> list[ImuSample]:
         """Samples from the reports available now, waiting at most ``timeout_s`` for the first."""
-        out: list[ImuSample] = []
-        wait_ms = max(0, int(timeout_s * 1000))
-        for _ in range(self.MAX_REPORTS_PER_READ):
-            report = self.transport.read(p.USB_INPUT_SIZE, wait_ms)
-            read_ns = time.monotonic_ns()  # capture time: the report is in, nothing parsed yet
-            if not report:
-                break
-            wait_ms = 0
-            try:
-                decoded = p.parse_input_report(report)
-            except DecodeError:
-                self.stats.malformed += 1
-                continue
-            out.append(self.sample_from(decoded, read_ns))
-        return out
+        return read_reports(self.transport, p.USB_INPUT_SIZE, timeout_s, self.MAX_REPORTS_PER_READ, self.stats,
+                            lambda report, read_ns: [self.sample_from(p.parse_input_report(report), read_ns)])
 
     def sample_from(self, report: p.InputReport, capture_ns: int) -> ImuSample:
         """One decoded report as an SI sample in the DualSense frame (see the protocol module)."""

@@ -21,7 +21,7 @@ from typing import Callable
 from coach_live.errors import DecodeError, DeviceError
 from coach_live.model import ImuSample
 from drivers.base import Driver, DriverStats
-from drivers.hid_imu import HidImuDriver, SampleConsumer
+from drivers.hid_imu import HidImuDriver, SampleConsumer, read_reports
 from drivers.hid_transport import HidTransport
 
 from . import protocol as p
@@ -118,24 +118,11 @@ class JoyConSession:
 
     # -- streaming ----------------------------------------------------------------------------
     def read_samples(self, timeout_s: float) -> list[ImuSample]:
-        """Samples from the reports available now, waiting at most ``timeout_s`` for the first."""
-        out: list[ImuSample] = []
-        wait_ms = max(0, int(timeout_s * 1000))
-        for _ in range(self.MAX_REPORTS_PER_READ):
-            report = self.transport.read(64, wait_ms)
-            read_ns = time.monotonic_ns()  # capture time: the report is in, nothing parsed yet
-            if not report:
-                return out
-            wait_ms = 0
-            if report[0] == p.REPORT_REPLY:
-                continue
-            try:
-                full = p.parse_full_report(report)
-            except DecodeError:
-                self.stats.malformed += 1
-                continue
-            out.extend(self.samples_from(full, read_ns))
-        return out
+        """Samples from the reports available now, waiting at most ``timeout_s`` for the first
+        (subcommand replies that arrive meanwhile carry none)."""
+        return read_reports(self.transport, 64, timeout_s, self.MAX_REPORTS_PER_READ, self.stats,
+                            lambda report, read_ns: [] if report[0] == p.REPORT_REPLY
+                            else self.samples_from(p.parse_full_report(report), read_ns))
 
     def samples_from(self, report: p.FullReport, capture_ns: int) -> list[ImuSample]:
         """The three samples of one decoded 0x30 report, scaled to SI in the common frame."""
