@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 from coach_live.errors import DecodeError, DeviceError
 from coach_live.model import Frame, ImuSample
 from drivers.hid_transport import HidTransport
-from drivers.publish import add_publisher_arguments, open_frames_publisher, publish_frames
+from drivers.publish import add_publisher_arguments, open_frames_publisher, open_with_publisher, publish_frames
 
 if TYPE_CHECKING:
     import argparse
@@ -229,13 +229,9 @@ def run_imu_cli(args: "argparse.Namespace", open_driver: "Callable[[], HidImuDri
     """``run(args)`` of a HID IMU driver module: with ``--suit`` the frames publisher is opened
     before ``open_driver()`` touches the controller, so a bad endpoint, config or missing keys stop
     there (and the publisher is closed if opening the controller fails); then :func:`run_imu_driver`."""
-    publisher = open_frames_publisher(args) if args.suit else None
-    try:
-        driver = open_driver()
-    except BaseException:
-        if publisher is not None:
-            publisher.close()
-        raise
+    if not args.suit:
+        return run_imu_driver(open_driver(), args)
+    publisher, driver = open_with_publisher(args, open_driver)
     return run_imu_driver(driver, args, publisher=publisher)
 
 

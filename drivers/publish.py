@@ -10,12 +10,14 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable, TypeVar
 
 from .base import Driver
 
 if TYPE_CHECKING:
     from coach_live.runtime.bus import Publisher
+
+T = TypeVar("T")
 
 
 def add_publisher_arguments(parser: argparse.ArgumentParser, *, bind: bool = True) -> None:
@@ -41,6 +43,18 @@ def open_frames_publisher(args: argparse.Namespace) -> "Publisher":
     bind = bool(getattr(args, "bind", False))
     return Publisher(args.frames or cfg.endpoints["frames"], bind=bind,
                      keys=cfg.server_keys() if bind else cfg.client_keys())
+
+
+def open_with_publisher(args: argparse.Namespace, open_device: Callable[[], T]) -> "tuple[Publisher, T]":
+    """:func:`open_frames_publisher`, then ``open_device()``: a bad endpoint, config or missing
+    keys stop the driver before the device is touched, and the publisher is closed again when
+    opening the device fails."""
+    pub = open_frames_publisher(args)
+    try:
+        return pub, open_device()
+    except BaseException:
+        pub.close()
+        raise
 
 
 def publish_frames(driver: Driver, pub: "Publisher", performer_id: str,

@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import CoachLiveError
-    from ..publish import open_frames_publisher, publish_frames
+    from ..publish import open_with_publisher, publish_frames
     from .driver import NatNetDriver
     from .protocol import parse_version
 
@@ -47,15 +47,10 @@ def run(args: argparse.Namespace) -> int:
         bitstream = parse_version(args.bitstream) if args.bitstream else None
     except CoachLiveError as exc:
         raise CoachLiveError(f"--bitstream: {exc}") from None
-    pub = open_frames_publisher(args)          # before Motive is contacted
-    try:
-        driver = NatNetDriver(args.server, command_port=args.command_port, data_port=args.data_port,
-                              markerset=args.markerset, performer_id=args.performer,
-                              multicast=args.multicast, multicast_group=args.multicast_group,
-                              bitstream=bitstream, source=args.source, local=args.local)
-    except BaseException:
-        pub.close()
-        raise
+    pub, driver = open_with_publisher(args, lambda: NatNetDriver(  # the publisher before Motive is contacted
+        args.server, command_port=args.command_port, data_port=args.data_port, markerset=args.markerset,
+        performer_id=args.performer, multicast=args.multicast, multicast_group=args.multicast_group,
+        bitstream=bitstream, source=args.source, local=args.local))
     print(f"natnet: reading {args.server}:{args.command_port}, publishing frame/{args.performer} on "
           f"{pub.endpoint}", flush=True)
     publish_frames(driver, pub, args.performer)

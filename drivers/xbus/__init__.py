@@ -103,18 +103,18 @@ def build_driver(args: argparse.Namespace) -> "XbusDriver":
 
 def run(args: argparse.Namespace) -> int:
     from coach_live.errors import DeviceError
-    from ..publish import open_frames_publisher, publish_frames
+    from ..publish import open_with_publisher, publish_frames
 
     driver = build_driver(args)
-    pub = open_frames_publisher(args)          # before any port is opened
-    try:
+
+    def connect() -> "XbusDriver":
         driver.connect()
         if not any(d.connected for d in driver.devices):
             driver.close()
             raise DeviceError(driver.devices[0].last_error or "no MTi answered")
-    except BaseException:
-        pub.close()
-        raise
+        return driver
+
+    pub, _ = open_with_publisher(args, connect)          # the publisher before any port is opened
     print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
           f"frame/{driver.performer_id} on {pub.endpoint}", flush=True)
     publish_frames(driver, pub, driver.performer_id)
