@@ -5,6 +5,7 @@ session's client keys, and a frames endpoint beyond loopback without keys is ref
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import pytest
 
@@ -74,13 +75,20 @@ def _receive(sub, topic: str, n: int, timeout_s: float = 30.0) -> dict[str, int]
     return seen
 
 
-def test_xbus_driver_publishes_with_the_session_keys(tmp_path):
-    """As for NatNet: a keyed Xbus driver reaches a CURVE-server subscriber, an unkeyed one does not."""
-    generate_keys(tmp_path / "keys", ("suit",))
+def _keyed_session(tmp_path: Path, client: str) -> tuple[str, Path, Subscriber]:
+    """Keys for the server and ``client``, a session config giving the driver its frames endpoint
+    and ``client``'s keys, and a CURVE-server subscriber bound there (the engine's role)."""
+    generate_keys(tmp_path / "keys", (client,))
     frames = free_tcp()
     cfg = tmp_path / "session.toml"
-    cfg.write_text(f'[endpoints]\nframes = "{frames}"\n[security]\nkeys_dir = "keys"\nclient = "suit"\n')
+    cfg.write_text(f'[endpoints]\nframes = "{frames}"\n[security]\nkeys_dir = "keys"\nclient = "{client}"\n')
     sub = Subscriber(frames, ("frame/", "hello/"), bind=True, keys=load_keys(tmp_path / "keys", "server"))
+    return frames, cfg, sub
+
+
+def test_xbus_driver_publishes_with_the_session_keys(tmp_path):
+    """As for NatNet: a keyed Xbus driver reaches a CURVE-server subscriber, an unkeyed one does not."""
+    frames, cfg, sub = _keyed_session(tmp_path, "suit")
     rec = load_broad(shared_file("imu/broad/02_undisturbed_slow_rotation_B.hdf5"))
     sims = [VirtualMti(rec, link=str(tmp_path / name), loop=True) for name in ("keyed", "plain")]
     for sim in sims:
@@ -104,24 +112,14 @@ def test_xbus_driver_publishes_with_the_session_keys(tmp_path):
 def test_natnet_driver_publishes_with_the_session_keys(tmp_path):
     """A keyed driver's frames reach a CURVE-server subscriber (the engine's role); an unkeyed
     driver connected to the same socket delivers nothing."""
-    generate_keys(tmp_path / "keys", ("driver",))
-    frames = free_tcp()
-    cfg = tmp_path / "session.toml"
-    cfg.write_text(f'[endpoints]\nframes = "{frames}"\n[security]\nkeys_dir = "keys"\nclient = "driver"\n')
-    sub = Subscriber(frames, ("frame/", "hello/"), bind=True, keys=load_keys(tmp_path / "keys", "server"))
+    frames, cfg, sub = _keyed_session(tmp_path, "driver")
     rec = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
     server = NatNetServer(rec, command_port=0, data_port=0, loop=True).start()
     common = ("drive", "natnet", "--server", "127.0.0.1", "--command-port", str(server.command_port))
     keyed = start(*common, "--config", str(cfg), "--performer", "keyed")
     plain = start(*common, "--frames", frames, "--performer", "plain")
     try:
-        seen: dict[str, int] = {}
-        deadline = time.monotonic() + 30
-        while seen.get("frame/keyed", 0) < 50:
-            assert time.monotonic() < deadline, f"keyed frames did not arrive (got {seen})"
-            msg = sub.recv(0.5)
-            if msg is not None:
-                seen[msg.topic] = seen.get(msg.topic, 0) + 1
+        seen = _receive(sub, "frame/keyed", 50)
         assert "hello/keyed" in seen
         assert plain.poll() is None              # the plain driver runs, but nothing of it arrives
         assert not any(t.endswith("/plain") for t in seen)
