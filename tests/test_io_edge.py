@@ -8,6 +8,7 @@ import pytest
 from _formats_util import markers, motion
 from coach_live.io import load_motion, save_motion
 from coach_live.io.gaps import fill_gaps
+from coach_live.io.rate import rate_from_times
 from coach_live.markersets import load_markerset
 
 
@@ -158,3 +159,14 @@ def test_register_reader_adds_a_format(tmp_path):
         assert load_motion(p).joints == ("head",) and calls == [p]
     finally:
         READERS.pop(".h1test")
+
+
+def test_rate_from_times_of_a_real_recording_with_dropped_frames():
+    """A file without a stated rate gets 1 / the median step: a few dropped frames don't move it."""
+    d = markers("cmu/cmu_02_05.c3d")                     # README: 120 Hz
+    keep = np.ones(len(d.times), bool)
+    keep[10:200:17] = False                              # 12 frames lost along the way
+    assert rate_from_times(d.times[keep]) == pytest.approx(d.rate_hz, rel=1e-9)
+    assert d.rate_hz == pytest.approx(120.0)
+    assert rate_from_times(d.times[:1]) == 0.0 and rate_from_times(d.times[:1], default=120.0) == 120.0
+    assert rate_from_times(d.times[::-1]) == 0.0         # times that do not increase: no rate

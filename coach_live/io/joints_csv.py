@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import FormatError
 from ..model import JOINTS, Motion
 from .axes import rotate_up
+from .rate import rate_from_times
 
 
 def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Motion:
@@ -72,8 +73,7 @@ def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Mot
     valid = np.isfinite(pos).all(axis=2)
     pos[~valid] = np.nan
     if rate is None:
-        steps = np.diff(times)
-        rate = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else 0.0
+        rate = rate_from_times(times)
     meta.update(format="csv", source=str(p), units="m", up="+Y" if up is None else up)
     order = [joints.index(j) for j in JOINTS if j in joints]
     return Motion(times=times, positions=pos[:, order], valid=valid[:, order],

@@ -27,6 +27,7 @@ import numpy as np
 from .. import wire
 from ..errors import DecodeError, FormatError
 from ..model import JOINTS, Motion
+from .rate import rate_from_times
 
 SUFFIX = ".session"
 MAGIC = b"CLSESS\r\n"
@@ -198,10 +199,8 @@ def read_session_motion(path: str | Path, markerset: object = None, up: object =
         raise FormatError(f"session file '{path}': the joints of '{frames[0].performer_id}' change "
                           "mid-session; split the session where the driver was reconfigured")
     times = np.array([f.time_s for f in frames])
-    dt = np.diff(times)
-    rate = float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 0.0
     return Motion(times=times, positions=np.stack([f.positions for f in frames]),
-                  valid=np.stack([f.valid for f in frames]), joints=joints, rate_hz=rate,
+                  valid=np.stack([f.valid for f in frames]), joints=joints, rate_hz=rate_from_times(times),
                   meta={"performer_id": frames[0].performer_id, "source": "session",
                         "performers": performers, "truncated": reader.truncated, "path": str(path)})
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from coach_live.errors import DecodeError, FormatError
+from coach_live.io.rate import rate_from_times
 from drivers.natnet import protocol as P
 from drivers.natnet.labels import marker_table
 
@@ -116,7 +117,6 @@ def load_capture(path: str | Path) -> Recording:
     for k, f in enumerate(frames):
         pts[k], valid[k] = table.points(f.labeled)
     times = np.array([f.timestamp for f in frames])
-    dt = np.diff(times)
-    rate = float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 120.0
+    rate = rate_from_times(times, default=120.0)
     name = next((s.name for s in model.of(P.MarkerSetDescription) if s.name.lower() != "all"), "capture")
     return Recording(name, table.labels, times, pts, valid, rate)
