@@ -9,7 +9,7 @@ import pytest
 
 from coach_live import wire
 from coach_live.errors import DecodeError
-from coach_live.model import JOINTS, Arrow, Feedback, Frame, RepetitionEvent
+from coach_live.model import JOINTS, Arrow, ArrowSet, Feedback, Frame, RepetitionEvent
 
 RNG = np.random.default_rng(7)
 
@@ -167,3 +167,22 @@ def test_feedback_arrows_block_has_the_documented_layout_every_time():
         wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x" * 256, np.zeros(3), np.zeros(3), True)]}))
     with pytest.raises(ValueError, match="coordinates"):
         wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x", np.zeros(2), np.zeros(3), True)]}))
+
+
+def test_an_arrow_set_is_its_arrows_on_the_wire_and_in_comparisons():
+    """The engine's ArrowSet (arrays) encodes to the same bytes as the equal list of Arrow objects,
+    decodes into an ArrowSet equal to that list, and builds Arrow objects only when one is read."""
+    fb = _feedback()
+    arrows = fb.arrows
+    as_set = ArrowSet([a.name for a in arrows], np.array([a.origin for a in arrows]),
+                      np.array([a.vector for a in arrows]), np.array([a.visible for a in arrows]))
+    assert as_set._items is None                       # nothing built yet
+    set_bytes = wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": as_set}), send_ns=1)
+    assert as_set._items is None                       # the encoder read the arrays
+    assert set_bytes == wire.encode_feedback(fb, send_ns=1)
+    got = wire.decode(set_bytes).body.arrows
+    assert isinstance(got, ArrowSet) and got == arrows and as_set == arrows and len(got) == len(arrows)
+    assert [a.name for a in got] == [a.name for a in arrows] and got[1].visible is False
+    moved = list(arrows)
+    moved[0] = Arrow(arrows[0].name, arrows[0].origin + 1e-9, arrows[0].vector, arrows[0].visible)
+    assert got != moved
