@@ -11,9 +11,14 @@ whole motion (:func:`normalize_motion`):
    a frame is invalid too (its direction is unknown).
 3. **Rigid placement**: translation of the root plus a rotation about the vertical (Y) only,
    from a 2-D Kabsch fit on the torso joints' root-relative horizontal components (a proper
-   rotation, gravity kept).  ``placement="once"`` (default) fits it once, over the calibration
+   rotation, gravity kept).  ``placement="repetition"`` (the engine's default for optical
+   learners) leaves the placement to the comparator, which refits it at the start of every
+   repetition on the aligned frames and scales the body's path to the expert's size
+   (:mod:`coach_live.engine.placement`); this stage then only retargets, and its calibration
+   holds the first guess (the ``"once"`` fit).  ``"once"`` fits it once, over the calibration
    window, so real differences of the whole-body path (a lower jump, a drifting stance) still
-   show; ``"per_frame"`` re-fits every frame (root centred on the expert's calibration root
+   show, but the window must show the same pose as the expert's first half second;
+   ``"per_frame"`` re-fits every frame (root centred on the expert's calibration root
    position, yaw aligned); ``"none"`` keeps the learner where it is.
 
 The expert must go through the same pipeline onto itself (``normalize_motion(expert, expert)``)
@@ -34,7 +39,7 @@ from .jit import kernel
 from .stage import Stage
 from .model import TORSO_JOINTS, Frame, Motion, Skeleton
 
-PLACEMENTS = ("once", "per_frame", "none")
+PLACEMENTS = ("repetition", "once", "per_frame", "none")
 
 
 @dataclass
@@ -74,6 +79,8 @@ class Calibration:
     lengths: np.ndarray            # (n_bones,) learner median bone lengths over the window
     rotation: np.ndarray           # (3, 3) yaw-only rotation applied after retargeting
     translation: np.ndarray        # (3,)
+    #: the rigid part is applied here ("once"), or is only the comparator's first guess ("repetition")
+    applied: bool = True
 
 
 # -- array kernels shared by the stream and the batch ------------------------------------------
@@ -152,6 +159,36 @@ def retarget(positions: np.ndarray, valid: np.ndarray, parents: np.ndarray,
     ok = (np.einsum("cb,tb->tc", tr.path, (~good).astype(np.float64)) == 0.0) & valid[:, tr.root]
     out[~ok] = np.nan
     return out, ok
+
+
+#: The bones whose summed length is a body's size for scaling its path: thigh and shank per side.
+LEG_BONES: tuple[tuple[str, str, str], ...] = (("r_hip", "r_knee", "r_ankle"), ("l_hip", "l_knee", "l_ankle"))
+
+
+def leg_chains(joints: Sequence[str]) -> np.ndarray:
+    """(sides, 3) indices (hip, knee, ankle) into ``joints`` of the legs it has (maybe none)."""
+    return np.array([[joints.index(n) for n in chain] for chain in LEG_BONES
+                     if all(n in joints for n in chain)], dtype=np.int64).reshape(-1, 3)
+
+
+def leg_length(positions: np.ndarray, valid: np.ndarray, chains: np.ndarray) -> np.ndarray:
+    """Leg length (hip → knee → ankle, mean of the sides seen) of poses (..., J, 3), NaN where no
+    leg is seen: the body-size measure by which a learner's path is scaled to the expert's
+    (:mod:`coach_live.engine.placement`).  Leg length rather than height because it is what
+    sets how far a body travels and how high its root is, and the joint centres give it in any
+    pose, not only standing."""
+    pos = np.asarray(positions, dtype=np.float64)
+    total = np.zeros(pos.shape[:-2])
+    sides = np.zeros(pos.shape[:-2])
+    for hip, knee, ankle in chains:
+        ok = valid[..., hip] & valid[..., knee] & valid[..., ankle]
+        seg = (np.linalg.norm(pos[..., knee, :] - pos[..., hip, :], axis=-1)
+               + np.linalg.norm(pos[..., ankle, :] - pos[..., knee, :], axis=-1))
+        ok &= np.isfinite(seg)
+        total += np.where(ok, seg, 0.0)
+        sides += ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(sides > 0, total / np.maximum(sides, 1), np.nan)
 
 
 def _root_relative_torso(positions: np.ndarray, valid: np.ndarray, root: int,
@@ -265,6 +302,9 @@ def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, orde
     return True
 
 
+_EYE, _ZERO = np.eye(3), np.zeros(3)
+
+
 class _Kernel:
     """Calibrate on a window of frames, then apply to any frames (shared by stream and batch)."""
 
@@ -286,7 +326,7 @@ class _Kernel:
     def calibrate(self, pos: np.ndarray, valid: np.ndarray) -> Calibration:
         lengths = _median_lengths(pos, valid, self.ref.parents)
         rotation, translation = np.eye(3), np.zeros(3)
-        if self.placement == "once":
+        if self.placement in ("once", "repetition"):
             shaped, ok = self._shape(pos, valid)
             rel = _root_relative_torso(shaped, ok, self.root, self.torso)
             theta = float(_yaw(self.ref.torso_template, _window_mean(rel)[None])[0])
@@ -294,16 +334,18 @@ class _Kernel:
             root_mean = _window_mean(np.where(ok[:, self.root:self.root + 1], shaped[:, self.root], np.nan))
             if np.all(np.isfinite(root_mean)) and np.all(np.isfinite(self.ref.root_position)):
                 translation = self.ref.root_position - rotation @ root_mean
-        return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation)
+        return Calibration(joints=self.ref.joints, lengths=lengths, rotation=rotation, translation=translation,
+                           applied=self.placement == "once")
 
     def apply_one(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``apply`` on one frame (J, 3), (J,): the same numbers up to rounding, in one compiled
-        call in the common case (placement once, every joint valid and every bone non-zero),
-        falling back to ``apply`` off it."""
+        call in the common case (placement once or repetition, every joint valid and every bone
+        non-zero), falling back to ``apply`` off it."""
         tr = self.tree
-        if self.placement == "once" and self.retarget_bones and tr.all_finite:
+        if self.placement in ("once", "repetition") and self.retarget_bones and tr.all_finite:
             out = np.empty_like(pos)
-            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, cal.rotation, cal.translation, out):
+            rotation, translation = (cal.rotation, cal.translation) if cal.applied else (_EYE, _ZERO)
+            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, rotation, translation, out):
                 return out, valid.copy()
         out, ok = self.apply(cal, pos[None], valid[None])
         return out[0], ok[0]
@@ -337,7 +379,9 @@ class Normalizer(Stage):
     seconds of ``frame.time_s``) is being collected; the first frame past it calibrates, then
     the buffered frames and that frame come out normalised; afterwards one frame out per frame
     in.  Output frames carry exactly ``reference.joints``; a joint missing from an input frame
-    is invalid.  ``calibration`` holds what was learned (None until calibrated).
+    is invalid.  ``calibration`` holds what was learned (None until calibrated).  ``sizes``
+    holds the :func:`leg_length` of the raw (not retargeted) frames the last ``update`` or
+    ``finish`` returned, in the same order: the learner's body size, which retargeting removes.
     """
 
     def __init__(self, reference: ExpertReference, *, calibration_s: float = 0.5,
@@ -349,6 +393,8 @@ class Normalizer(Stage):
         self._kernel = _Kernel(reference, placement, retarget)
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._same: object = None          # the last joints tuple seen equal to the reference's
+        self._legs = leg_chains(reference.joints)
+        self.sizes: list[float] = []
         self.reset()
 
     def reset(self) -> None:
@@ -376,6 +422,7 @@ class Normalizer(Stage):
         return pos, valid
 
     def _emit(self, frame: Frame, pos: np.ndarray, valid: np.ndarray) -> Frame:
+        self.sizes.append(float(leg_length(pos, valid, self._legs)) if len(self._legs) else math.nan)
         out, ok = self._kernel.apply_one(self.calibration, pos, valid)
         est = None if frame.estimated is None else self._estimated(frame)
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
@@ -397,6 +444,7 @@ class Normalizer(Stage):
         return out
 
     def update(self, frame: Frame) -> list[Frame]:
+        self.sizes = []
         pos, valid = self._gather(frame)
         if self.calibration is not None:
             return [self._emit(frame, pos, valid)]
@@ -411,6 +459,7 @@ class Normalizer(Stage):
         return []
 
     def finish(self) -> list[Frame]:
+        self.sizes = []
         if self.calibration is None and self._buffer:
             return self._calibrate_and_release()
         return []

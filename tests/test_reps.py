@@ -135,9 +135,14 @@ def test_three_drop_jumps_are_found_in_a_stream(shared):
     assert reps[0].score > 90 and all(0 <= r.score <= 100 for r in reps)
     kinds = [(ev.kind, ev.rep_id) for f in feedback for ev in f.events]
     assert kinds == [("start", 0), ("end", 0), ("start", 1), ("end", 1), ("start", 2), ("end", 2)]
-    # each new repetition restarted the alignment near the expert's start
-    assert [s for s, _ in comp.segments[1:]] and len(comp.segments) == 3
-    for start, _ in comp.segments[1:]:
+    # each repetition restarted the alignment near the expert's start, within a few frames of
+    # where it starts (the stream begins between repetitions: its first segment comes at the
+    # learner's first start pose)
+    starts = [s for s, _ in comp.segments]
+    ends = [-1] + [ge for _, ge in got]
+    for (gs, _), prev_end in zip(got, ends):
+        assert any(prev_end < s <= gs + 3 for s in starts), (starts, got)   # at the start pose, before it moves
+    for start, _ in comp.segments:
         assert feedback[start].expert_frame <= expert.lead_in + 2
 
 

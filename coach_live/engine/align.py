@@ -394,6 +394,12 @@ class OnlineAligner(Stage):
         return float(self._offset[0])
 
     @property
+    def live_frame(self) -> int:
+        """The expert frame the newest learner frame matches now (the column's best cell, before
+        the lag's smoothing); −1 before the first frame."""
+        return int(self._state[3]) if self._state[0] >= 0 else -1
+
+    @property
     def final_distance(self) -> float:
         """Closed-end distance: the best path ending at the expert's last frame (inf if outside the band)."""
         return float(self._d[self.n_frames + 1]) + self.distance

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ExpertError
 from ..model import Motion
-from ..normalize import ExpertReference, expert_reference, normalize_motion
+from ..normalize import ExpertReference, expert_reference, leg_chains, leg_length, normalize_motion
 from ..paths import user_data_dir
 from .config import EngineConfig
 from .reps import RestDetector
@@ -55,6 +55,11 @@ class Expert:
     source: Motion                      # the recording as cut (before any processing)
     settings: dict = field(default_factory=dict)   # the engine settings it was built with
     meta: dict = field(default_factory=dict)
+    size: np.ndarray | None = None      # (K,) leg length (m) of the recording at each canonical frame
+
+    def __post_init__(self) -> None:
+        if self.size is None:                    # files written before the size was stored
+            self.size = source_size(self.source, self.rate_hz)
 
     @property
     def positions(self) -> np.ndarray:
@@ -97,13 +102,13 @@ class Expert:
         canon = Motion(times=tk, positions=pos, valid=valid, joints=norm.joints, rate_hz=rate,
                        meta={"performer_id": "expert", "name": name})
         velocity = np.gradient(pos, 1.0 / rate, axis=0) if len(tk) > 1 else np.zeros_like(pos)
-        profile = expert_timing_profile(pos, rate, threshold=cfg.extremum_threshold)
+        profile = expert_timing_profile(pos, rate, threshold_s=cfg.extremum_threshold_s)
         meta = {"created": time.strftime("%Y-%m-%dT%H:%M:%S"), "from_s": start, "to_s": stop,
                 "source": str(motion.meta.get("source", motion.meta.get("path", ""))),
                 "source_frames": int(motion.n_frames)}
         return cls(name=name, rate_hz=rate, joints=canon.joints, motion=canon, velocity=velocity,
                    reference=reference, profile=profile, lead_in=lead_in_frames(pos, rate, cfg),
-                   source=cut, settings=cfg.to_dict(), meta=meta)
+                   source=cut, settings=cfg.to_dict(), meta=meta, size=source_size(cut, rate))
 
     # --- files --------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -116,7 +121,7 @@ class Expert:
             "expert_version": np.array(EXPERT_VERSION), "name": np.array(self.name),
             "rate_hz": np.array(self.rate_hz), "joints": np.array(self.joints),
             "times": self.motion.times, "positions": self.motion.positions, "valid": self.motion.valid,
-            "velocity": self.velocity, "lead_in": np.array(self.lead_in),
+            "velocity": self.velocity, "lead_in": np.array(self.lead_in), "size": self.size,
             "source_times": self.source.times, "source_positions": self.source.positions,
             "source_valid": self.source.valid, "source_joints": np.array(self.source.joints),
             "source_rate_hz": np.array(self.source.rate_hz),
@@ -159,7 +164,8 @@ class Expert:
             return cls(name=name, rate_hz=rate, joints=joints, motion=motion, velocity=data["velocity"],
                        reference=ExpertReference.from_arrays(data, "ref_"), profile=profile,
                        lead_in=int(data["lead_in"]), source=source,
-                       settings=json.loads(str(data["settings_json"])), meta=json.loads(str(data["meta_json"])))
+                       settings=json.loads(str(data["settings_json"])), meta=json.loads(str(data["meta_json"])),
+                       size=np.asarray(data["size"], dtype=np.float64) if "size" in data else None)
         except (KeyError, ValueError) as exc:
             raise ExpertError(f"expert file '{p}' is incomplete ({exc}); rebuild it with 'coach-live expert add'") from None
 
@@ -170,6 +176,25 @@ class Expert:
                 "joints": list(self.joints), "lead_in_frames": self.lead_in,
                 "profile_signals": len(self.profile["offsets"]) - 1,
                 "profile_events": int(len(self.profile["event_signal"])), **self.meta}
+
+
+def source_size(source: Motion, rate_hz: float) -> np.ndarray:
+    """The recording's raw :func:`~coach_live.normalize.leg_length` (before retargeting makes it
+    the median) at each canonical frame, through the same B-spline as the poses (and as the
+    learner's own leg length in the comparator, so a recording and its cut agree exactly): the
+    expert side of the body-size ratio by which the learner's path is scaled.  Gaps are
+    bridged linearly; NaN throughout without legs."""
+    chains = leg_chains(source.joints)
+    if not source.n_frames:
+        return np.empty(0)
+    valid = source.valid & np.isfinite(source.positions).all(axis=2)
+    size = leg_length(source.positions, valid, chains) if len(chains) else np.full(source.n_frames, np.nan)
+    tk, sz = canonical_form(source.times - source.times[0], size[:, None], rate_hz)
+    sz = sz[:, 0]
+    ok = np.isfinite(sz)
+    if not ok.any():
+        return np.full(len(tk), np.nan)
+    return np.where(ok, sz, np.interp(tk, tk[ok], sz[ok]))
 
 
 def _bridge_gaps(times: np.ndarray, pos: np.ndarray, valid: np.ndarray) -> np.ndarray:

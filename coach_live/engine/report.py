@@ -21,12 +21,14 @@ MAX_OFFLINE_CELLS = 40_000_000
 
 
 def path_agreement(feedbacks: list[Feedback], comp: Comparator) -> dict:
-    """Online expert_frame vs the offline optimal path, per alignment segment (same cost, pattern, begin)."""
+    """Online expert_frame vs the offline optimal path, per alignment segment (same cost, pattern,
+    begin), over the frames inside repetitions."""
     if comp.config.pattern != "asymmetric":
         return {"skipped": "offline path reference implemented for the asymmetric pattern"}
-    frames = np.array([f.frame for f in feedbacks])
-    online = np.array([f.expert_frame for f in feedbacks])
-    poses = np.array([f.learner for f in feedbacks])
+    aligned = [f for f in feedbacks if not f.cue]     # between repetitions nothing is aligned
+    frames = np.array([f.frame for f in aligned])
+    online = np.array([f.expert_frame for f in aligned])
+    poses = np.array([f.learner for f in aligned])
     n = comp.expert.n_frames
     if len(frames) * n > MAX_OFFLINE_CELLS:
         return {"skipped": f"{len(frames)} x {n} cells is too large for the offline reference"}

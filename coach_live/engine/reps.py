@@ -32,7 +32,9 @@ still: any start inside the learner's stillness matches the template's still lea
 well.  The reported start is therefore where the learner *leaves rest* for this match: the first
 frame whose mean joint speed reaches the rest threshold after a rest of at least ``rest_s`` —
 the leaving that precedes the match when the match began just after it (within ``rest_s``),
-else the first leaving after the match start (the match began during the rest).  The reported
+the first leaving after the match start when the match began during the rest, and the match
+start itself when the learner was moving there long after leaving rest (a template cut in
+mid-motion: a pause inside the movement, e.g. at a squat's bottom, is no start).  The reported
 end is SPRING's match end.  With no rest near the match (continuous motion, a forced start)
 the SPRING start is kept.
 
@@ -544,11 +546,13 @@ class RepetitionTracker(Stage):
     def start_of(self, start: int, end: int) -> int:
         """The repetition start for a match over frames ``start..end``: where the learner left
         rest for it (see the module docstring), or ``start`` when no such leaving is known."""
-        left = [f for f in self._leaves if start - self.rest.frames - self.stride <= f <= start]
+        left = [f for f in self._leaves if f <= start]
         came = [f for f in self._arrives if f <= start]
-        if left and (not came or left[-1] > came[-1]):     # moving at the match start: it left just before
-            return left[-1]
-        later = [f for f in self._leaves if start < f <= end]
+        if left and (not came or left[-1] > came[-1]):     # moving at the match start ...
+            if left and left[-1] >= start - self.rest.frames - self.stride:
+                return left[-1]                            # ... having left rest just before
+            return start                                   # ... long since (a template cut mid-motion)
+        later = [f for f in self._leaves if start < f <= end]      # at rest: where it leaves
         return later[0] if later else start
 
     def _report(self) -> tuple[int, int, int, float, float]:

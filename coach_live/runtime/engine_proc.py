@@ -18,8 +18,8 @@ starts the performer afresh, so a replayed file gives exactly the offline compar
 Rigid placement per performer: an inertial suit pins the pelvis and does not know where the body
 is in the room, so a placement fitted once would turn the learner's travel into false arrows
 (about 14 cm on a drop jump).  A performer whose stream starts with a frame of source
-``"inertial"`` therefore gets ``placement="per_frame"`` when the engine config says ``"once"``
-(its default); ``placements`` (from ``[performers.<id>] placement`` in the session config) pins
+``"inertial"`` therefore gets ``placement="per_frame"`` when the engine config says
+``"repetition"`` (its default) or ``"once"``; ``placements`` (from ``[performers.<id>] placement`` in the session config) pins
 a performer's placement whatever its source.  The choice is in each performer's status summary
 and, once, in ``notices`` of the next ``status/engine``.
 """
@@ -40,6 +40,7 @@ import zmq
 from .. import wire
 from ..engine.comparator import Comparator
 from ..engine.config import EngineConfig
+from ..engine.events import event_weights
 from ..engine.expert import Expert, resolve_expert
 from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
@@ -122,6 +123,8 @@ class EngineProcess:
             "set_sensitivity": lambda req: self._cmd_set(req, "sensitivity", float),
             "set_level": lambda req: self._cmd_set(req, "level", str),
             "set_tolerance": lambda req: self._cmd_set(req, "tolerance", float),
+            "set_event_weights": lambda req: self._cmd_set(req, "event_weights", _weight_table),
+            "set_extremum_threshold": lambda req: self._cmd_set(req, "extremum_threshold_s", float),
             "set_joint": self._cmd_set_joint,
             "reset_repetition": self._cmd_reset_repetition,
         }
@@ -154,7 +157,7 @@ class EngineProcess:
         configured = (self.config or EngineConfig()).placement
         if perf.pid in self.placements:
             return self.placements[perf.pid], "set for this performer in the session config"
-        if first.source == "inertial" and configured == "once":
+        if first.source == "inertial" and configured in ("repetition", "once"):
             return "per_frame", ("inertial source: the suit does not measure where the body is in "
                                  "the room, so every frame is placed on the expert")
         return configured, "engine config"
@@ -260,8 +263,10 @@ class EngineProcess:
 
         ``stats``; ``hello`` (joint names and units per performer); ``load_expert`` {expert,
         performer?}; ``set_sensitivity`` {value (m), performer?}; ``set_level`` {value:
-        joint|segment|limb, performer?}; ``set_tolerance`` {value, performer?}; ``set_joint``
-        {joint, enabled, performer?}; ``reset_repetition`` {performer?}.
+        joint|segment|limb, performer?}; ``set_tolerance`` {value, performer?};
+        ``set_event_weights`` {value: 4×4 type weights, rows/columns V, P, S, E, performer?};
+        ``set_extremum_threshold`` {value (s), performer?}; ``set_joint`` {joint, enabled,
+        performer?}; ``reset_repetition`` {performer?}.
         """
         cmd = request.get("cmd") if isinstance(request, dict) else None
         handler = self._commands.get(cmd) if isinstance(cmd, str) else None
@@ -321,6 +326,8 @@ class EngineProcess:
             raise ValueError(f"sensitivity {value!r} m is invalid; use zero or more metres")
         if key == "tolerance" and not value > 0:
             raise ValueError(f"tolerance {value!r} is invalid; use a positive number (e.g. 0.15)")
+        if key == "extremum_threshold_s" and not 0 < value < math.inf:
+            raise ValueError(f"extremum threshold {value!r} s is invalid; use a positive number of seconds (e.g. 0.05)")
         self._store(req, key, value)
         return {key: value}
 
@@ -421,7 +428,16 @@ def _apply(comp: Comparator, key: str, value: Any) -> None:
         comp.set_level(value)
     elif key == "tolerance":
         comp.set_tolerance(value)
+    elif key == "event_weights":
+        comp.set_event_weights(value)
+    elif key == "extremum_threshold_s":
+        comp.set_extremum_threshold(value)
     elif key.startswith("joint:"):
         comp.set_joint_enabled(key[6:], value)
     else:
         raise ValueError(f"unknown engine setting {key!r}")
+
+
+def _weight_table(value: Any) -> list[list[float]]:
+    """A ``set_event_weights`` value as a checked 4×4 table of plain floats (JSON in the reply)."""
+    return event_weights(value).tolist()

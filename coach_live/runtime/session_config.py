@@ -43,7 +43,7 @@ if TYPE_CHECKING:  # the engine is imported only when a config asks for it
     from ..engine.config import EngineConfig
 
 #: Rigid placements a performer may pin (``EngineConfig.placement``).
-PLACEMENTS = ("once", "per_frame", "none")
+PLACEMENTS = ("repetition", "once", "per_frame", "none")
 
 DEFAULT_ENDPOINTS: dict[str, str] = {
     "frames": FRAMES_ENDPOINT, "feedback": FEEDBACK_ENDPOINT, "control": CONTROL_ENDPOINT,
