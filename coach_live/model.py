@@ -314,6 +314,11 @@ class Feedback:
     as compared, ``expert`` the expert pose at the aligned frame, ``expert_velocity`` the
     expert's own movement (m/s) there.  ``diff`` = expert - learner per joint (the direction
     the learner should move).  ``timing`` holds ``TIMING_*`` codes per joint.
+
+    ``cue`` is empty while the learner is inside a repetition.  Between repetitions the engine
+    sets it to one short instruction for the whole body (e.g. "1.2 m back to the start"),
+    ``expert`` then holds the expert's start pose and ``arrows`` is empty: per-joint arrows
+    toward a pose the learner is not yet performing would only be noise.
     """
 
     performer_id: str
@@ -339,6 +344,7 @@ class Feedback:
     arrows: Sequence[Arrow] = field(default_factory=list)
     directive: str = ""
     events: list[RepetitionEvent] = field(default_factory=list)
+    cue: str = ""
 
     def timing_names(self) -> list[str]:
         return [TIMING_NAMES[int(c)] for c in self.timing]

@@ -32,7 +32,7 @@ from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, Arrow, ArrowSet, Feedbac
 
 MAGIC = b"CLWM"
 VERSION_MAJOR = 1
-VERSION_MINOR = 0
+VERSION_MINOR = 1  #: 1.1 appended the feedback ``cue`` after the events; 1.0 payloads still decode
 
 #: Message types (header byte 6).
 MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6}
@@ -245,6 +245,7 @@ def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "
              _u8(fb.timing, n, "i1"), _u8(fb.enabled, n),
              _text(fb.directive), _arrows_block(fb.arrows), _U16.pack(len(fb.events))]
     parts += [_event_record(ev) for ev in fb.events]
+    parts.append(_text(fb.cue))  # since 1.1
     return _pack("feedback", _topic("feedback", fb.performer_id), b"".join(parts), seq=fb.seq,
                  capture_ns=fb.capture_ns, send_ns=send_ns, source=source, flags=flags, joints=n)
 
@@ -483,12 +484,13 @@ def decode(data: bytes) -> Message:
         directive = r.text()
         arrows = _read_arrows(r)
         events = [_read_event(r, name) for _ in range(struct.unpack("<H", r.take(2))[0])]
+        cue = r.text() if minor >= 1 else ""  # a 1.0 sender has no cue
         body = Feedback(performer_id=name, seq=seq, frame=frame, time_s=time_s, capture_ns=capture_ns,
                         expert_frame=expert_frame, joints=joints, learner=learner, expert=expert,
                         expert_velocity=velocity, diff=diff, distance=distance, tempo=tempo,
                         timing=timing, enabled=enabled, rep_id=rep_id, progress=progress, score=score,
                         level=GROUP_LEVELS[level], sensitivity=sensitivity, arrows=arrows,
-                        directive=directive, events=events)
+                        directive=directive, events=events, cue=cue)
     elif kind == "event":
         body = _read_event(r, name)
     elif kind in ("status", "hello"):

@@ -31,7 +31,7 @@ def _feedback(joints=JOINTS) -> Feedback:
                     np.abs(arr(n)), arr(n), RNG.integers(-1, 2, n), RNG.random(n) > 0.3, rep_id=3,
                     progress=0.61, score=float("nan"), level="segment", sensitivity=0.03,
                     arrows=[Arrow("r_forearm", arr(3), arr(3), True), Arrow("l_shank", arr(3), arr(3), False)],
-                    directive="move your right hand up ✓", events=[ev])
+                    directive="move your right hand up ✓", events=[ev], cue="1.2 m back to the start")
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -63,7 +63,7 @@ def test_feedback_round_trip_bit_for_bit():
         assert _same(getattr(fb, name), getattr(g, name)), name
     assert np.array_equal(fb.timing, g.timing) and np.array_equal(fb.enabled, g.enabled)
     for name in ("frame", "time_s", "expert_frame", "joints", "rep_id", "progress", "level", "sensitivity",
-                 "directive", "events"):
+                 "directive", "events", "cue"):
         assert getattr(fb, name) == getattr(g, name), name
     assert np.isnan(g.score)
     assert [a.name for a in g.arrows] == ["r_forearm", "l_shank"] and [a.visible for a in g.arrows] == [True, False]
@@ -95,7 +95,7 @@ def test_unknown_major_version_is_rejected_clearly():
     data = bytearray(wire.encode_frame(_frame()))
     _, off = wire.split(bytes(data))
     data[off + 4] = wire.VERSION_MAJOR + 1
-    with pytest.raises(DecodeError, match=r"protocol version 2\.0.*speaks 1\.x"):
+    with pytest.raises(DecodeError, match=rf"protocol version 2\.{wire.VERSION_MINOR}.*speaks 1\.x"):
         wire.decode(bytes(data))
     data[off + 4] = wire.VERSION_MAJOR
     data[off + 5] = 99  # a newer minor version is still read
@@ -163,6 +163,7 @@ def test_feedback_arrows_block_has_the_documented_layout_every_time():
             for a in fb.arrows)
         events = struct.pack("<H", 1)
         assert data.find(ref + events) > 0
+        assert data.endswith(struct.pack("<H", len(fb.cue.encode())) + fb.cue.encode())
     with pytest.raises(ValueError, match="longer than 255"):
         wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x" * 256, np.zeros(3), np.zeros(3), True)]}))
     with pytest.raises(ValueError, match="coordinates"):
@@ -186,3 +187,63 @@ def test_an_arrow_set_is_its_arrows_on_the_wire_and_in_comparisons():
     moved = list(arrows)
     moved[0] = Arrow(arrows[0].name, arrows[0].origin + 1e-9, arrows[0].vector, arrows[0].visible)
     assert got != moved
+
+
+def _cue_feedback(cue: str) -> Feedback:
+    """Two joints (chest, pelvis: mask bits 0 and 10), small exact numbers, one start event, no
+    arrows: the shape of a feedback frame between repetitions."""
+    pos = lambda base: np.array([[base, 1.0, 0.0], [base, 0.5, 0.0]])  # noqa: E731
+    ev = RepetitionEvent("p1", 4, "start", 2.0, 2.0)
+    return Feedback("p1", 9, 8, 2.0, 123, 0, ("chest", "pelvis"), pos(0.25), pos(1.5), np.zeros((2, 3)),
+                    pos(1.25), np.array([1.25, 1.25]), np.array([1.0, 1.0]), np.array([0, -1]),
+                    np.array([True, False]), rep_id=4, progress=0.0, score=0.5, level="limb",
+                    sensitivity=0.02, arrows=[], directive="", events=[ev], cue="1.2 m back to the start")
+
+
+def _hand_written_cue_payload(with_cue: bool) -> bytes:
+    """The payload of :func:`_cue_feedback` written from the table in docs/protocol.md, field by
+    field, without the codec's structs."""
+    le = lambda fmt, *v: struct.pack("<" + fmt, *v)  # noqa: E731
+    rows = lambda base: le("6d", base, 1.0, 0.0, base, 0.5, 0.0)  # noqa: E731
+    payload = (le("I", 0b100_0000_0001)                                     # joint mask: chest, pelvis
+               + le("q", 8) + le("d", 2.0) + le("q", 0) + le("q", 4)        # frame, time_s, expert_frame, rep_id
+               + le("d", 0.0) + le("d", 0.5) + le("d", 0.02) + le("B", 2)   # progress, score, sensitivity, limb
+               + rows(0.25) + rows(1.5) + le("6d", *[0.0] * 6) + rows(1.25)  # learner, expert, velocity, diff
+               + le("2d", 1.25, 1.25) + le("2d", 1.0, 1.0)                  # distance, tempo
+               + le("2b", 0, -1) + le("2B", 1, 0)                           # timing, enabled
+               + le("H", 0)                                                 # directive: empty
+               + le("H", 0)                                                 # no arrows
+               + le("H", 1) + le("q", 4) + le("B", 0) + le("dd", 2.0, 2.0)  # one event: rep 4 start at 2.0 s
+               + le("B", 0) + le("3d", *[float("nan")] * 3))                # no end_s, distance, score
+    if with_cue:
+        payload += le("H", 23) + b"1.2 m back to the start"
+    return payload
+
+
+def _hand_written_message(minor: int, payload: bytes) -> bytes:
+    header = struct.pack("<4sBBBBHHqqqI", b"CLWM", 1, minor, 2, 0, 0, 2, 9, 123, 77, len(payload))
+    return b"feedback/p1\x00" + header + payload
+
+
+def test_feedback_1_1_layout_is_the_documented_bytes_with_the_cue_after_the_events():
+    """Version 1.1 appends the cue (u16 length + UTF-8) after the event records; the whole message
+    equals the bytes written by hand from docs/protocol.md, and decodes back to the cue."""
+    fb = _cue_feedback("1.2 m back to the start")
+    expected = _hand_written_message(1, _hand_written_cue_payload(with_cue=True))
+    assert wire.VERSION_MINOR == 1
+    assert wire.encode_feedback(fb, send_ns=77) == expected
+    got = wire.decode(expected)
+    assert got.version == (1, 1) and got.body.cue == "1.2 m back to the start" and list(got.body.arrows) == []
+    assert _same(got.body.expert, fb.expert) and got.body.events == fb.events
+
+
+def test_a_1_0_feedback_without_a_cue_still_decodes_with_an_empty_cue():
+    """A 1.0 sender (an engine not yet upgraded, or an old session file) ends the payload after the
+    events; it decodes with ``cue == ""``.  The same bytes labelled 1.1 lack the cue: truncated."""
+    old = _hand_written_message(0, _hand_written_cue_payload(with_cue=False))
+    m = wire.decode(old)
+    assert m.version == (1, 0) and m.body.cue == "" and m.body.rep_id == 4 and m.body.events[0].kind == "start"
+    with pytest.raises(DecodeError, match="truncated"):
+        wire.decode(_hand_written_message(1, _hand_written_cue_payload(with_cue=False)))
+    with pytest.raises(DecodeError, match="trailing"):  # a 1.0 label on a cue-carrying payload
+        wire.decode(_hand_written_message(0, _hand_written_cue_payload(with_cue=True)))

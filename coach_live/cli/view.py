@@ -2,16 +2,26 @@
 
 Live, ``--config SESSION.toml`` gives the default feedback and control endpoints and the CurveZMQ
 client keys used for both (an engine with keys admits only viewers that have them).
+
+The expert in its own time needs the expert's motion, which the viewer does not load itself:
+this command resolves it (``--expert``, the ``--compare`` expert, or the name the engine reports
+in its status, live or recorded) and hands it to the viewer as an ``ExpertClip``.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
 from ..errors import CoachLiveError
 
+if TYPE_CHECKING:
+    from ..engine.expert import Expert
+    from ..viewer.owntime import ExpertClip, ExpertTime
+
 LEVELS = ("joint", "segment", "limb")
+EXPERT_TIMES = ("aligned", "own")
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -50,29 +60,62 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="smallest difference drawn as an arrow, metres (default 0.03)")
     parser.add_argument("--layout", choices=("stacked", "side"), default="stacked",
                         help="expert above learner, or side by side")
+    parser.add_argument("--expert-time", choices=EXPERT_TIMES, default="aligned",
+                        help="the expert view follows the learner through the alignment (aligned, the "
+                             "default) or plays the expert at its own tempo from each repetition's start "
+                             "(own); key E or the panel button switches")
+    parser.add_argument("--expert", metavar="NAME|FILE",
+                        help="the expert's motion for --expert-time own (default: the --compare expert, "
+                             "else the expert the engine reports, looked up in this machine's store)")
 
 
-def _source(args: argparse.Namespace):
-    from ..viewer.sources import LiveSource, Timeline, compare_feedbacks, session_feedbacks
+def expert_clip(expert: Expert) -> ExpertClip:
+    """The viewer's view of an :class:`~coach_live.engine.expert.Expert`: its canonical motion."""
+    from ..viewer.owntime import ExpertClip
 
+    return ExpertClip(expert.joints, expert.positions, expert.velocity, expert.rate_hz)
+
+
+def _resolve_clip(spec: str) -> ExpertClip:
+    from ..engine.expert import resolve_expert
+
+    return expert_clip(resolve_expert(spec))
+
+
+def _source(args: argparse.Namespace) -> tuple[object, ExpertTime]:
+    """(source, expert time) for the arguments: the feedback to play and the own-time helper."""
+    from ..viewer.owntime import ExpertTime
+    from ..viewer.sources import LiveSource, Timeline, read_session
+
+    clip = _resolve_clip(args.expert) if args.expert else None
+    resolve = None if clip is not None else _resolve_clip  # else: the expert the engine names
     if args.session:
-        return Timeline(session_feedbacks(args.session, args.performer), "recorded")
+        feedbacks, expert = read_session(args.session, args.performer)
+        return Timeline(feedbacks, "recorded", expert), ExpertTime(clip, resolve)
     if args.compare:
-        return Timeline(compare_feedbacks(*args.compare), "compare")
+        from ..engine.expert import resolve_expert
+        from ..engine.offline import compare_motion
+        from ..io import load_motion
+
+        expert = resolve_expert(args.compare[0])
+        source = Timeline(compare_motion(expert, load_motion(args.compare[1])), "compare")
+        return source, ExpertTime(clip or expert_clip(expert))
     from ..runtime.session_config import load_session_config
 
     cfg = load_session_config(args.config)
-    return LiveSource(args.feedback or cfg.endpoints["feedback"], args.performer,
-                      control=args.control or cfg.endpoints["control"], keys=cfg.client_keys())
+    source = LiveSource(args.feedback or cfg.endpoints["feedback"], args.performer,
+                        control=args.control or cfg.endpoints["control"], keys=cfg.client_keys())
+    return source, ExpertTime(clip, resolve)
 
 
 def _apply_view_options(state, args: argparse.Namespace) -> None:
     if args.sensitivity < 0:
         raise CoachLiveError(f"--sensitivity {args.sensitivity} is negative; give metres >= 0, e.g. 0.05")
     state.level, state.sensitivity, state.layout = args.level, args.sensitivity, args.layout
+    state.expert_time = args.expert_time
 
 
-def headless_snapshot(source, args: argparse.Namespace) -> str:
+def headless_snapshot(source, expert_time: ExpertTime, args: argparse.Namespace) -> str:
     """Render one frame offscreen from ``source`` and write it to ``args.snapshot``."""
     from ..viewer.headless import OffscreenViewer, save_png
     from ..viewer.hud import HudInfo
@@ -80,6 +123,7 @@ def headless_snapshot(source, args: argparse.Namespace) -> str:
 
     viewer = OffscreenViewer(args.size, samples=4)
     _apply_view_options(viewer.state, args)
+    viewer.expert_time = expert_time
     info = HudInfo()
     try:
         if isinstance(source, Timeline):
@@ -95,7 +139,7 @@ def headless_snapshot(source, args: argparse.Namespace) -> str:
         source.fill(info)
         if fb is not None:
             info.directive, info.rep_id, info.score = fb.directive, fb.rep_id, fb.score
-        save_png(viewer.draw(fb, info), args.snapshot)
+        save_png(viewer.draw(fb, info, source), args.snapshot)
     finally:
         viewer.release()
     return args.snapshot
@@ -104,15 +148,16 @@ def headless_snapshot(source, args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.headless and not args.snapshot:
         raise CoachLiveError("--headless needs --snapshot FILE.png (there is no window to show)")
-    source = _source(args)
+    source, expert_time = _source(args)
     try:
         if args.headless:
-            print(f"wrote {headless_snapshot(source, args)}")
+            print(f"wrote {headless_snapshot(source, expert_time, args)}")
             return 0
         from ..viewer.app import ViewerApp
 
         app = ViewerApp(source, args.size)
         _apply_view_options(app.state, args)
+        app.expert_time = expert_time
         send = getattr(source, "send_control", None)
         if send is not None:  # the engine filters and words its directive with the same settings
             send({"cmd": "set_level", "value": app.state.level})

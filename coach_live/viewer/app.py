@@ -16,8 +16,9 @@ from ..errors import CoachLiveError
 from .camera import OrbitCamera
 from .controls import Panel, handle_key
 from .hud import HudInfo
+from .owntime import ExpertTime
 from .pacing import FramePacer
-from .scene import ViewState, build_scene
+from .scene import ViewState
 from .sources import next_feedback
 
 
@@ -57,6 +58,7 @@ class ViewerApp:
         self.source = source
         self.state = ViewState()
         self.camera = OrbitCamera()
+        self.expert_time = ExpertTime()  # the CLI gives it the expert's motion for own time
         self.info = HudInfo()
         self.screenshot_dir = Path(screenshot_dir)
         self.feedback = None
@@ -153,6 +155,8 @@ class ViewerApp:
                 self.state.sensitivity = panel.value_at(x)
             elif hit and hit.startswith("level:"):
                 self.state.level = hit.split(":", 1)[1]
+            elif hit == "expert_time":
+                self.state.toggle_expert_time()
             elif hit is None:
                 self._press = (x, y)
             self._controls_changed(before)
@@ -212,7 +216,7 @@ class ViewerApp:
         """Poll the source, render, swap: when ``swap_buffers`` returns the frame is shown."""
         now = time.monotonic()
         self.feedback = next_feedback(self.source, self.info, self.feedback, now)
-        scene = build_scene(self.feedback, self.state) if self.feedback is not None else None
+        scene = self.expert_time.scene(self.feedback, self.state, self.info, self.source)
         self.ctx.screen.use()
         self.renderer.render(self.size(), scene, self.state, self.camera, self.info)
         self.glfw.swap_buffers(self.window)

@@ -1,4 +1,5 @@
-"""User input: the on-screen control panel (level buttons, sensitivity slider) and the keys.
+"""User input: the on-screen control panel (level buttons, sensitivity slider, expert-time
+button) and the keys.
 
 Window-system independent: the glfw loop (``app.py``) translates its events into calls here,
 and tests can call the same functions with synthetic positions.
@@ -17,6 +18,12 @@ Rect = tuple[float, float, float, float]  # x, y (top-left), w, h in window pixe
 PANEL_H = 40
 SENSITIVITY_MAX = 0.5  # metres at the slider's right end
 SENSITIVITY_STEP = 0.01
+#: The expert-time button's label per mode (``ViewState.expert_time``), and the word before it.
+EXPERT_TIME_LABELS = {"aligned": "aligned", "own": "own time"}
+EXPERT_TIME_CAPTION = "expert"
+_EXPERT_BUTTON_W = 12.0 + 9.0 * max(len(v) for v in EXPERT_TIME_LABELS.values())
+#: Room the right end of the panel keeps for the caption and the expert-time button.
+_EXPERT_BLOCK_W = 9.0 * len(EXPERT_TIME_CAPTION) + 8 + _EXPERT_BUTTON_W + 10
 
 
 def _inside(r: Rect, x: float, y: float) -> bool:
@@ -45,7 +52,7 @@ class Panel:
 
     def slider_track(self) -> Rect:
         x0 = 330.0
-        w = max(80.0, self.width - x0 - 230.0)
+        w = max(80.0, self.width - x0 - 230.0 - _EXPERT_BLOCK_W)
         return (x0, float(self.height - PANEL_H / 2 - 3), w, 6.0)
 
     def slider_hit(self) -> Rect:
@@ -60,6 +67,10 @@ class Panel:
         x, _, w, _ = self.slider_track()
         return round(min(max((px - x) / w, 0.0), 1.0) * SENSITIVITY_MAX, 3)
 
+    def expert_time_button(self) -> Rect:
+        """The button that switches the expert view between aligned and its own time."""
+        return (self.width - 10 - _EXPERT_BUTTON_W, float(self.height - PANEL_H + 8), _EXPERT_BUTTON_W, 24.0)
+
     def timeline_track(self) -> Rect:
         """The scrub bar of recorded sources, just above the panel."""
         return (10.0, float(self.height - PANEL_H - 12), float(self.width - 20), 6.0)
@@ -69,8 +80,8 @@ class Panel:
         return min(max((px - x) / w, 0.0), 1.0)
 
     def hit(self, x: float, y: float, timeline: bool = False) -> str | None:
-        """What a click at (x, y) lands on: ``"slider"``, ``"level:<name>"``, ``"timeline"``
-        (recorded sources only), ``"panel"`` or None."""
+        """What a click at (x, y) lands on: ``"slider"``, ``"level:<name>"``, ``"expert_time"``,
+        ``"timeline"`` (recorded sources only), ``"panel"`` or None."""
         if timeline:
             tx, ty, tw, th = self.timeline_track()
             if _inside((tx - 4, ty - 6, tw + 8, th + 12), x, y):
@@ -80,6 +91,8 @@ class Panel:
         for level, r in self.level_buttons().items():
             if _inside(r, x, y):
                 return f"level:{level}"
+        if _inside(self.expert_time_button(), x, y):
+            return "expert_time"
         if _inside(self.area, x, y):
             return "panel"
         return None
@@ -89,7 +102,7 @@ class Panel:
 KEYMAP = {
     "L": "level", "[": "sens_down", "]": "sens_up", "SPACE": "pause", "R": "reset_view",
     "S": "screenshot", "?": "help", "/": "help", "F": "follow", "V": "layout", "G": "ghost",
-    ",": "step_back", ".": "step_forward", "-": "slower", "=": "faster", "ESCAPE": "quit",
+    ",": "step_back", ".": "step_forward", "-": "slower", "=": "faster", "E": "expert_time", "ESCAPE": "quit",
 }
 
 
@@ -113,4 +126,6 @@ def handle_key(key: str, state: ViewState, camera: OrbitCamera) -> str | None:
         state.layout = "side" if state.layout == "stacked" else "stacked"
     elif action == "ghost":
         state.show_ghost = not state.show_ghost
+    elif action == "expert_time":
+        state.toggle_expert_time()
     return action

@@ -18,9 +18,10 @@ from ..errors import CoachLiveError
 from ..model import Feedback
 from .camera import OrbitCamera
 from .hud import HudInfo
+from .owntime import ExpertTime
 from .pacing import FramePacer
 from .renderer import Renderer
-from .scene import ViewState, build_scene
+from .scene import ViewState
 from .sources import next_feedback
 
 
@@ -44,16 +45,18 @@ class OffscreenViewer:
         self.renderer = Renderer(self.ctx)
         self.state = ViewState()
         self.camera = OrbitCamera()
+        self.expert_time = ExpertTime()  # the CLI gives it the expert's motion for own time
 
-    def _render(self, feedback: Feedback | None, info: HudInfo) -> None:
+    def _render(self, feedback: Feedback | None, info: HudInfo, source: object = None) -> None:
         """Draw one frame into the offscreen framebuffer (the window's draw, minus the swap)."""
         self.fbo.use()
-        scene = build_scene(feedback, self.state) if feedback is not None else None
+        scene = self.expert_time.scene(feedback, self.state, info, source)
         self.renderer.render(self.size, scene, self.state, self.camera, info)
 
-    def draw(self, feedback: Feedback | None, info: HudInfo | None = None) -> np.ndarray:
-        """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top."""
-        self._render(feedback, info or HudInfo())
+    def draw(self, feedback: Feedback | None, info: HudInfo | None = None, source: object = None) -> np.ndarray:
+        """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top; ``source``
+        (the feedback's source) tells own time when the repetition started."""
+        self._render(feedback, info or HudInfo(), source)
         if self.samples:
             self.ctx.copy_framebuffer(self.resolve, self.fbo)
         raw = self.resolve.read(components=3, alignment=1)
@@ -65,7 +68,7 @@ class OffscreenViewer:
         the GPU (``ctx.finish()``: headless, that is when a frame is *shown*; nothing is read
         back).  Returns the Feedback drawn, to pass back as ``shown`` next time."""
         shown = next_feedback(source, info, shown, time.monotonic())
-        self._render(shown, info)
+        self._render(shown, info, source)
         self.ctx.finish()
         return shown
 

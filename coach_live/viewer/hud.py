@@ -110,6 +110,8 @@ class HudInfo:
     mode: str = "live"
     notice: str = ""
     last_rep: tuple[int, float] | None = None  # (rep id, score) of the last finished repetition
+    expert_time: str = ""          # the own-time indicator, e.g. "own time: learner 0.3 s behind"; "" when aligned
+    expert_lag_s: float = float("nan")  # the learner's lag behind the expert's own clock (s, < 0: ahead)
 
 
 def _fmt(x: float, spec: str, none: str = "-") -> str:
@@ -140,7 +142,15 @@ HELP_LINES = (
     "  space       pause          R        reset view",
     "  F           follow on/off  V        stacked / side by side",
     "  G           ghost on/off   S        screenshot",
+    "  E           expert in its own time / aligned",
     "  , / .       step back / forward (recorded)",
     "  - / =       slower / faster (recorded)",
     "  ?           this help      Esc      quit",
 )
+
+
+def centred(atlas: GlyphAtlas, text: str, x0: float, width: float, max_scale: float) -> tuple[float, float]:
+    """(left x, scale) of one line of ``text`` centred in ``width`` pixels from ``x0``: as large
+    as ``max_scale`` allows while it still fits with a 10 px margin each side."""
+    scale = min(max_scale, (width - 20) / max(len(text) * atlas.cell_w, 1))
+    return x0 + max(10.0, (width - len(text) * atlas.cell_w * scale) / 2), scale

@@ -3,7 +3,8 @@
 It draws into whatever framebuffer is bound (the window's, or an offscreen one): two views
 (expert, learner) that share one orbit camera, each with a floor grid and a shaded mannequin;
 the learner view adds the translucent expert ghost; arrows go last with the depth test off so
-the body never hides them; then the HUD and the control panel.  Each primitive type (spheres,
+the body never hides them; then the HUD (with the between-repetitions cue as a banner over the
+learner view, and the own-time indicator in the expert view) and the control panel.  Each primitive type (spheres,
 capsule bodies, arrow shafts, arrow heads, HUD quads) is one instanced draw call per view.
 """
 
@@ -16,9 +17,10 @@ import moderngl
 import numpy as np
 
 from .camera import OrbitCamera, Viewport, pick_sphere, pixel_ray, project
-from .controls import PANEL_H, Panel
+from .controls import EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H, Panel
 from .geometry import cone_mesh, cylinder_mesh, grid_lines, sphere_mesh
-from .hud import HELP_LINES, GlyphAtlas, HudInfo, QuadBatch, status_lines
+from .hud import HELP_LINES, GlyphAtlas, HudInfo, QuadBatch, centred, status_lines
+from .owntime import ON_TIME_S
 from .scene import EXPERT_ARROW_RGBA, LEARNER_ARROW_RGBA, Arrow3D, Body, Scene, ViewState
 
 BACKGROUND = {"expert": (0.13, 0.14, 0.17), "learner": (0.10, 0.12, 0.14)}
@@ -27,6 +29,15 @@ SHAFT_RADIUS = 0.022
 HEAD_RADIUS = 0.055
 HEAD_LENGTH = 0.09
 WHITE = (0.95, 0.95, 0.95, 1.0)
+DIRECTIVE_RGBA = (1.0, 0.95, 0.55, 1.0)
+#: The between-repetitions cue: large light-cyan text on a dark band across the learner view.
+CUE_RGBA = (0.55, 0.95, 1.0, 1.0)
+CUE_BAND_RGBA = (0.0, 0.0, 0.0, 0.7)
+CUE_SCALE = 2.0
+#: The own-time indicator: blue-ish when the learner is behind (slow), red-ish ahead (fast).
+BEHIND_RGBA = (0.50, 0.65, 1.0, 1.0)
+AHEAD_RGBA = (1.0, 0.50, 0.45, 1.0)
+INDICATOR_SCALE = 1.3
 
 _MESH_VS = """
 #version 330
@@ -226,7 +237,7 @@ class Renderer:
         for name, vp in self.viewports(size, state).items():
             body = None if scene is None else (scene.expert if name == "expert" else scene.learner)
             self._render_view(name, vp, size, scene, body, state, camera, quads)
-        self._hud(size, state, info, quads)
+        self._hud(size, state, info, quads, scene.cue if scene is not None else "")
         ctx.scissor = None
         ctx.viewport = (0, 0, w, h)
         ctx.disable(moderngl.DEPTH_TEST)
@@ -266,7 +277,10 @@ class Renderer:
         light = np.array([0.4, 0.8, 0.45]) @ view[:3, :3]  # a headlight-ish key light, fixed to the camera
         self.mesh_prog["u_light"].value = tuple(light / np.linalg.norm(light))
         self.mesh_prog["u_ambient"].value = 0.45
-        label = "EXPERT  (red: its movement)" if name == "expert" else "LEARNER  (ghost: expert, green: move this way)"
+        if name == "learner":
+            label = "LEARNER  (ghost: expert, green: move this way)"
+        else:
+            label = "EXPERT, own time  (red: its movement)" if state.expert_time == "own" else "EXPERT  (red: its movement)"
         quads.text(self.atlas, x + 10, y + vh - self.atlas.cell_h - 20, label, (0.75, 0.78, 0.82, 1.0))
         if scene is None or body is None:
             return
@@ -288,17 +302,39 @@ class Renderer:
         self.cylinders.draw(shafts)
         self.cones.draw(heads)
 
-    def _hud(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch) -> None:
+    def cue_banner(self, size: tuple[int, int], state: ViewState, cue: str) -> tuple[tuple[float, ...], float, float]:
+        """Where the cue goes: the band (x, y, w, h) across the top of the learner view, the
+        text's left x (its top is 8 px into the band) and its scale."""
+        x, y, vw, _ = self.viewports(size, state)["learner"]
+        tx, scale = centred(self.atlas, cue, x, vw, CUE_SCALE)
+        return (float(x), float(y + 4), float(vw), self.atlas.cell_h * scale + 16), tx, scale
+
+    def indicator_at(self, size: tuple[int, int], state: ViewState, text: str) -> tuple[float, float]:
+        """Top-left of the own-time indicator: right-aligned in the expert view, below the
+        status lines and the notice."""
+        x, y, vw, _ = self.viewports(size, state)["expert"]
+        tw = len(text) * self.atlas.cell_w * INDICATOR_SCALE
+        return max(x + 10.0, x + vw - tw - 10.0), y + 8.0 + 2 * (self.atlas.cell_h + 2) + 4
+
+    def _hud(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch, cue: str) -> None:
         a = self.atlas
         w, h = size
         lh = a.cell_h + 2
         for k, line in enumerate(status_lines(info)):
             quads.text(a, 10, 8 + k * lh, line, WHITE)
-        if info.directive:
-            lvp = self.viewports(size, state)["learner"]
-            scale = min(1.4, (lvp[2] - 20) / max(len(info.directive) * a.cell_w, 1))
-            tw = len(info.directive) * a.cell_w * scale
-            quads.text(a, lvp[0] + max(10, (lvp[2] - tw) / 2), lvp[1] + 10, info.directive, (1.0, 0.95, 0.55, 1.0), scale)
+        lvp = self.viewports(size, state)["learner"]
+        if cue:  # between repetitions the cue replaces the per-joint directive
+            band, tx, scale = self.cue_banner(size, state, cue)
+            quads.rect(a, *band, CUE_BAND_RGBA)
+            quads.text(a, tx, band[1] + 8, cue, CUE_RGBA, scale)
+        elif info.directive:
+            x, scale = centred(a, info.directive, lvp[0], lvp[2], 1.4)
+            quads.text(a, x, lvp[1] + 10, info.directive, DIRECTIVE_RGBA, scale)
+        if info.expert_time:
+            lag = info.expert_lag_s
+            rgba = (WHITE if not math.isfinite(lag) or abs(lag) < ON_TIME_S
+                    else BEHIND_RGBA if lag > 0 else AHEAD_RGBA)
+            quads.text(a, *self.indicator_at(size, state, info.expert_time), info.expert_time, rgba, INDICATOR_SCALE)
         if info.connection:
             msg = info.connection
             scale = min(1.5, (w - 20) / max(len(msg) * a.cell_w, 1))
@@ -338,4 +374,12 @@ class Renderer:
         quads.rect(a, tx, ty, kx - tx, th, (0.10, 0.90, 0.25, 1.0))
         quads.rect(a, kx - 5, ty - 8, 10, th + 16, (0.92, 0.92, 0.92, 1.0))
         value = f"{state.sensitivity * 100:.0f} cm" if math.isfinite(state.sensitivity) else "-"
-        quads.text(a, tx + tw + 14, ty + th / 2 - a.cell_h / 2, f"{value}  (? help)", WHITE)
+        value_end = tx + tw + 14 + quads.text(a, tx + tw + 14, ty + th / 2 - a.cell_h / 2, f"{value}  (? help)", WHITE)
+        bx, by, bw, bh = panel.expert_time_button()
+        on = state.expert_time == "own"
+        quads.rect(a, bx, by, bw, bh, (0.25, 0.55, 0.85, 1.0) if on else (0.28, 0.29, 0.33, 1.0))
+        label = EXPERT_TIME_LABELS[state.expert_time]
+        quads.text(a, bx + (bw - len(label) * a.cell_w) / 2, by + (bh - a.cell_h) / 2, label, WHITE)
+        caption_x = bx - 8 - len(EXPERT_TIME_CAPTION) * a.cell_w
+        if caption_x > value_end + 8:  # a narrow window keeps the button, drops its caption
+            quads.text(a, caption_x, by + (bh - a.cell_h) / 2, EXPERT_TIME_CAPTION, (0.8, 0.8, 0.8, 1.0))

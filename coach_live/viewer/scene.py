@@ -6,6 +6,12 @@ its own.  Arrows are re-derived here from ``Feedback.diff`` and the aggregation 
 once, before the engine (told the same over its control socket) catches up.  When the
 engine's own arrows are at the level shown, their origins and vectors are used as they are
 and only the visibility is decided here.
+
+Between repetitions (``Feedback.cue`` set) the learner gets no per-joint arrows, only one
+*cue arrow* from its root toward where the expert's start pose (then ``Feedback.expert``)
+puts that root.  In "expert in its own time" mode (``ViewState.expert_time == "own"``) the
+expert view shows the pose that :mod:`coach_live.viewer.owntime` chose; the ghost stays at the
+aligned frame, because the learner's arrows point at it.
 """
 
 from __future__ import annotations
@@ -16,6 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model import GROUP_LEVELS, TIMING_FAST, TIMING_SLOW, Feedback, Skeleton
+
+#: What the expert view plays: the frame aligned to the learner, or the expert's own clock.
+EXPERT_TIMES: tuple[str, ...] = ("aligned", "own")
+#: Joints the cue arrow starts from, first present one wins (the body's root, then the core).
+CUE_ROOTS: tuple[str, ...] = ("pelvis", "chest")
 
 BODY_RGB = np.array([0.80, 0.77, 0.72])
 FAST_RGB = np.array([0.95, 0.12, 0.10])
@@ -47,6 +58,11 @@ class ViewState:
     layout: str = "stacked"  # expert above learner; "side" puts them side by side
     show_help: bool = False
     show_ghost: bool = True
+    expert_time: str = "aligned"  # one of EXPERT_TIMES
+
+    def toggle_expert_time(self) -> None:
+        """Aligned ⇄ own time."""
+        self.expert_time = EXPERT_TIMES[(EXPERT_TIMES.index(self.expert_time) + 1) % len(EXPERT_TIMES)]
 
     def cycle_level(self) -> None:
         self.level = GROUP_LEVELS[(GROUP_LEVELS.index(self.level) + 1) % len(GROUP_LEVELS)]
@@ -95,6 +111,16 @@ class Scene:
     ghost: Body
     expert_arrows: list[Arrow3D]
     learner_arrows: list[Arrow3D]
+    cue: str = ""  # the between-repetitions instruction (Feedback.cue), drawn as a banner
+
+
+@dataclass(frozen=True)
+class ExpertPose:
+    """The pose the expert view shows when it is not the aligned one (``Feedback.expert``):
+    (J, 3) positions and (J, 3) velocities (m/s) in the feedback's joint order."""
+
+    positions: np.ndarray
+    velocity: np.ndarray
 
 
 def timing_colours(timing: np.ndarray, tempo: np.ndarray) -> np.ndarray:
@@ -149,8 +175,27 @@ def _group_means(values: np.ndarray, members: list[int], usable: np.ndarray) -> 
     return values[idx].mean(axis=0)
 
 
+def cue_arrow(fb: Feedback, state: ViewState) -> list[Arrow3D]:
+    """Between repetitions: one arrow from the learner's root (:data:`CUE_ROOTS`) to the same
+    joint of the expert's start pose, if it is at least the sensitivity long."""
+    for root in CUE_ROOTS:
+        if root not in fb.joints:
+            continue
+        i = fb.joints.index(root)
+        origin, target = np.asarray(fb.learner[i], float), np.asarray(fb.expert[i], float)
+        if not (np.isfinite(origin).all() and np.isfinite(target).all()):
+            continue
+        vector = target - origin
+        length = float(np.linalg.norm(vector))
+        return [Arrow3D("cue", origin, vector)] if length > 1e-6 and length >= state.sensitivity else []
+    return []
+
+
 def learner_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
-    """Green difference arrows at ``state.level`` that pass the sensitivity and are not hidden."""
+    """Green difference arrows at ``state.level`` that pass the sensitivity and are not hidden;
+    between repetitions (a cue is set) only the :func:`cue_arrow`."""
+    if fb.cue:
+        return cue_arrow(fb, state)
     joints = tuple(fb.joints)
     index = {j: i for i, j in enumerate(joints)}
     usable = np.asarray(fb.enabled, dtype=bool) & np.isfinite(fb.diff).all(axis=1) & np.isfinite(fb.learner).all(axis=1)
@@ -173,18 +218,18 @@ def learner_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
     return out
 
 
-def expert_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
+def expert_arrows(joints: tuple[str, ...], positions: np.ndarray, velocity: np.ndarray,
+                  state: ViewState) -> list[Arrow3D]:
     """Red arrows on the expert: where each part is heading (velocity × EXPERT_ARROW_SECONDS)."""
-    joints = tuple(fb.joints)
     index = {j: i for i, j in enumerate(joints)}
-    usable = np.isfinite(fb.expert).all(axis=1) & np.isfinite(fb.expert_velocity).all(axis=1)
+    usable = np.isfinite(positions).all(axis=1) & np.isfinite(velocity).all(axis=1)
     out = []
     for name, members in Skeleton(joints).groups(state.level).items():
         if set(members) <= state.hidden_joints:
             continue
         idx = [index[m] for m in members]
-        origin = _group_means(fb.expert, idx, usable)
-        vel = _group_means(fb.expert_velocity, idx, usable)
+        origin = _group_means(positions, idx, usable)
+        vel = _group_means(velocity, idx, usable)
         if origin is None or vel is None:
             continue
         vector = vel * EXPERT_ARROW_SECONDS
@@ -193,15 +238,19 @@ def expert_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
     return out
 
 
-def build_scene(fb: Feedback, state: ViewState) -> Scene:
-    """Everything both views draw for one feedback frame."""
+def build_scene(fb: Feedback, state: ViewState, expert_pose: ExpertPose | None = None) -> Scene:
+    """Everything both views draw for one feedback frame; ``expert_pose``, when given, is what
+    the expert view shows instead of the aligned ``fb.expert`` (the ghost keeps that one)."""
     joints = tuple(fb.joints)
     learner_rgb = timing_colours(fb.timing, fb.tempo)
-    expert = build_body(joints, fb.expert, BODY_RGB)
+    aligned = build_body(joints, fb.expert, BODY_RGB)
+    shown = aligned if expert_pose is None else build_body(joints, expert_pose.positions, BODY_RGB)
+    pose = expert_pose or ExpertPose(fb.expert, fb.expert_velocity)
     return Scene(
-        expert=expert,
+        expert=shown,
         learner=build_body(joints, fb.learner, learner_rgb),
-        ghost=_recoloured(expert, GHOST_RGBA),
-        expert_arrows=expert_arrows(fb, state),
+        ghost=_recoloured(aligned, GHOST_RGBA),
+        expert_arrows=expert_arrows(joints, pose.positions, pose.velocity, state),
         learner_arrows=learner_arrows(fb, state),
+        cue=fb.cue,
     )

@@ -3,7 +3,9 @@
 Every source offers the same small interface to the window loop and to headless snapshots:
 ``poll(now)`` returns the Feedback to show (or None), ``info`` is the HUD's view of the source
 (connection state, latency, dropped frames), and recorded sources add a :class:`Timeline` for
-pause, step, scrub and speed.
+pause, step, scrub and speed.  For the expert in its own time (``owntime.py``) each source also
+gives the anchor of the shown feedback's repetition (``rep_anchor``) and the expert the engine
+compared with (``expert_spec``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from ..errors import CoachLiveError
-from ..model import Feedback
+from ..model import Feedback, RepetitionEvent
 from .hud import HudInfo
 
 if TYPE_CHECKING:
@@ -29,10 +31,53 @@ if TYPE_CHECKING:
 STALE_S = 1.5
 
 
-class Timeline:
-    """A recorded list of Feedback played against a clock: pause, step, scrub, speed."""
+class RepAnchors:
+    """Follows repetition events to give the repetition under way its anchor ``(t0, f0)``: the
+    time and aligned expert frame of its first feedback (see ``owntime.py``).
 
-    def __init__(self, feedbacks: Sequence[Feedback], mode: str):
+    Events come with the feedback that carries them (:meth:`feedback`) and, live, also alone
+    from the event socket (:meth:`event`), which never conflates: a start seen only there
+    anchors at the next feedback of that repetition, an end there closes the repetition even
+    when the feedback that carried it was conflated away.
+    """
+
+    def __init__(self) -> None:
+        self._anchor: tuple[int, float, int] | None = None   # (rep id, t0, f0)
+        self._pending: int | None = None                     # started, no feedback of it seen yet
+
+    def event(self, ev: RepetitionEvent, fb: Feedback | None = None) -> None:
+        """One start or end event, with the feedback that carried it if any."""
+        if ev.kind == "start" and fb is not None:
+            self._anchor, self._pending = (ev.rep_id, fb.time_s, fb.expert_frame), None
+        elif ev.kind == "start" and (self._anchor is None or self._anchor[0] != ev.rep_id):
+            self._pending = ev.rep_id
+        elif ev.kind == "end":
+            if self._anchor is not None and self._anchor[0] == ev.rep_id:
+                self._anchor = None
+            if self._pending == ev.rep_id:
+                self._pending = None
+
+    def feedback(self, fb: Feedback) -> tuple[float, int] | None:
+        """Take in one feedback (and its events); returns its repetition's anchor."""
+        for ev in fb.events:
+            self.event(ev, fb)
+        if self._pending is not None and self._pending == fb.rep_id:
+            self._anchor, self._pending = (fb.rep_id, fb.time_s, fb.expert_frame), None
+        return self.anchor(fb)
+
+    def anchor(self, fb: Feedback) -> tuple[float, int] | None:
+        """The anchor of ``fb``'s repetition if it is the one under way, else None."""
+        a = self._anchor
+        return (a[1], a[2]) if a is not None and a[0] == fb.rep_id else None
+
+
+class Timeline:
+    """A recorded list of Feedback played against a clock: pause, step, scrub, speed.
+
+    ``expert`` is the name (or file) of the expert the feedback was computed against, if known.
+    """
+
+    def __init__(self, feedbacks: Sequence[Feedback], mode: str, expert: str | None = None):
         if not feedbacks:
             raise CoachLiveError(f"the {mode} holds no feedback frames; check the performer id or the input files")
         self.feedbacks = list(feedbacks)
@@ -48,6 +93,9 @@ class Timeline:
         #: (time, rep id, score) of every repetition end in the recording, in time order
         self.rep_ends = [(fb.time_s, ev.rep_id, ev.score) for fb in self.feedbacks for ev in fb.events
                          if ev.kind == "end"]
+        self.expert = expert
+        anchors = RepAnchors()
+        self._anchors = {id(fb): anchors.feedback(fb) for fb in self.feedbacks}
 
     @property
     def timeline(self) -> "Timeline":
@@ -81,6 +129,13 @@ class Timeline:
         self.advance(now)
         return self.feedbacks[self.index()]
 
+    def rep_anchor(self, fb: Feedback) -> tuple[float, int] | None:
+        """The anchor of ``fb``'s repetition (None: none under way), from the whole recording."""
+        return self._anchors.get(id(fb))
+
+    def expert_spec(self) -> str | None:
+        return self.expert
+
     def fill(self, info: HudInfo) -> None:
         info.mode, info.paused, info.speed = self.mode, self.paused, self.speed
         info.time_s, info.duration_s = self.t - self.start, self.duration
@@ -102,17 +157,21 @@ def next_feedback(source, info: HudInfo, shown: Feedback | None, now: float) -> 
     return shown
 
 
-def session_feedbacks(path: str | Path, performer: str | None = None) -> list[Feedback]:
-    """The feedback messages of a recorded session file (the first performer's, unless named)."""
+def read_session(path: str | Path, performer: str | None = None) -> tuple[list[Feedback], str | None]:
+    """The feedback messages of a recorded session file (the first performer's, unless named),
+    and the expert the engine compared that performer with (its last recorded status), if any."""
     from .. import wire
     from ..io.session import SessionReader
 
     out: list[Feedback] = []
+    experts: dict[str, str] = {}
     for _t, data in SessionReader.open(path).records():
         try:
             msg = wire.decode(data)
         except CoachLiveError:
             continue
+        if msg.kind == "status" and msg.name == "engine" and isinstance(msg.body, dict):
+            experts.update(_engine_experts(msg.body))
         if msg.kind != "feedback":
             continue
         if performer is None:
@@ -122,17 +181,15 @@ def session_feedbacks(path: str | Path, performer: str | None = None) -> list[Fe
     if not out:
         raise CoachLiveError(f"session '{path}' holds no feedback{f' for performer {performer!r}' if performer else ''}; "
                              "record the engine's feedback endpoint (coach-live record) or run 'coach-live compare'")
-    return out
+    return out, experts.get(performer or "")
 
 
-def compare_feedbacks(expert: str, learner: str) -> list[Feedback]:
-    """Offline comparison of a learner recording with an expert (a stored name, an expert file,
-    or a recording to build one from)."""
-    from ..engine.expert import resolve_expert
-    from ..engine.offline import compare_motion
-    from ..io import load_motion
-
-    return compare_motion(resolve_expert(expert), load_motion(learner))
+def _engine_experts(status: dict) -> dict[str, str]:
+    """Performer id → expert name or file, from an engine status message."""
+    performers = status.get("performers")
+    if not isinstance(performers, dict):
+        return {}
+    return {str(pid): str(p["expert"]) for pid, p in performers.items() if isinstance(p, dict) and p.get("expert")}
 
 
 def _control_key(command: dict) -> tuple:
@@ -232,6 +289,7 @@ class LiveSource:
         self.engine_status: dict = {}
         self._last_seq: int | None = None
         self.last_rep: tuple[int, float] | None = None
+        self.anchors = RepAnchors()
         self._poller = None  # over both subscribers; rebuilt when the feedback socket is reopened
 
     def _subscriber(self, topics: tuple[str, ...], conflate: bool):
@@ -246,8 +304,10 @@ class LiveSource:
                 self.last_status_wall = now
                 if isinstance(msg.body, dict) and msg.name == "engine":
                     self.engine_status = msg.body
-            elif msg.kind == "event" and msg.body.kind == "end":
-                self.last_rep = (msg.body.rep_id, msg.body.score if msg.body.score is not None else float("nan"))
+            elif msg.kind == "event" and msg.name == (self.performer or msg.name):  # the performer shown
+                self.anchors.event(msg.body)
+                if msg.body.kind == "end":
+                    self.last_rep = (msg.body.rep_id, msg.body.score if msg.body.score is not None else float("nan"))
         msg = self.feedback.recv(0.0)
         if msg is not None and msg.kind == "feedback":
             fb: Feedback = msg.body
@@ -265,6 +325,7 @@ class LiveSource:
             if self._last_seq is not None and fb.seq > self._last_seq + 1:
                 self.skipped += fb.seq - self._last_seq - 1
             self._last_seq = fb.seq
+            self.anchors.feedback(fb)
             self.received += 1
             self.current, self.last_fb_wall = fb, now
         return self.current
@@ -281,6 +342,14 @@ class LiveSource:
             self._poller.register(self.side.socket, zmq.POLLIN)
         # whole milliseconds, rounded up: pyzmq truncates, and a 0 ms poll would spin
         return bool(self._poller.poll(max(0, math.ceil(timeout_s * 1000.0))))
+
+    def rep_anchor(self, fb: Feedback) -> tuple[float, int] | None:
+        """The anchor of ``fb``'s repetition while it is under way (None: between repetitions)."""
+        return self.anchors.anchor(fb)
+
+    def expert_spec(self) -> str | None:
+        """The expert the engine compares this performer with (from its status), if known yet."""
+        return _engine_experts(self.engine_status).get(self.performer or "")
 
     def connection_state(self, now: float) -> str:
         """'' when feedback is fresh, else a sentence saying why the picture is not moving."""

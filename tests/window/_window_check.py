@@ -86,6 +86,11 @@ def main() -> int:
     check("? shows help", app.state.show_help)
     app.on_char(win, ord("l"))
     check("L cycles level", app.state.level == "joint", app.state.level)
+    bx, by, bw, bh = panel.expert_time_button()
+    click(bx + bw / 2, by + bh / 2)
+    check("expert-time button: own time", app.state.expert_time == "own", app.state.expert_time)
+    app.on_char(win, ord("e"))
+    check("E: back to aligned", app.state.expert_time == "aligned", app.state.expert_time)
     if shutil.which("xdotool"):  # a real pointer click through the X server, end to end
         app.state.sensitivity, app.state.show_help = 0.03, False
         check("arrow back", greens(frame()) > 50)
