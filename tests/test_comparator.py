@@ -118,7 +118,9 @@ def test_slow_first_half_fast_second_half(dj1, dj1_expert):
 
 
 def test_different_proportions_vanish_after_normalisation(dj1, dj1_expert):
-    """DJ1 retargeted onto the Hamner runner's bone lengths, turned 30° and moved 2 m: < 1 mm."""
+    """DJ1 retargeted onto the Hamner runner's bone lengths (its path unchanged), turned 30° and
+    moved 2 m: < 1 mm with the placement fitted once (bone lengths alone; the default placement
+    also scales the path by leg length, see test_placement.py)."""
     from conftest import shared_file
     from coach_live.io import load_motion
     from coach_live.normalize import expert_reference, retarget, yaw_matrix
@@ -132,7 +134,7 @@ def test_different_proportions_vanish_after_normalisation(dj1, dj1_expert):
     assert ratio.max() / ratio.min() > 1.1                       # really another build
     pos = pos @ yaw_matrix(np.radians(30)).T + np.array([2.0, 0.0, -1.0])
     learner = replace(base, positions=pos, valid=ok)
-    feedback, _ = run_compare(dj1_expert, learner)
+    feedback, _ = run_compare(dj1_expert, learner, EngineConfig(placement="once"))
     assert max(float(np.nanmax(f.distance)) for f in feedback) < 0.001
 
 
@@ -155,7 +157,7 @@ def test_run_time_controls(dj1, dj1_expert):
     learner = time_warp(dj1, np.arange(0.0, dj1.duration, 1.25 / dj1.rate_hz))
     from coach_live.engine.comparator import Comparator
 
-    comp = Comparator(dj1_expert, EngineConfig(sensitivity_m=0.01))   # the warp leaves ~2-3 cm
+    comp = Comparator(dj1_expert, EngineConfig(sensitivity_m=0.002))  # the warp leaves ~3-8 mm
     frames = list(learner.frames())
     out = []
     for fr in frames[:120]:
@@ -194,9 +196,14 @@ def test_missing_joints_and_jitter_do_not_break_the_stream(dj1, dj1_expert):
     learner = replace(dj1, positions=pos, valid=valid, times=times)
     feedback, comp = run_compare(dj1_expert, learner)
     assert len(feedback) >= dj1.n_frames - 2
-    ef = np.array([f.expert_frame for f in feedback])
-    assert np.all(np.diff(ef) >= 0)
-    assert np.abs(ef - np.arange(len(ef))).mean() < 2.0
+    inside = [f for f in feedback if not f.cue]          # between repetitions nothing is aligned
+    assert len(inside) >= dj1.n_frames - 10
+    for (k0, _), k1 in zip(comp.segments, [s for s, _ in comp.segments[1:]] + [len(feedback)]):
+        ef = np.array([f.expert_frame for f in inside if k0 <= f.frame < k1])
+        assert np.all(np.diff(ef) >= 0)                  # monotonic within each alignment
+    ef = np.array([f.expert_frame for f in inside])
+    k = np.array([f.frame for f in inside])
+    assert np.abs(ef - k).mean() < 2.0
 
 
 def test_malformed_frames_are_counted_not_raised(dj1, dj1_expert):

@@ -2,14 +2,26 @@
 
 It composes the stages in the order a frame travels:
 
-1. ``Normalizer`` — the learner onto the expert's bone lengths and placement (calibrated over
-   the first ``calibration_s`` seconds, so the first outputs come after that window);
-2. ``BSplineResampler`` — the canonical form at the expert's rate (output frame k);
-3. ``RepetitionTracker`` — SPRING always armed, rest and start-pose cues; a new repetition
-   (or, in continuous motion, a new attempt at the template) restarts 4 and 5;
-4. ``OnlineAligner`` — incremental open-end DTW: the matched expert frame;
-5. ``TemporalAnalyzer`` — tempo and fast/slow/ok per joint;
-6. differences expert − learner, ``Aggregator`` arrows, directive text.
+1. ``Normalizer`` — the learner onto the expert's bone lengths (calibrated over the first
+   ``calibration_s`` seconds, so the first outputs come after that window);
+2. ``BSplineResampler`` — the canonical form at the expert's rate (output frame k), with the
+   learner's raw leg length as one more channel;
+3. ``RepetitionPlacement`` (placement "repetition") — the body put where the expert's is,
+   refitted at each repetition's start on its aligned frames, its path scaled to the
+   expert's size (:mod:`.placement`);
+4. ``RepetitionTracker`` — SPRING always armed, rest and start-pose cues; a new repetition
+   (or, in continuous motion, a new attempt at the template) restarts 5 and 6;
+5. ``OnlineAligner`` — incremental open-end DTW: the matched expert frame;
+6. ``TemporalAnalyzer`` — tempo and fast/slow/ok per joint;
+7. differences expert − learner, ``Aggregator`` arrows, directive text.
+
+Between repetitions.  Once the live match reaches the expert's last frame the repetition is
+over: until the learner is back in the start pose (RMS joint distance to the expert's start,
+root's horizontal position apart, within the tracker's start-pose neighbourhood) or the
+tracker starts the next repetition, frames carry a ``cue`` ("0.6 m back, 0.4 m higher to the
+start") instead of per-joint arrows, are compared with whichever of the expert's end and start
+poses they are nearer (never with an expert frozen at its end while the learner moves on),
+and read ``ok`` in time.  Back at the start pose the alignment restarts at the expert's start.
 
 Live and offline runs use this same object (offline compare streams a file through it), so
 their outputs are identical.  The run-time controls change sensitivity, level, tolerance and
@@ -29,8 +41,9 @@ from ..normalize import Normalizer
 from .aggregate import Aggregator
 from .align import OnlineAligner
 from .config import EngineConfig
-from .directive import BodyFrame
+from .directive import Directive
 from .expert import Expert
+from .placement import RepetitionPlacement
 from .reps import RepetitionTracker, rep_score
 from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
@@ -50,12 +63,16 @@ class Comparator:
         self._expert_vel = np.nan_to_num(expert.velocity)
         self.normalizer = Normalizer(expert.reference, calibration_s=cfg.calibration_s,
                                      placement=cfg.placement, retarget=cfg.retarget)
-        self.spline = BSplineResampler(expert.rate_hz, 3 * j)
+        self.spline = BSplineResampler(expert.rate_hz, 3 * j + 1)     # + the learner's leg length
+        self.placement = None if cfg.placement != "repetition" else RepetitionPlacement(
+            self.joints, self._expert_pos, expert.size, fit_frames=round(cfg.placement_fit_s * expert.rate_hz))
         self.aligner = OnlineAligner(self._expert_pos, band=cfg.band, pattern=cfg.pattern, loss=cfg.loss,
                                      truncation_m=cfg.truncation_m, lag=cfg.lag,
                                      step_weights=cfg.step_weights)
-        self.temporal = TemporalAnalyzer(expert.profile, expert.rate_hz, j,
-                                         threshold=cfg.extremum_threshold, tolerance=cfg.tolerance)
+        self.temporal = TemporalAnalyzer(self._expert_pos, expert.rate_hz, self.joints, profile=expert.profile,
+                                         threshold_s=cfg.extremum_threshold_s, tolerance=cfg.tolerance,
+                                         weights=np.array(cfg.event_weights), part_timing=cfg.part_timing,
+                                         step_weights=cfg.step_weights)
         rep_w = None
         if cfg.rep_joints is not None:
             rep_w = np.array([1.0 if name in cfg.rep_joints else 0.0 for name in self.joints])
@@ -69,8 +86,20 @@ class Comparator:
                                       still_ratio=cfg.rep_still_ratio, near_ratio=cfg.rep_near_ratio)
         self.aggregator = Aggregator(self.joints, level=cfg.level, sensitivity_m=cfg.sensitivity_m,
                                      enabled=cfg.enabled)
-        self.body = BodyFrame(self.joints)
+        self.directive = Directive(self.joints)
         self._last = max(n - 1, 1)
+        # the start pose a learner between repetitions goes back to, root's horizontal position apart
+        self._start = min(max(expert.lead_in, 0), n - 1)
+        self._start_rel = _body_relative(self._expert_pos[self._start])
+        self._end_rel = _body_relative(self._expert_pos[n - 1])
+        # the tracker may restart the alignment only once the match is this close to the expert's end
+        self._end_zone = int(min(0.1 * n, 0.5 * expert.rate_hz)) + 2
+        self._near_m = self.reps.near_m
+        # an expert cut in mid-motion starts moving: its start pose counts only when passed its way
+        start_speed = np.linalg.norm(self._expert_vel[self._start], axis=1).mean()
+        self._start_moves = bool(start_speed >= cfg.rest_speed_mps)
+        self._ones = np.ones(j)
+        self._oks = np.zeros(j, dtype=np.int8)
         self.reset()
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -78,8 +107,18 @@ class Comparator:
         """Forget the stream (a new performer session); run-time settings stay as they are."""
         for stage in (self.normalizer, self.spline, self.aligner, self.temporal, self.reps):
             stage.reset()
+        if self.placement is not None:
+            self.placement.reset()
+        # before the first repetition and after each, until the learner is back at the start pose
+        self._between = True
+        self._between_frames = 0               # frames since the last repetition's end
+        self._cue_rms = math.inf               # the last frame's RMS distance to the start pose
+        self._cue_started = False              # the tracker saw the next repetition begin
+        self._was_rest = False                 # the tracker's rest flag of the last frame
+        self._prev_placed: np.ndarray | None = None   # the last frame's placed pose
+        self._segment_frames = 0               # learner frames since the alignment (re)started
         self._t_first: float | None = None
-        self._meta: deque = deque()            # (k, seq, capture_ns, performer_id, time_s, pose, valid)
+        self._meta: deque = deque()            # (k, seq, capture_ns, performer_id, time_s, pose, valid, size)
         self._events: list[RepetitionEvent] = []
         self._performer = "p1"
         self._last_time = 0.0
@@ -87,7 +126,7 @@ class Comparator:
         self._progress = 0.0
         self._rep_id = -1
         self._sq_sum, self._sq_n = 0.0, 0
-        self.segments: list[tuple[int, int]] = [(0, 0)]   # (first output frame, lead-in) per alignment
+        self.segments: list[tuple[int, int]] = []   # (first output frame, lead-in) per alignment
         self.repetitions: list[RepetitionEvent] = []
         self._counts = {"frames_in": 0, "frames_out": 0, "bad_frames": 0}
         self._last_seq, self._last_capture = 0, 0
@@ -104,19 +143,22 @@ class Comparator:
             return []
         self._performer = frame.performer_id
         out, self._flushed = self._flushed, []
-        for nf in self.normalizer.update(frame):
-            out += self._resampled(self.spline.update(self._spline_item(nf)))
+        norm = self.normalizer
+        for nf, size in zip(norm.update(frame), norm.sizes):
+            out += self._resampled(self.spline.update(self._spline_item(nf, size)))
         return out
 
     def finish(self) -> list[Feedback]:
         """End of stream: flush the calibration buffer, the spline's last outputs and the lag."""
         out, self._flushed = self._flushed, []
-        for nf in self.normalizer.finish():
-            out += self._resampled(self.spline.update(self._spline_item(nf)))
+        norm = self.normalizer
+        for nf, size in zip(norm.finish(), norm.sizes):
+            out += self._resampled(self.spline.update(self._spline_item(nf, size)))
         out += self._resampled(self.spline.finish())
         for ru in self.reps.finish():
             self._rep_events(ru, self._last_time)
-        out += self._aligned(self.aligner.finish())
+        if not self._between:                  # between repetitions the lag was flushed already
+            out += self._aligned(self.aligner.finish())
         if self._events and out:
             out[-1].events.extend(self._events)
             self._events = []
@@ -137,6 +179,20 @@ class Comparator:
             raise ValueError(f"tolerance must be positive, got {tolerance!r}")
         self.temporal.set_tolerance(float(tolerance))
 
+    def set_event_weights(self, weights: object) -> None:
+        """Match extrema with type weight table ``weights`` (4×4, rows/columns V, P, S, E as the
+        source design's Table 4.1) from the next learner event on; ValueError in one line for a
+        table that is not 4×4, finite and ≥ 0."""
+        self.temporal.set_event_weights(weights)
+
+    def set_extremum_threshold(self, seconds: float) -> None:
+        """Segment the signals at run length ``seconds`` (Algorithm 2's threshold, as a duration):
+        finer below the default 0.05 s, coarser above.  The tempo analysis starts over from the
+        next output frame, as at a new repetition; ValueError unless a positive duration."""
+        if not 0 < float(seconds) < math.inf:
+            raise ValueError(f"extremum threshold must be a positive number of seconds, got {seconds!r}")
+        self.temporal.set_extremum_threshold(float(seconds))
+
     def set_joint_enabled(self, name: str, enabled: bool) -> None:
         """Show or hide joint ``name``'s arrow (a disabled joint leaves its group's average)."""
         self.aggregator.set_joint_enabled(name, enabled)
@@ -152,6 +208,8 @@ class Comparator:
     def stats(self) -> dict:
         """Counters and current settings, as the engine process reports them in its status."""
         return {**self._counts, "repetitions": len(self.repetitions), "rep_id": self._rep_id,
+                "between_repetitions": self._between,
+                "placement": None if self.placement is None else self.placement.state(),
                 "calibrated": self.normalizer.calibration is not None, "spline_dropped": self.spline_dropped,
                 "dtw_distance": self.aligner.distance, "progress": self._progress,
                 "level": self.aggregator.level, "sensitivity_m": self.aggregator.sensitivity_m}
@@ -162,12 +220,33 @@ class Comparator:
         return self.spline.dropped
 
     # --- the stages ---------------------------------------------------------------------------
-    def _spline_item(self, nf: Frame) -> tuple[float, np.ndarray, np.ndarray]:
-        """The spline's input; outputs it completes carry this frame's seq and capture time."""
+    def _spline_item(self, nf: Frame, size: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """The spline's input: the pose's coordinates and the raw leg length ``size``; outputs it
+        completes carry this frame's seq and capture time."""
         if self._t_first is None:
             self._t_first = float(nf.time_s)
+            self._begin_placement()
         self._last_seq, self._last_capture = nf.seq, nf.capture_ns
-        return (float(nf.time_s), nf.positions.reshape(-1), np.repeat(nf.valid, 3))
+        y = np.empty(nf.positions.size + 1)
+        y[:-1] = nf.positions.reshape(-1)
+        y[-1] = size
+        v = np.empty(y.size, dtype=bool)
+        v[:-1] = np.repeat(nf.valid, 3)
+        v[-1] = math.isfinite(size)
+        return (float(nf.time_s), y, v)
+
+    def _begin_placement(self) -> None:
+        """The placement's first guess, from the normaliser's calibration (see :mod:`.placement`)."""
+        cal = self.normalizer.calibration
+        if self.placement is None or cal is None:
+            return
+        ref = self.normalizer.reference
+        sizes = np.array(self.normalizer.sizes)
+        sizes = sizes[np.isfinite(sizes)]
+        expert_size = self.expert.size[np.isfinite(self.expert.size)]
+        scale = float(np.median(expert_size) / np.median(sizes)) if len(sizes) and len(expert_size) else 1.0
+        root = cal.rotation.T @ (ref.root_position - cal.translation)     # the learner's mean root there
+        self.placement.begin(cal.rotation, cal.translation, scale, root)
 
     def _k_next(self) -> int:
         return self._counts["frames_out"] + len(self._meta)
@@ -176,24 +255,96 @@ class Comparator:
         out: list[Feedback] = []
         j = len(self.joints)
         for k, t_k, y, v in items:
-            pose = y.reshape(j, 3)
-            valid = self._all_joints if v.all() else v.reshape(j, 3).all(axis=1)
+            pose = y[:-1].reshape(j, 3)
+            size = float(y[-1]) if v[-1] else math.nan
+            valid = self._all_joints if v[:-1].all() else v[:-1].reshape(j, 3).all(axis=1)
             time_s = float(t_k) - (self._t_first or 0.0)
             self._last_time = time_s
-            ru = self.reps.update((pose, self._progress))[0]
-            if ru.realign:
-                out += self._restart(k)
+            if self.placement is not None and k == 0:
+                self.placement.level(pose, self._expert_pos[self._start])
+            placed = pose if self.placement is None else self.placement.apply(pose)
+            if self._prev_placed is None:
+                self._prev_placed = placed
+            ru = self.reps.update((placed, self._progress))[0]
+            leaving = self._was_rest and not ru.at_rest
+            self._was_rest = ru.at_rest
+            if self._between:
+                if self._back_at_start(placed, valid, ru.realign or ru.started or leaving, ru.at_rest):
+                    self._restart(k)
+            elif self._next_begins(placed, valid, ru.realign):
+                out += self._end_repetition(started=True)   # the next one begins at the start pose
+            elif ru.started and self.placement is not None:
+                self.placement.restart()         # a repetition begins: refit where the body is
             self._rep_events(ru, time_s)
-            self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid))
-            out += self._aligned(self.aligner.update((pose, valid)))
+            self._prev_placed = placed
+            if self._between:
+                out.append(self._between_feedback(k, self._last_seq, self._last_capture, self._performer,
+                                                  time_s, pose, valid))
+                continue
+            self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid, size))
+            out += self._aligned(self.aligner.update((placed, valid)))
+            self._segment_frames += 1
+            if self._segment_frames > 2 and self.aligner.live_frame >= self._last - 1:
+                out += self._end_repetition(started=False)  # the expert's end is reached
         return out
 
-    def _restart(self, k: int) -> list[Feedback]:
+    def _next_begins(self, placed: np.ndarray, valid: np.ndarray, realign: bool) -> bool:
+        """Inside a repetition: does the next one begin before the match reached the expert's
+        end?  When the tracker says so (``realign``) near the end, or with the learner back in
+        the start pose (a repetition cut short); never just after the alignment began."""
+        live = self.aligner.live_frame
+        if not realign or live - self.expert.lead_in <= self._end_zone:
+            return False
+        return self._last - live <= self._end_zone or self._rms_start(placed, valid) <= self._near_m
+
+    def _end_repetition(self, started: bool) -> list[Feedback]:
+        """This repetition's comparison is over: the frames still in the fixed lag come out
+        (backtracked from where the match is now, before frames of another pose enter it), and
+        the next ones are between repetitions until the learner is back at the start pose
+        (``started``: the tracker saw the next repetition begin)."""
         out = self._aligned(self.aligner.finish())
-        self.aligner.restart(self.expert.lead_in)
+        self._between = True
+        self._cue_rms, self._cue_started, self._between_frames = math.inf, started, 0
+        return out
+
+    def _rms_start(self, pose: np.ndarray, valid: np.ndarray) -> float:
+        return _rms_to(pose, valid, self._start_rel)
+
+    def _back_at_start(self, placed: np.ndarray, valid: np.ndarray, starting: bool, at_rest: bool) -> bool:
+        """Between repetitions: is the learner back at the expert's start pose?  Yes once the
+        RMS joint distance to it (root's horizontal position and floor apart) is within the
+        tracker's start-pose neighbourhood; and, once the learner has left rest or the tracker
+        has seen the next repetition begin (``starting``), at the closest approach to it
+        wherever that is (a learner whose own start pose differs from the expert's by more
+        than the neighbourhood).  When the expert was cut in mid-motion (it moves at its
+        start), the learner must also be moving its way (positive dot product of the joint
+        steps with the expert's velocity): a squat's start pose with the arms half raised is
+        passed once rising, once lowering, and only the first begins a repetition.  A stream
+        begins between repetitions too ("get into the start position")."""
+        rms = self._rms_start(placed, valid)
+        self._between_frames += 1
+        # the tracker may never see a start (continuous motion far from the expert's start pose):
+        # after as long as the expert lasts, the closest approach begins the next repetition anyway
+        self._cue_started = self._cue_started or starting or self._between_frames > self.expert.n_frames
+        back = rms <= self._near_m or (self._cue_started and rms >= self._cue_rms)
+        self._cue_rms = rms
+        if back and self._start_moves:        # a start pose in mid-motion: passed the right way
+            step = np.where(valid[:, None], placed - self._prev_placed, 0.0)
+            back = not at_rest and float(np.nansum(step * self._expert_vel[self._start])) > 0.0
+        return back
+
+    def _restart(self, k: int) -> list[Feedback]:
+        """A new alignment from output frame ``k`` on (the frames still in the lag come out)."""
+        out = [] if self._between else self._aligned(self.aligner.finish())
+        lead = self.expert.lead_in
+        self.aligner.restart(lead)
         self.temporal.reset()
+        if self.placement is not None:
+            self.placement.restart()
         self._sq_sum, self._sq_n = 0.0, 0
-        self.segments.append((k, self.expert.lead_in))
+        self._between = False
+        self._segment_frames = 0
+        self.segments.append((k, lead))
         return out
 
     def _rep_events(self, ru, time_s: float) -> None:
@@ -212,9 +363,41 @@ class Comparator:
     def _aligned(self, matches: list) -> list[Feedback]:
         out = []
         for m in matches:
-            k, seq, cap, pid, time_s, pose, valid = self._meta.popleft()
+            k, seq, cap, pid, time_s, pose, valid, size = self._meta.popleft()
+            if self.placement is not None:
+                self.placement.observe(pose, valid, size, m.expert_frame)
+                pose = self.placement.apply(pose)
             out.append(self._feedback(k, seq, cap, pid, time_s, pose, valid, m.expert_frame))
         return out
+
+    def _between_feedback(self, k: int, seq: int, cap: int, pid: str, time_s: float, pose: np.ndarray,
+                          valid: np.ndarray) -> Feedback:
+        """A frame between repetitions: compared with the nearer of the expert's end and start
+        poses, no arrow shown (the set keeps its groups, all hidden), ``ok`` in time, and the
+        cue toward the start pose."""
+        self._counts["frames_out"] += 1
+        if self.placement is not None:
+            pose = self.placement.apply(pose)
+        at_end = _rms_to(pose, valid, self._end_rel) < self._rms_start(pose, valid)
+        i = self._last if at_end else self._start
+        e = self._expert_pos[i]
+        j = len(self.joints)
+        diff, dist = np.empty((j, 3)), np.empty(j)
+        _differences(e, pose, valid, diff, dist)
+        self._progress = 1.0
+        agg = self.aggregator
+        events, self._events = self._events, []
+        score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
+        origin, vector, _, _ = agg.arrays(pose, diff)
+        hidden = np.zeros(len(agg.names), dtype=bool)
+        return Feedback(performer_id=pid, seq=seq, frame=k, time_s=time_s, capture_ns=cap, expert_frame=i,
+                        joints=self.joints, learner=pose, expert=e, expert_velocity=self._expert_vel[i],
+                        diff=diff, distance=dist, tempo=self._ones.copy(), timing=self._oks.copy(),
+                        enabled=agg.enabled.copy(), rep_id=self._rep_id, progress=self._progress, score=score,
+                        level=agg.level, sensitivity=agg.sensitivity_m,
+                        arrows=ArrowSet(agg.names, origin, vector, hidden), directive="",
+                        events=events, cue=start_cue(self.directive.axes(pose),
+                                                     self._expert_pos[self._start][0] - pose[0]))
 
     def _feedback(self, k: int, seq: int, cap: int, pid: str, time_s: float, pose: np.ndarray,
                   valid: np.ndarray, i: int) -> Feedback:
@@ -231,7 +414,8 @@ class Comparator:
         score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
         agg = self.aggregator
         origin, vector, visible, length = agg.arrays(pose, diff)
-        text = self.body.largest(agg.names, pose, vector, length, visible, min_m=self.config.directive_min_m)
+        text = self.directive.say(time_s, pose, self._expert_vel[i], agg.matrix, agg.names, vector, length,
+                                  visible, min_m=self.config.directive_min_m)
         events, self._events = self._events, []
         return Feedback(performer_id=pid, seq=seq, frame=k, time_s=time_s, capture_ns=cap, expert_frame=i,
                         joints=self.joints, learner=pose, expert=e, expert_velocity=self._expert_vel[i],
@@ -258,6 +442,41 @@ def _differences(expert: np.ndarray, pose: np.ndarray, valid: np.ndarray, diff: 
             sq_sum += sq
             n += 1
     return sq_sum, n
+
+
+def _body_relative(pose: np.ndarray) -> np.ndarray:
+    """``pose`` less its root's (joint 0's) horizontal position: where in the room it stands
+    apart (the height is kept: a drop jump's start on the box is not its end on the floor)."""
+    out = np.array(pose, dtype=np.float64)
+    out[:, 0] -= out[0, 0]
+    out[:, 2] -= out[0, 2]
+    return out
+
+
+def _rms_to(pose: np.ndarray, valid: np.ndarray, target_rel: np.ndarray) -> float:
+    """RMS joint distance of ``pose`` to a :func:`_body_relative` target, over the valid joints
+    (inf when none is, or the root is not)."""
+    if not valid[0]:
+        return math.inf
+    rel = _body_relative(np.where(valid[:, None], pose, np.nan))
+    d = np.sum((rel - target_rel) ** 2, axis=1)
+    d = d[valid & np.isfinite(d)]
+    return math.sqrt(float(d.mean())) if len(d) else math.inf
+
+
+#: Body-frame words of the start cue, by axis (forward, left, up) and sign.
+_CUE_WORDS = (("forward", "back"), ("to the left", "to the right"), ("higher", "lower"))
+
+
+def start_cue(axes: np.ndarray, to_start: np.ndarray, *, min_m: float = 0.1) -> str:
+    """The between-repetitions cue: the way from the learner's root to the expert's start
+    position (``to_start``, world metres) in the learner's body frame (``axes`` rows forward,
+    left, up), components of at least ``min_m`` largest first, e.g. "1.2 m back to the start";
+    "get into the start position" when the root is already there (the pose still differs)."""
+    comps = axes @ np.asarray(to_start, dtype=np.float64)
+    parts = [f"{abs(c):.1f} m {_CUE_WORDS[a][0 if c > 0 else 1]}"
+             for a, c in sorted(enumerate(comps), key=lambda ac: -abs(ac[1])) if abs(c) >= min_m]
+    return (" and ".join(parts) + " to the start") if parts else "get into the start position"
 
 
 def _well_formed(frame: Frame) -> bool:

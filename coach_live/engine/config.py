@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Mapping
 
 from ..config import check_keys
 from ..errors import ConfigError
 from ..model import GROUP_LEVELS
+from .events import TABLE_4_1, event_weights
 
 
 @dataclass
@@ -15,11 +17,20 @@ class EngineConfig:
     """Tunables of :class:`~coach_live.engine.comparator.Comparator` and of building experts.
 
     Distances are metres, times seconds.  The run-time controls (sensitivity, level, tolerance,
-    enabled joints) start from these values and can be changed while the comparator runs.
+    enabled joints, event weights, extremum threshold) start from these values and can be
+    changed while the comparator runs.
 
     ``lag`` defaults to 3 frames (30 ms at 100 Hz), live and offline alike: that keeps the online
     aligned index within 1 frame mean and 2 frames p95 of the offline optimal path on real pairs,
     which lag 0 does not (DJ2 vs DJ1: lag 0 → 0.79 / 3.5 frames, lag 3 → 0.56 / 2).
+
+    Placement (where the learner's body is put before it is compared; docs/placement.md):
+    ``"repetition"`` (default; optical and file learners) refits yaw and translation at the
+    start of every repetition on its first ``placement_fit_s`` of aligned frames and scales the
+    body's path by the leg-length ratio (:mod:`coach_live.engine.placement`); ``"once"`` fits
+    them once on the first ``calibration_s`` of each stream; ``"per_frame"`` (the engine's
+    choice for inertial learners, whose suit does not know where the body is) places the root
+    on the expert's every frame; ``"none"`` compares where the learner is.
 
     Repetitions (see :mod:`coach_live.engine.reps`): SPRING runs always armed; a match counts
     when its RMS joint distance is at most ``rep_accept_rms_m`` *and* at most
@@ -31,8 +42,9 @@ class EngineConfig:
     """
 
     # normalisation (engine-core's Normalizer)
-    calibration_s: float = 0.5          #: learner window fitted once for bone lengths and placement
-    placement: str = "once"             #: "once", "per_frame" or "none"
+    calibration_s: float = 0.5          #: learner window for bone lengths and the first placement guess
+    placement: str = "repetition"       #: "repetition", "once", "per_frame" or "none" (see below)
+    placement_fit_s: float = 0.25       #: aligned time at each repetition's start that fits its placement
     retarget: bool = True               #: retarget the learner onto the expert's bone lengths
     # frame-level alignment
     pattern: str = "asymmetric"         #: "asymmetric" (expert advances 0..2 per frame) or "symmetric1"
@@ -42,7 +54,9 @@ class EngineConfig:
     lag: int = 3                        #: fixed-lag smoothing in frames (0 = live argmin, asymmetric only)
     step_weights: tuple[float, float, float] = (1.5, 1.0, 1.5)  #: cost weight when the expert advances 0, 1, 2 frames
     # temporal analysis (engine-core's TemporalAnalyzer)
-    extremum_threshold: int = 5         #: consecutive rises/falls that confirm an extremum
+    extremum_threshold_s: float = 0.05  #: rises/falls that confirm an extremum, as a duration (5 samples at 100 Hz)
+    event_weights: tuple[tuple[float, ...], ...] = tuple(map(tuple, TABLE_4_1.tolist()))  #: Table 4.1, rows/columns V, P, S, E
+    part_timing: bool = True            #: tempo per body part (each joint's bone aligned on its own), not one path
     tolerance: float = 0.15             #: tempo within 1 ± tolerance is "ok"
     # spatial feedback
     sensitivity_m: float = 0.03         #: arrows shorter than this are hidden
@@ -65,8 +79,8 @@ class EngineConfig:
         def bad(name: str, why: str) -> None:
             raise ConfigError(f"engine setting '{name}' = {getattr(self, name)!r} is invalid; {why}")
 
-        if self.placement not in ("once", "per_frame", "none"):
-            bad("placement", "use 'once', 'per_frame' or 'none'")
+        if self.placement not in ("repetition", "once", "per_frame", "none"):
+            bad("placement", "use 'repetition', 'once', 'per_frame' or 'none'")
         if self.pattern not in ("asymmetric", "symmetric1"):
             bad("pattern", "use 'asymmetric' or 'symmetric1'")
         if self.loss not in ("truncated", "squared", "euclidean"):
@@ -77,7 +91,7 @@ class EngineConfig:
             bad("band", "use at least 3 expert frames")
         if int(self.lag) < 0 or (self.lag and self.pattern != "asymmetric"):
             bad("lag", "use 0, or a positive number of frames with pattern 'asymmetric'")
-        for name in ("calibration_s", "truncation_m", "tolerance", "rest_speed_mps", "rest_s",
+        for name in ("calibration_s", "placement_fit_s", "truncation_m", "tolerance", "rest_speed_mps", "rest_s",
                      "rep_accept_rms_m", "rep_still_ratio", "rep_near_ratio"):
             if not float(getattr(self, name)) > 0:
                 bad(name, "use a positive number")
@@ -88,13 +102,18 @@ class EngineConfig:
                 tuple(self.step_weights) != (1.0, 1.0, 1.0) and self.pattern != "asymmetric"):
             bad("step_weights", "use three positive weights (expert advancing 0, 1, 2), asymmetric pattern only")
         self.step_weights = tuple(float(w) for w in self.step_weights)
-        if int(self.extremum_threshold) < 1:
-            bad("extremum_threshold", "use at least 1 sample")
+        if not 0 < float(self.extremum_threshold_s) < math.inf:
+            bad("extremum_threshold_s", "use a positive number of seconds (0.05 is 5 samples at 100 Hz)")
+        try:
+            self.event_weights = tuple(map(tuple, event_weights(self.event_weights).tolist()))
+        except ValueError as exc:
+            bad("event_weights", str(exc))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values (lists for tuples), e.g. to store inside an expert file or a summary."""
         d = asdict(self)
         d["step_weights"] = list(d["step_weights"])
+        d["event_weights"] = [list(row) for row in d["event_weights"]]
         if d["rep_joints"] is not None:
             d["rep_joints"] = list(d["rep_joints"])
         return d
