@@ -191,6 +191,22 @@ def leg_length(positions: np.ndarray, valid: np.ndarray, chains: np.ndarray) -> 
         return np.where(sides > 0, total / np.maximum(sides, 1), np.nan)
 
 
+@kernel
+def leg_length_one(pos: np.ndarray, valid: np.ndarray, chains: np.ndarray) -> float:
+    """:func:`leg_length` of one pose (J, 3) in one compiled call (the normaliser's every frame)."""
+    total, sides = 0.0, 0
+    for s in range(chains.shape[0]):
+        h, k, a = chains[s, 0], chains[s, 1], chains[s, 2]
+        if not (valid[h] and valid[k] and valid[a]):
+            continue
+        seg = (math.sqrt((pos[k, 0] - pos[h, 0]) ** 2 + (pos[k, 1] - pos[h, 1]) ** 2 + (pos[k, 2] - pos[h, 2]) ** 2)
+               + math.sqrt((pos[a, 0] - pos[k, 0]) ** 2 + (pos[a, 1] - pos[k, 1]) ** 2 + (pos[a, 2] - pos[k, 2]) ** 2))
+        if np.isfinite(seg):
+            total += seg
+            sides += 1
+    return total / sides if sides else math.nan
+
+
 def _root_relative_torso(positions: np.ndarray, valid: np.ndarray, root: int,
                          torso: np.ndarray) -> np.ndarray:
     """(T, J, 3) root-relative positions of torso joints, NaN where unusable."""
@@ -422,7 +438,7 @@ class Normalizer(Stage):
         return pos, valid
 
     def _emit(self, frame: Frame, pos: np.ndarray, valid: np.ndarray) -> Frame:
-        self.sizes.append(float(leg_length(pos, valid, self._legs)) if len(self._legs) else math.nan)
+        self.sizes.append(leg_length_one(pos, valid, self._legs))
         out, ok = self._kernel.apply_one(self.calibration, pos, valid)
         est = None if frame.estimated is None else self._estimated(frame)
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,

@@ -143,12 +143,18 @@ def test_online_alignment_follows_the_offline_optimal_path(expert_name, learner_
     from conftest import shared_file
     from coach_live.io import load_motion
 
-    cfg = EngineConfig()                            # the default fixed lag (3 frames), as live runs use
+    cfg = EngineConfig(placement="once")            # the default fixed lag (3 frames), as live runs use
     assert cfg.lag == 3
     expert = Expert.build(load_motion(shared_file(fmt.format(expert_name))), expert_name, config=cfg)
-    feedback, comp = run_compare(expert, load_motion(shared_file(fmt.format(learner_name))), cfg)
+    learner = load_motion(shared_file(fmt.format(learner_name)))
+    feedback, comp = run_compare(expert, learner, cfg)
     agree = path_agreement(feedback, comp)
     assert agree["mean_frames"] <= 1.0 and agree["p95_frames"] <= 2.0, agree
+    # with the default placement (refitted on aligned frames) the poses differ a little where the
+    # expert stands still (DJ1's lead-in), and the lag-smoothed path may lead the optimum there
+    feedback, comp = run_compare(expert, learner, EngineConfig())
+    agree = path_agreement(feedback, comp)
+    assert agree["mean_frames"] <= 1.0 and agree["p95_frames"] <= 4.0, agree
 
 
 def test_run_time_controls(dj1, dj1_expert):
@@ -198,7 +204,8 @@ def test_missing_joints_and_jitter_do_not_break_the_stream(dj1, dj1_expert):
     assert len(feedback) >= dj1.n_frames - 2
     inside = [f for f in feedback if not f.cue]          # between repetitions nothing is aligned
     assert len(inside) >= dj1.n_frames - 10
-    for (k0, _), k1 in zip(comp.segments, [s for s, _ in comp.segments[1:]] + [len(feedback)]):
+    for seg, k1 in zip(comp.segments, [s.frame for s in comp.segments[1:]] + [len(feedback)]):
+        k0 = seg.frame
         ef = np.array([f.expert_frame for f in inside if k0 <= f.frame < k1])
         assert np.all(np.diff(ef) >= 0)                  # monotonic within each alignment
     ef = np.array([f.expert_frame for f in inside])

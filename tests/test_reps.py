@@ -138,12 +138,12 @@ def test_three_drop_jumps_are_found_in_a_stream(shared):
     # each repetition restarted the alignment near the expert's start, within a few frames of
     # where it starts (the stream begins between repetitions: its first segment comes at the
     # learner's first start pose)
-    starts = [s for s, _ in comp.segments]
+    starts = [seg.frame for seg in comp.segments]
     ends = [-1] + [ge for _, ge in got]
     for (gs, _), prev_end in zip(got, ends):
         assert any(prev_end < s <= gs + 3 for s in starts), (starts, got)   # at the start pose, before it moves
-    for start, _ in comp.segments:
-        assert feedback[start].expert_frame <= expert.lead_in + 2
+    for seg in comp.segments:
+        assert feedback[seg.frame].expert_frame <= expert.lead_in + 2
 
 
 def test_rest_only_stream_has_no_repetition(shared):

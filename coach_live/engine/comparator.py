@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,6 +48,15 @@ from .placement import RepetitionPlacement
 from .reps import RepetitionTracker, rep_score
 from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
+
+
+class Segment(NamedTuple):
+    """One alignment: from output ``frame`` on, its first frame matched to an expert frame in
+    ``first..lead_in``."""
+
+    frame: int
+    lead_in: int
+    first: int
 
 
 class Comparator:
@@ -90,8 +100,8 @@ class Comparator:
         self._last = max(n - 1, 1)
         # the start pose a learner between repetitions goes back to, root's horizontal position apart
         self._start = min(max(expert.lead_in, 0), n - 1)
-        self._start_rel = _body_relative(self._expert_pos[self._start])
-        self._end_rel = _body_relative(self._expert_pos[n - 1])
+        self._start_rel = floor_relative(self._expert_pos[self._start])
+        self._end_rel = floor_relative(self._expert_pos[n - 1])
         # the tracker may restart the alignment only once the match is this close to the expert's end
         self._end_zone = int(min(0.1 * n, 0.5 * expert.rate_hz)) + 2
         self._near_m = self.reps.near_m
@@ -113,7 +123,9 @@ class Comparator:
         self._between = True
         self._between_frames = 0               # frames since the last repetition's end
         self._cue_rms = math.inf               # the last frame's RMS distance to the start pose
-        self._cue_started = False              # the tracker saw the next repetition begin
+        # a stream's first repetition begins at the first closest approach to the start pose
+        # (the learner has to begin somewhere); later ones once the tracker saw them begin
+        self._cue_started = True
         self._was_rest = False                 # the tracker's rest flag of the last frame
         self._prev_placed: np.ndarray | None = None   # the last frame's placed pose
         self._segment_frames = 0               # learner frames since the alignment (re)started
@@ -126,7 +138,7 @@ class Comparator:
         self._progress = 0.0
         self._rep_id = -1
         self._sq_sum, self._sq_n = 0.0, 0
-        self.segments: list[tuple[int, int]] = []   # (first output frame, lead-in) per alignment
+        self.segments: list[Segment] = []          # one per alignment (re)start
         self.repetitions: list[RepetitionEvent] = []
         self._counts = {"frames_in": 0, "frames_out": 0, "bad_frames": 0}
         self._last_seq, self._last_capture = 0, 0
@@ -269,12 +281,10 @@ class Comparator:
             leaving = self._was_rest and not ru.at_rest
             self._was_rest = ru.at_rest
             if self._between:
-                if self._back_at_start(placed, valid, ru.realign or ru.started or leaving, ru.at_rest):
+                if self._back_at_start(placed, valid, ru.realign or ru.started or leaving):
                     self._restart(k)
             elif self._next_begins(placed, valid, ru.realign):
                 out += self._end_repetition(started=True)   # the next one begins at the start pose
-            elif ru.started and self.placement is not None:
-                self.placement.restart()         # a repetition begins: refit where the body is
             self._rep_events(ru, time_s)
             self._prev_placed = placed
             if self._between:
@@ -310,13 +320,13 @@ class Comparator:
     def _rms_start(self, pose: np.ndarray, valid: np.ndarray) -> float:
         return _rms_to(pose, valid, self._start_rel)
 
-    def _back_at_start(self, placed: np.ndarray, valid: np.ndarray, starting: bool, at_rest: bool) -> bool:
+    def _back_at_start(self, placed: np.ndarray, valid: np.ndarray, starting: bool) -> bool:
         """Between repetitions: is the learner back at the expert's start pose?  Yes once the
         RMS joint distance to it (root's horizontal position and floor apart) is within the
         tracker's start-pose neighbourhood; and, once the learner has left rest or the tracker
-        has seen the next repetition begin (``starting``), at the closest approach to it
-        wherever that is (a learner whose own start pose differs from the expert's by more
-        than the neighbourhood).  When the expert was cut in mid-motion (it moves at its
+        has seen the next repetition begin (``starting``), at the closest approach to it while
+        moving, wherever that is (a learner whose own start pose differs from the expert's by
+        more than the neighbourhood, or in continuous motion).  When the expert was cut in mid-motion (it moves at its
         start), the learner must also be moving its way (positive dot product of the joint
         steps with the expert's velocity): a squat's start pose with the arms half raised is
         passed once rising, once lowering, and only the first begins a repetition.  A stream
@@ -326,25 +336,29 @@ class Comparator:
         # the tracker may never see a start (continuous motion far from the expert's start pose):
         # after as long as the expert lasts, the closest approach begins the next repetition anyway
         self._cue_started = self._cue_started or starting or self._between_frames > self.expert.n_frames
-        back = rms <= self._near_m or (self._cue_started and rms >= self._cue_rms)
+        moving = self.reps.rest.speed >= self.config.rest_speed_mps
+        back = rms <= self._near_m or (self._cue_started and moving and rms >= self._cue_rms)
         self._cue_rms = rms
         if back and self._start_moves:        # a start pose in mid-motion: passed the right way
             step = np.where(valid[:, None], placed - self._prev_placed, 0.0)
-            back = not at_rest and float(np.nansum(step * self._expert_vel[self._start])) > 0.0
+            back = moving and float(np.nansum(step * self._expert_vel[self._start])) > 0.0
         return back
 
     def _restart(self, k: int) -> list[Feedback]:
-        """A new alignment from output frame ``k`` on (the frames still in the lag come out)."""
+        """A new alignment from output frame ``k`` on (the frames still in the lag come out).
+        Its first frame may match any frame of the expert's still lead-in; a stream whose very
+        first frame is in the start pose begins with the expert's first frame (closed begin)."""
+        lead = self.expert.lead_in if k > 0 else 0
+        first = 0
         out = [] if self._between else self._aligned(self.aligner.finish())
-        lead = self.expert.lead_in
-        self.aligner.restart(lead)
+        self.aligner.restart(lead, first)
         self.temporal.reset()
         if self.placement is not None:
             self.placement.restart()
         self._sq_sum, self._sq_n = 0.0, 0
         self._between = False
         self._segment_frames = 0
-        self.segments.append((k, lead))
+        self.segments.append(Segment(k, lead, first))
         return out
 
     def _rep_events(self, ru, time_s: float) -> None:
@@ -444,12 +458,13 @@ def _differences(expert: np.ndarray, pose: np.ndarray, valid: np.ndarray, diff: 
     return sq_sum, n
 
 
-def _body_relative(pose: np.ndarray) -> np.ndarray:
-    """``pose`` less its root's (joint 0's) horizontal position: where in the room it stands
-    apart (the height is kept: a drop jump's start on the box is not its end on the floor)."""
-    out = np.array(pose, dtype=np.float64)
-    out[:, 0] -= out[0, 0]
-    out[:, 2] -= out[0, 2]
+def floor_relative(poses: np.ndarray) -> np.ndarray:
+    """Poses (..., J, 3) less their root's (joint 0's) horizontal position: where in the room
+    the body stands apart (the height is kept: a drop jump's start on the box is not its end on
+    the floor)."""
+    out = np.array(poses, dtype=np.float64)
+    out[..., 0] -= out[..., :1, 0]
+    out[..., 2] -= out[..., :1, 2]
     return out
 
 
@@ -458,7 +473,7 @@ def _rms_to(pose: np.ndarray, valid: np.ndarray, target_rel: np.ndarray) -> floa
     (inf when none is, or the root is not)."""
     if not valid[0]:
         return math.inf
-    rel = _body_relative(np.where(valid[:, None], pose, np.nan))
+    rel = floor_relative(np.where(valid[:, None], pose, np.nan))
     d = np.sum((rel - target_rel) ** 2, axis=1)
     d = d[valid & np.isfinite(d)]
     return math.sqrt(float(d.mean())) if len(d) else math.inf

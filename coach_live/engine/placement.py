@@ -11,8 +11,10 @@ learner pose ``q`` (J, 3) to
   expert's at each matched frame, the learner's raw one at the frame matched to it), so a
   recording and its own cut agree exactly and a differently sized athlete's path (how far the
   body travels, how high the root is, how high it jumps) is brought to the expert's size about
-  the floor (``a`` is the root's floor point at the repetition's start).  It accumulates over every aligned frame of the stream (a body does not change
-  size), from the calibration window's ratio of medians before the first one.
+  the floor (``a`` is the root's floor point at the repetition's start).  It accumulates
+  over the fitting frames (below) of every repetition of the stream (a body does not change
+  size; held within a repetition, so the placement is constant there), from the calibration
+  window's ratio of medians before the first one.
 - ``θ`` (a yaw about +Y) and ``t`` are **refitted at the start of every repetition** (every
   restart of the alignment), over its first ``fit_frames`` aligned frames (frames where the
   expert stalls, e.g. its still lead-in, are left out: they pair no corresponding poses) and
@@ -164,14 +166,14 @@ class RepetitionPlacement:
         the expert frame ``i`` it matched."""
         e = self._expert[i]
         es = self._size[i]
-        if math.isfinite(size) and size > 0 and math.isfinite(es):
-            self._size_e += es
-            self._size_l += size
-            self.scale = self._size_e / self._size_l
         if self._sums[_N] >= self.fit_frames or i == self._last_i:
             self._last_i = i
             return                  # the fit is done, or the expert stalls here (no corresponding pose)
         self._last_i = i
+        if math.isfinite(size) and size > 0 and math.isfinite(es):
+            self._size_e += es
+            self._size_l += size
+            self.scale = self._size_e / self._size_l
         if self._sums[_N] == 0 and valid[self.root]:
             self.anchor = np.array([q[self.root, 0], 0.0, q[self.root, 2]])
         _observe(q, valid, e, self.root, self._torso, self._feet, self._sums)

@@ -34,13 +34,13 @@ def path_agreement(feedbacks: list[Feedback], comp: Comparator) -> dict:
         return {"skipped": f"{len(frames)} x {n} cells is too large for the offline reference"}
     cost = LocalCost(np.nan_to_num(comp.expert.positions), loss=comp.config.loss,
                      truncation_m=comp.config.truncation_m)
-    starts = [s for s, _ in comp.segments] + [int(frames[-1]) + 1 if len(frames) else 0]
+    starts = [seg.frame for seg in comp.segments] + [int(frames[-1]) + 1 if len(frames) else 0]
     err, total, segs = [], 0.0, []
-    for (k0, lead), k1 in zip(comp.segments, starts[1:]):
+    for (k0, lead, first), k1 in zip(comp.segments, starts[1:]):
         sel = (frames >= k0) & (frames < k1)
         if not sel.any():
             continue
-        path, dist = offline_path(cost.matrix(poses[sel]), lead_in=lead,
+        path, dist = offline_path(cost.matrix(poses[sel]), lead_in=lead, first=first,
                                   step_weights=comp.config.step_weights)
         e = np.abs(online[sel] - path)
         err.append(e)

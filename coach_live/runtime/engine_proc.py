@@ -15,12 +15,12 @@ undecodable messages, late (reordered) frames and comparator errors are counted,
 flushes that performer's comparator (``finish()``), forwards an end on ``feedback/<id>`` and
 starts the performer afresh, so a replayed file gives exactly the offline comparison.
 
-Rigid placement per performer: an inertial suit pins the pelvis and does not know where the body
-is in the room, so a placement fitted once would turn the learner's travel into false arrows
-(about 14 cm on a drop jump).  A performer whose stream starts with a frame of source
-``"inertial"`` therefore gets ``placement="per_frame"`` when the engine config says
-``"repetition"`` (its default) or ``"once"``; ``placements`` (from ``[performers.<id>] placement`` in the session config) pins
-a performer's placement whatever its source.  The choice is in each performer's status summary
+Rigid placement per performer (docs/placement.md): an inertial suit pins the pelvis and does not
+know where the body is in the room, so a placement fitted to its frames would turn the learner's
+travel into false arrows (about 14 cm on a drop jump).  A performer whose stream starts with a
+frame of source ``"inertial"`` therefore gets ``placement="per_frame"`` when the engine config
+says ``"repetition"`` (its default) or ``"once"``; ``placements`` (from ``[performers.<id>]
+placement`` in the session config) pins a performer's placement whatever its source.  The choice is in each performer's status summary
 and, once, in ``notices`` of the next ``status/engine``.
 """
 

@@ -18,7 +18,8 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     expert = "squats1"
     placement = "once"          # optional: pins this performer's rigid placement (see below)
 
-A performer's ``placement`` ("once", "per_frame" or "none") overrides both ``[engine.settings]``
+A performer's ``placement`` ("repetition", "once", "per_frame" or "none"; docs/placement.md)
+overrides both ``[engine.settings]``
 and the engine's choice for inertial learners (an inertial suit does not measure where the body
 is in the room, so the engine places each of its frames: ``per_frame``).  A performer table needs
 ``expert``, ``placement`` or both.
