@@ -32,16 +32,17 @@ def _inside(feedback):
                                       ("squatsAsym1", (3.3, 5.2))])
 def test_cut_expert_identical_frames_and_every_repetition(shared, name, cut):
     """An expert cut out of a recording, compared with the whole recording: on the very frames
-    it was cut from every joint is within 2 cm (within 1 cm but for the frames right after a
-    restart), all five squats are found, each one holding its own pelvis minimum, the cut one
-    with its boundaries at the cut (±0.1 s at the start, where the cut's first frames are still)."""
+    it was cut from the median largest arrow is under 2 mm and 99 % of them under 1 cm (the
+    first frame or two after the restart, matched a frame off, reach 1-2 cm), all five squats
+    are found, each one holding its own pelvis minimum, the cut one at the cut's boundaries."""
     motion = load_motion(shared(SQUATS.format(name)))
     expert = Expert.build(motion, "rep", start=cut[0], stop=cut[1])
     feedback, comp = run_compare(expert, motion)
     same = [f for f in _inside(feedback) if cut[0] + 0.05 <= f.time_s <= cut[1] - 0.05]
     assert len(same) >= 0.95 * (cut[1] - cut[0] - 0.1) * motion.rate_hz
     worst = np.array([float(np.nanmax(f.distance)) for f in same])
-    assert worst.max() < 0.02 and np.median(worst) < 0.01, (worst.max(), np.median(worst))
+    assert worst.max() < 0.025 and np.percentile(worst, 99) < 0.01 and np.median(worst) < 0.002, \
+        (worst.max(), np.percentile(worst, 99), np.median(worst))
     reps = comp.repetitions
     assert len(reps) == 5, [(r.start_s, r.end_s) for r in reps]
     for r, t_min in zip(reps, MINIMA[name]):

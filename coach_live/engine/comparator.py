@@ -50,6 +50,10 @@ from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
 
 
+#: Expert frames a restarted alignment's first frame may match beyond the still lead-in.
+_START_SLACK = 3
+
+
 class Segment(NamedTuple):
     """One alignment: from output ``frame`` on, its first frame matched to an expert frame in
     ``first..lead_in``."""
@@ -321,34 +325,45 @@ class Comparator:
         return _rms_to(pose, valid, self._start_rel)
 
     def _back_at_start(self, placed: np.ndarray, valid: np.ndarray, starting: bool) -> bool:
-        """Between repetitions: is the learner back at the expert's start pose?  Yes once the
-        RMS joint distance to it (root's horizontal position and floor apart) is within the
-        tracker's start-pose neighbourhood; and, once the learner has left rest or the tracker
-        has seen the next repetition begin (``starting``), at the closest approach to it while
-        moving, wherever that is (a learner whose own start pose differs from the expert's by
-        more than the neighbourhood, or in continuous motion).  When the expert was cut in mid-motion (it moves at its
-        start), the learner must also be moving its way (positive dot product of the joint
-        steps with the expert's velocity): a squat's start pose with the arms half raised is
-        passed once rising, once lowering, and only the first begins a repetition.  A stream
-        begins between repetitions too ("get into the start position")."""
+        """Between repetitions: is the learner back at the expert's start pose?
+
+        For an expert that starts still: once the RMS joint distance to it (root's horizontal
+        position apart) is within the tracker's start-pose neighbourhood (the alignment's begin
+        is open over the still lead-in), or, without a lead-in, at the closest approach there.  For an expert cut in mid-motion (it moves at its
+        start): at the closest approach to that pose (the RMS stops falling), within the
+        neighbourhood, moving its way (positive dot product of the joint steps with the
+        expert's velocity): a squat's start pose with the arms half raised is passed once
+        rising, once lowering, and only the first begins a repetition, where it matches best.
+        Once the learner has left rest or the tracker has seen the next repetition begin
+        (``starting``), the closest approach while moving counts wherever it is (a learner
+        whose own start pose differs from the expert's by more than the neighbourhood, or in
+        continuous motion).  A stream begins between repetitions too ("get into the start
+        position") and its first repetition at such a closest approach.
+        """
         rms = self._rms_start(placed, valid)
         self._between_frames += 1
         # the tracker may never see a start (continuous motion far from the expert's start pose):
         # after as long as the expert lasts, the closest approach begins the next repetition anyway
         self._cue_started = self._cue_started or starting or self._between_frames > self.expert.n_frames
         moving = self.reps.rest.speed >= self.config.rest_speed_mps
-        back = rms <= self._near_m or (self._cue_started and moving and rms >= self._cue_rms)
-        self._cue_rms = rms
-        if back and self._start_moves:        # a start pose in mid-motion: passed the right way
+        closest = rms >= self._cue_rms
+        if self._start_moves:                 # a start pose in mid-motion: its closest approach, passed its way
             step = np.where(valid[:, None], placed - self._prev_placed, 0.0)
-            back = moving and float(np.nansum(step * self._expert_vel[self._start])) > 0.0
+            back = (closest and moving and (rms <= self._near_m or self._cue_started)
+                    and float(np.nansum(step * self._expert_vel[self._start])) > 0.0)
+        elif self.expert.lead_in == 0:        # a start without a still lead-in to begin in: its closest approach
+            back = closest and (rms <= self._near_m or (self._cue_started and moving))
+        else:                                 # a still start: anywhere in it (the alignment's begin is open)
+            back = rms <= self._near_m or (self._cue_started and moving and closest)
+        self._cue_rms = rms
         return back
 
     def _restart(self, k: int) -> list[Feedback]:
         """A new alignment from output frame ``k`` on (the frames still in the lag come out).
-        Its first frame may match any frame of the expert's still lead-in; a stream whose very
-        first frame is in the start pose begins with the expert's first frame (closed begin)."""
-        lead = self.expert.lead_in if k > 0 else 0
+        Its first frame may match any frame of the expert's still lead-in, or of its first
+        ``_START_SLACK`` frames (a closest approach is seen a frame or two after it); a stream
+        whose very first frame is in the start pose begins with the expert's first frame."""
+        lead = max(self.expert.lead_in, _START_SLACK) if k > 0 else 0
         first = 0
         out = [] if self._between else self._aligned(self.aligner.finish())
         self.aligner.restart(lead, first)
