@@ -4,16 +4,26 @@ It sits below both the normaliser and the engine (the normaliser is a stage too)
 imports upward.
 
 A stage takes items one at a time and returns zero or more outputs per item; ``finish`` flushes
-what the end of the stream releases; ``reset`` returns it to its freshly-constructed state;
-``batch`` is the reference for the whole stream at once.  One conformance suite
-(``tests/test_stage_conformance.py``) checks the normaliser and every concrete subclass found
-under ``coach_live.engine``: streamed == batch, reset reproduces, memory bounded, deterministic.
+what the end of the stream releases; ``reset`` returns it to its freshly-constructed state.
+One conformance suite (``tests/test_stage_conformance.py``) checks the normaliser and every
+concrete subclass found under ``coach_live.engine``: reset reproduces, memory bounded,
+deterministic, and — for the stages that have one — streamed == ``batch``.
+
+``batch`` is an *independent* reference for the whole stream at once, a second computation of
+the same outputs written differently (numpy over all items, or the algorithm as its paper
+states it), so that streamed == batch checks something.  Stages with one: ``Normalizer``,
+``BSplineResampler``, ``ExtremumTracker``, ``OnlineEventDTW``, ``Aggregator``, ``Spring``,
+``RestDetector``.  Stages without one, whose batch would only be the stream itself:
+``OnlineAligner`` (fixed-lag online DTW: its column kernels are held to ``offline_path`` and
+``direct_cost_matrix`` in its own tests), ``RepetitionTracker`` (the repetition state machine
+over ``Spring`` and ``RestDetector``, which have references) and ``TemporalAnalyzer`` (the
+tempo state machine over the extremum tracker and the event DTW, which have references); for
+them ``batch`` raises ``NotImplementedError``.
 """
 
 from __future__ import annotations
 
 import abc
-import copy
 from typing import Any
 
 import numpy as np
@@ -35,19 +45,10 @@ class Stage(abc.ABC):
         """Back to the freshly-constructed state (same parameters, no history)."""
 
     def batch(self, items: list) -> list:
-        """The whole stream at once: outputs of ``update`` over ``items`` then ``finish``.
-
-        The default streams through a fresh copy (this instance is left untouched); stages with
-        an independent offline implementation override it so the conformance suite compares two
-        different computations.
-        """
-        fresh = copy.deepcopy(self)
-        fresh.reset()
-        out: list = []
-        for item in items:
-            out.extend(fresh.update(item))
-        out.extend(fresh.finish())
-        return out
+        """The outputs of ``update`` over ``items`` then ``finish``, computed independently of
+        them (see the module docstring); this instance is left untouched.  Only stages with
+        such a reference implement it."""
+        raise NotImplementedError(f"{type(self).__name__} has no independent batch reference")
 
     @classmethod
     def _unit_test_params(cls) -> list[dict]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from coach_live.engine.aggregate import Aggregator
-from coach_live.engine.directive import BodyFrame
+from coach_live.engine.directive import Directive
 from coach_live.model import JOINTS, Skeleton
 
 
@@ -68,15 +68,16 @@ def test_disabled_joints_leave_the_average_and_hide_their_arrow():
     assert all(a.visible for a in agg.update((learner, diff))[0])
 
 
-def test_the_directive_speaks_of_the_longest_visible_arrow():
+def test_the_directive_speaks_of_a_visible_arrow_only():
     learner, diff = _data(3)
     diff[JOINTS.index("head")] = [0.0, 0.5, 0.0]
     agg = Aggregator(JOINTS, sensitivity_m=0.0)
-    body = BodyFrame(JOINTS)
+    directive = Directive(JOINTS)
 
     def said() -> str:
         origin, vector, visible, length = agg.arrays(learner, diff)
-        return body.largest(agg.names, learner, vector, length, visible, min_m=0.0)
+        return directive.say(0.0, learner, np.zeros_like(learner), agg.matrix, agg.names, vector, length,
+                             visible, min_m=0.0)
 
     assert said().startswith("head: 50 cm higher")
     agg.set_joint_enabled("head", False)

@@ -1,9 +1,11 @@
 """One conformance suite for every incremental stage: the normaliser and all under ``coach_live.engine``.
 
 For each concrete :class:`Stage` subclass found by walking the package and each of its
-``_unit_test_params()``: streamed outputs equal ``batch()`` (1e-12), ``reset()`` then re-streaming
-reproduces them exactly, outputs are deterministic across instances, and state stays bounded
-(pickled size after 4n items ≤ after n items + a small constant).
+``_unit_test_params()``: ``reset()`` then re-streaming reproduces the outputs exactly, outputs
+are deterministic across instances, and state stays bounded (pickled size after 4n items ≤
+after n items + a small constant).  Streamed outputs equal ``batch()`` (1e-12) for the stages
+with an independent batch reference; the others are exactly the ones :mod:`coach_live.stage`
+names as having none.
 """
 
 from __future__ import annotations
@@ -13,11 +15,14 @@ import importlib
 import inspect
 import pickle
 import pkgutil
+import re
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
 import coach_live.engine as engine
+import coach_live.stage as stage_module
 from coach_live.stage import Stage
 from coach_live.normalize import Normalizer
 
@@ -35,8 +40,17 @@ def _stage_classes() -> list[type]:
     return sorted(found, key=lambda c: (c.__module__, c.__name__))
 
 
+#: Stages whose batch would only stream a copy of themselves (see coach_live.stage).
+NO_BATCH_REFERENCE = {"OnlineAligner", "RepetitionTracker", "TemporalAnalyzer"}
+
+
+def _has_batch(cls: type) -> bool:
+    return cls.batch is not Stage.batch
+
+
 CASES = [pytest.param(cls, i, id=f"{cls.__name__}-{i}")
          for cls in _stage_classes() for i in range(len(cls._unit_test_params()))]
+BATCH_CASES = [c for c in CASES if _has_batch(c.values[0])]
 
 
 def assert_same(a, b, tol: float, where: str = "output") -> None:
@@ -45,8 +59,8 @@ def assert_same(a, b, tol: float, where: str = "output") -> None:
         assert type(a) is type(b), where
         for f in dataclasses.fields(a):
             assert_same(getattr(a, f.name), getattr(b, f.name), tol, f"{where}.{f.name}")
-    elif isinstance(a, (list, tuple)):
-        assert isinstance(b, (list, tuple)) and len(a) == len(b), f"{where}: length {len(a)} vs {len(b)}"
+    elif isinstance(a, Sequence) and not isinstance(a, str):      # lists, tuples, ArrowSets
+        assert isinstance(b, Sequence) and len(a) == len(b), f"{where}: length {len(a)} vs {len(b)}"
         for i, (x, y) in enumerate(zip(a, b)):
             assert_same(x, y, tol, f"{where}[{i}]")
     elif isinstance(a, dict):
@@ -76,7 +90,7 @@ def _stream(stage: Stage, items: list) -> list:
     return out
 
 
-@pytest.mark.parametrize("cls,case", CASES)
+@pytest.mark.parametrize("cls,case", BATCH_CASES)
 def test_stream_equals_batch(cls, case):
     params = cls._unit_test_params()[case]
     items = cls._conformance_inputs(params, N_ITEMS, np.random.default_rng(case))
@@ -114,6 +128,22 @@ def test_state_bounded(cls, case):
 def test_every_engine_stage_is_collected():
     names = {c.__name__ for c in _stage_classes()}
     assert {"BSplineResampler", "ExtremumTracker", "OnlineEventDTW", "TemporalAnalyzer", "Normalizer"} <= names
+
+
+def test_stages_without_a_batch_reference_are_the_documented_ones():
+    """No stage claims a reference it lacks: those without are the ones the stage module's
+    docstring names, their ``batch`` refuses, and every stage with one is named there too."""
+    classes = _stage_classes()
+    assert {c.__name__ for c in classes if not _has_batch(c)} == NO_BATCH_REFERENCE
+    doc = " ".join(stage_module.__doc__.split())
+    with_ref, without = doc.split("Stages with one:")[1].split("Stages without one")
+    assert {c.__name__ for c in classes if _has_batch(c)} == set(re.findall(r"``(\w+)``", with_ref))
+    for cls in classes:
+        if not _has_batch(cls):
+            assert f"``{cls.__name__}``" in without
+            params = cls._unit_test_params()[0]
+            with pytest.raises(NotImplementedError, match=cls.__name__):
+                cls(**params).batch(cls._conformance_inputs(params, 3, np.random.default_rng(0)))
 
 
 def test_comparison_helper_can_fail():

@@ -118,6 +118,20 @@ class Aggregator(Stage):
         origin, vector, visible, _ = self.arrays(*item)
         return [ArrowSet(self.names, origin, vector, visible)]
 
+    def batch(self, items: list) -> list[ArrowSet]:
+        """The independent reference: every frame at once as one matrix product per quantity
+        (numpy), non-finite coordinates counted as 0 as the kernel leaves them out."""
+        if not items:
+            return []
+        zero = dict(nan=0.0, posinf=0.0, neginf=0.0)
+        learner = np.nan_to_num(np.array([x for x, _ in items], dtype=np.float64), **zero)   # (T, J, 3)
+        diff = np.nan_to_num(np.array([d for _, d in items], dtype=np.float64), **zero)
+        origin = np.einsum("gj,tjk->tgk", self.matrix, learner)
+        vector = np.einsum("gj,tjk->tgk", self.matrix, diff)
+        length = np.linalg.norm(vector, axis=2)
+        visible = self.live & (length >= self.sensitivity_m) & (length > 0.0)
+        return [ArrowSet(self.names, origin[t], vector[t], visible[t]) for t in range(len(items))]
+
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
         from ..model import JOINTS
@@ -127,5 +141,8 @@ class Aggregator(Stage):
     @classmethod
     def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
         j = len(params["joints"])
-        return [(rng.normal(size=(j, 3)), rng.normal(scale=0.05, size=(j, 3))) for _ in range(n)]
+        items = [(rng.normal(size=(j, 3)), rng.normal(scale=0.05, size=(j, 3))) for _ in range(n)]
+        for k in range(0, n, 7):                       # now and then a joint not measured
+            items[k][k % 2][k % j, k % 3] = np.nan
+        return items
 

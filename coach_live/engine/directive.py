@@ -1,9 +1,36 @@
-"""Directive text: the largest difference said in the athlete's own body frame.
+"""Directive text: what a coach would say first, in the athlete's own body frame.
 
-The source design's future work asked for explicit directive feedback; this turns the largest
-visible arrow into a short instruction such as ``right wrist: 8 cm higher, 3 cm forward``.
-The body frame comes from the learner's pose: *up* is world +Y (gravity), *left* the horizontal
-direction from the right hip/shoulder to the left one, *forward* = left × up (right-handed).
+The source design's future work asked for explicit directive feedback; this turns one of the
+arrows drawn into a short instruction such as ``right wrist: 8 cm higher, 3 cm forward``.
+
+Which arrow (the ranking rule), per output frame:
+
+1. **Only arrows that are drawn.**  An arrow counts when it is visible: long enough for the
+   sensitivity in force and with an enabled joint (the Aggregator's ``visible``).  A hidden
+   joint's name is therefore never said, a sensitivity above every arrow says nothing, and the
+   part named is the arrow's group at the level in force (``right forearm``, ``torso``).
+2. **A planted foot's offset is no correction.**  A part made only of foot joints (ankle, heel,
+   toe) is passed over while each of them is still both in the learner and in the expert at the
+   aligned frame (speed, smoothed over ``STILL_SMOOTHING_S``, below ``PLANTED_SPEED_MPS``; the
+   expert's alone on a stream's first frame, where the learner has no speed yet).  With
+   both ends still the difference is a constant stance offset — feet wider, one foot a step
+   back — not a fault of the movement being coached, and while it lasts it would hide every
+   real correction behind it.  A foot that the expert moves and the learner does not (or the
+   reverse) is a correction and can be named.  The arrow itself is still drawn.
+3. **Trunk before extremities.**  Of the rest, the arrow with the largest *relevance* =
+   length × weight is named.  A joint's weight is ``RELEVANCE_DECAY`` (0.8) to the power of its
+   distance in bones from the trunk (:data:`~coach_live.model.TORSO_JOINTS`: 1; elbows, knees
+   and the head: 0.8; wrists and ankles: 0.64; hands, heels and toes: 0.51); a group's weight is
+   the mean of its joints' with the arrow's own averaging weights.  An error near the root of
+   the body tree displaces everything beyond it, and by more the further out (a few degrees of
+   lean move the hands further than the hips), so a coach corrects it first: a hips difference
+   is named before a wrist difference of up to 1/0.64 ≈ 1.56 times its length.  Equal
+   relevance: the first group in order.
+
+The words: the body frame comes from the learner's pose: *up* is world +Y (gravity), *left*
+the horizontal direction from the right hip/shoulder to the left one, *forward* = left × up
+(right-handed).  Components of at least ``min_m`` (and 1 cm once rounded) are said, largest
+first.
 """
 
 from __future__ import annotations
@@ -13,8 +40,24 @@ from typing import Sequence
 import numpy as np
 
 from ..jit import kernel
+from ..model import PARENTS, TORSO_JOINTS
 
 _SIDE = {"r": "right", "l": "left"}
+
+#: Each bone further from the trunk multiplies a joint's relevance by this.
+RELEVANCE_DECAY = 0.8
+#: A foot joint slower than this (m/s, smoothed), in the learner and in the expert, is planted.
+#: On the real OpenCap squats (feet on the floor throughout) both feet are below it in 93 % of
+#: the learner's output frames (the normalised feet drift by about 0.1 m/s), on the drop jumps
+#: only in the stance phases (about 40 %); a swinging foot moves at 1–3 m/s.
+PLANTED_SPEED_MPS = 0.15
+#: Time constant (s) of the exponential smoothing of the foot speeds: it averages out the
+#: frame-to-frame jitter of a planted foot without delaying a step by more than a few frames.
+STILL_SMOOTHING_S = 0.1
+#: Successive poses further apart in time than this (s), or going back, restart the speeds.
+MAX_GAP_S = 0.25
+#: The joints of the foot, by name after the side prefix.
+FOOT_PARTS = ("ankle", "heel", "toe")
 
 
 def pretty_name(name: str) -> str:
@@ -25,6 +68,20 @@ def pretty_name(name: str) -> str:
     return " ".join(parts)
 
 
+def trunk_distance(joint: str) -> int:
+    """Bones between ``joint`` and the trunk in the full body tree (0 for a trunk joint)."""
+    d = 0
+    while joint not in TORSO_JOINTS:
+        joint = PARENTS[joint]
+        d += 1
+    return d
+
+
+def relevance_weights(joints: Sequence[str]) -> np.ndarray:
+    """(J,) ``RELEVANCE_DECAY ** trunk_distance``: how much a metre of difference at each joint counts."""
+    return np.array([RELEVANCE_DECAY ** trunk_distance(j) for j in joints])
+
+
 #: Words of the three body axes, by sign: code 2·axis + (0 positive, 1 negative); axes up, forward, left.
 _WORDS = ("higher", "lower", "forward", "back", "to the left", "to the right")
 
@@ -33,14 +90,36 @@ _TEXTS: dict[tuple, str] = {}
 _MAX_TEXTS = 4096
 
 
-class BodyFrame:
-    """Forward/left/up axes of a learner pose (J, 3) from its hips and shoulders."""
+class Directive:
+    """The directive of one performer's stream of output frames (see the module docstring).
+
+    It keeps the smoothed joint speeds of the learner and the expert from frame to frame, so
+    it is fed every output frame in time order; a time that goes back or jumps by more than
+    ``MAX_GAP_S`` (a new stream, a pause between repetitions) starts them again.
+    """
 
     def __init__(self, joints: Sequence[str]) -> None:
+        joints = tuple(joints)
         pairs = [(joints.index(f"l_{p}"), joints.index(f"r_{p}"))
                  for p in ("hip", "shoulder") if f"l_{p}" in joints and f"r_{p}" in joints]
         self._left = np.array([li for li, _ in pairs], dtype=np.int64)
         self._right = np.array([ri for _, ri in pairs], dtype=np.int64)
+        self.relevance = relevance_weights(joints)
+        self.foot = np.array([j.split("_", 1)[-1] in FOOT_PARTS for j in joints])
+        j = len(joints)
+        self._prev = np.zeros((j, 3))                    # the last learner pose
+        self._lv = np.zeros((j, 3))                      # smoothed learner velocity
+        self._ev = np.zeros((j, 3))                      # smoothed expert velocity
+        self._known = np.zeros(j, dtype=bool)           # the learner velocity has a value
+        self._t = np.zeros(1)                            # time of the last frame (NaN: none yet)
+        self.planted = np.zeros(j, dtype=bool)          #: per joint: still in learner and expert (last frame)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (no speeds yet)."""
+        self._t[0] = np.nan
+        self._known[:] = False
+        self.planted[:] = False
 
     def axes(self, pose: np.ndarray) -> np.ndarray:
         """(3, 3) rows forward, left, up in world coordinates (forward +Z, left +X when the pose
@@ -49,12 +128,52 @@ class BodyFrame:
         _body_axes(pose, self._left, self._right, out)
         return out
 
-    def largest(self, names: Sequence[str], pose: np.ndarray, vectors: np.ndarray, lengths: np.ndarray,
-                visible: np.ndarray, *, min_m: float = 0.01) -> str:
-        """The directive for the longest visible of ``vectors`` (G, 3) of parts ``names`` on
-        ``pose``, said in its body frame; '' when none is visible or nothing is left to say."""
-        g, *words = _largest_words(pose, self._left, self._right, vectors, lengths, visible, min_m)
+    def say(self, time_s: float, pose: np.ndarray, expert_velocity: np.ndarray, matrix: np.ndarray,
+            names: Sequence[str], vectors: np.ndarray, lengths: np.ndarray, visible: np.ndarray,
+            *, min_m: float = 0.01) -> str:
+        """The directive for this output frame: learner ``pose`` (J, 3) at ``time_s``, the expert's
+        velocity (J, 3) at the aligned frame, and the arrows — groups ``names`` averaging the
+        joints by the rows of ``matrix`` (G, J), their ``vectors`` (G, 3), ``lengths`` and
+        ``visible`` flags; '' when no arrow qualifies or nothing is left to say."""
+        _track(float(time_s), pose, expert_velocity, self._prev, self._lv, self._ev, self._known, self._t,
+               STILL_SMOOTHING_S, MAX_GAP_S, PLANTED_SPEED_MPS, self.planted)
+        g, *words = _choose(pose, self._left, self._right, matrix, self.relevance, self.foot, self.planted,
+                            vectors, lengths, visible, float(min_m))
         return _text(names[g], tuple(words)) if g >= 0 else ""
+
+
+@kernel
+def _track(time_s: float, pose: np.ndarray, expert_vel: np.ndarray, prev: np.ndarray, lv: np.ndarray,
+           ev: np.ndarray, known: np.ndarray, t_last: np.ndarray, tau_s: float, max_gap_s: float,
+           still_mps: float, planted: np.ndarray) -> None:
+    """Smooth the learner's velocity (backward differences of successive poses) and the expert's
+    exponentially with time constant ``tau_s``; ``planted[j]`` = both below ``still_mps``, or
+    the expert's alone while the learner's is unknown.  The same time again changes nothing; a
+    time going back or a gap above ``max_gap_s`` restarts (the learner's velocity unknown until
+    the next pose).  A joint not finite in a pose has no learner velocity until it has two
+    finite poses in a row."""
+    dt = time_s - t_last[0]
+    if dt == 0.0:
+        return
+    restart = not (dt > 0.0 and dt <= max_gap_s)
+    a = 1.0 if restart else dt / (tau_s + dt)
+    for j in range(pose.shape[0]):
+        fin = np.isfinite(pose[j, 0]) and np.isfinite(pose[j, 1]) and np.isfinite(pose[j, 2])
+        for k in range(3):
+            ev[j, k] += a * (expert_vel[j, k] - ev[j, k])
+        if restart or not fin or not np.isfinite(prev[j, 0] + prev[j, 1] + prev[j, 2]):
+            known[j] = False
+        else:
+            b = a if known[j] else 1.0
+            for k in range(3):
+                lv[j, k] += b * ((pose[j, k] - prev[j, k]) / dt - lv[j, k])
+            known[j] = True
+        for k in range(3):
+            prev[j, k] = pose[j, k]
+        ls = (lv[j, 0] ** 2 + lv[j, 1] ** 2 + lv[j, 2] ** 2) ** 0.5
+        es = (ev[j, 0] ** 2 + ev[j, 1] ** 2 + ev[j, 2] ** 2) ** 0.5
+        planted[j] = es < still_mps and (ls < still_mps or not known[j])
+    t_last[0] = time_s
 
 
 @kernel
@@ -98,14 +217,27 @@ def _words(f: float, l: float, u: float, min_m: float) -> tuple[int, int, int, i
 
 
 @kernel
-def _largest_words(pose: np.ndarray, left: np.ndarray, right: np.ndarray, vectors: np.ndarray,
-                   lengths: np.ndarray, visible: np.ndarray,
-                   min_m: float) -> tuple[int, int, int, int, int, int, int, int]:
-    """(g, *_words) for the longest visible arrow g (the first of equals; −1 when none)."""
+def _choose(pose: np.ndarray, left: np.ndarray, right: np.ndarray, matrix: np.ndarray, relevance: np.ndarray,
+            foot: np.ndarray, planted: np.ndarray, vectors: np.ndarray, lengths: np.ndarray,
+            visible: np.ndarray, min_m: float) -> tuple[int, int, int, int, int, int, int, int]:
+    """(g, *_words) for the visible arrow g of largest relevance that is not a planted foot (the
+    first of equals; −1 when none), by the ranking rule of the module docstring."""
     g, best = -1, -1.0
     for i in range(len(lengths)):
-        if visible[i] and lengths[i] > best:
-            g, best = i, lengths[i]
+        if not visible[i]:
+            continue
+        weight, total, all_planted = 0.0, 0.0, True
+        for j in range(matrix.shape[1]):
+            w = matrix[i, j]
+            if w != 0.0:
+                weight += w * relevance[j]
+                total += w
+                all_planted = all_planted and foot[j] and planted[j]
+        if all_planted or total <= 0.0:
+            continue
+        r = lengths[i] * weight / total
+        if r > best:
+            g, best = i, r
     if g < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0
     axes = np.empty((3, 3))
@@ -128,4 +260,3 @@ def _text(name: str, words: tuple[int, ...]) -> str:
         if len(_TEXTS) < _MAX_TEXTS:
             _TEXTS[key] = text
     return text
-

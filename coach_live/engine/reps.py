@@ -239,6 +239,48 @@ class Spring(Stage):
             return SpringMatch(int(self._state[3]), int(self._state[4]), float(self._fstate[1]))
         return None
 
+    def batch(self, items: list) -> list[SpringMatch]:
+        """The independent reference: SPRING as Sakurai et al. write it, cell by cell —
+        d(t, i) = min(horizontal d(t−1, i) + w_h c, diagonal d(t−1, i−1) + w_d c, vertical
+        d(t, i−1) + w_v c), row 0 may start anew at t — with the local costs from numpy and the
+        same tie order (a new start, then horizontal, diagonal, vertical)."""
+        tpl = self.cost.planes.transpose(2, 0, 1)                    # (N, J, 3)
+        w, tau2, loss = self.cost.weights, self.cost.tau2, self.cost.loss_code
+        wh, wd, wv = self.step_weights
+        d_prev, s_prev = np.full(self.n, _INF), np.zeros(self.n, dtype=np.int64)
+        dmin, ts, te = _INF, -1, -1
+        out = []
+        for t, item in enumerate(items):
+            x, armed = item if isinstance(item, tuple) else (item, True)
+            x = np.asarray(x, dtype=np.float64)
+            seen = np.isfinite(x).all(axis=1)
+            sq = ((tpl[:, seen] - x[seen]) ** 2).sum(axis=2)                # (N, seen joints)
+            c = ((np.minimum(sq, tau2) if loss == 0 else sq) * w[seen]).sum(axis=1)
+            c = np.sqrt(c) if loss == 2 else c
+            if not seen.all():                                          # seen_cost: scale up, or the most
+                full = tau2 * w.sum() if loss == 0 else _INF
+                c = c * (w.sum() / w[seen].sum()) if w[seen].sum() > 0 else np.full(self.n, full)
+            d, s = np.empty(self.n), np.empty(self.n, dtype=np.int64)
+            for i in range(self.n):
+                best, start = d_prev[i] + wh * c[i], s_prev[i]
+                if i == 0 and armed and wd * c[0] <= best:
+                    best, start = wd * c[0], t
+                elif i > 0 and d_prev[i - 1] + wd * c[i] < best:
+                    best, start = d_prev[i - 1] + wd * c[i], s_prev[i - 1]
+                if i > 0 and d[i - 1] + wv * c[i] < best:
+                    best, start = d[i - 1] + wv * c[i], s[i - 1]
+                d[i], s[i] = best, start
+            if dmin <= self.threshold and np.all((d >= dmin) | (s > te)):
+                out.append(SpringMatch(int(ts), int(te), float(dmin)))
+                d[s <= te] = _INF
+                dmin = _INF
+            if d[-1] <= self.threshold and d[-1] < dmin:
+                dmin, ts, te = d[-1], s[-1], t
+            d_prev, s_prev = d, s
+        if dmin <= self.threshold:
+            out.append(SpringMatch(int(ts), int(te), float(dmin)))
+        return out
+
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
         rng = np.random.default_rng(3)
@@ -250,8 +292,12 @@ class Spring(Stage):
         tpl = params["template"]
         out = []
         while len(out) < n:
-            out += [tpl[0] + rng.normal(scale=0.2, size=tpl.shape[1:]) for _ in range(7)]
-            out += [p + rng.normal(scale=0.005, size=p.shape) for p in tpl]
+            if len(out) % 2 == 0:                      # a gap, or the next play right after this one
+                out += [tpl[0] + rng.normal(scale=0.2, size=tpl.shape[1:]) for _ in range(7)]
+            steps = np.cumsum(rng.choice([0, 1, 1, 2], size=2 * len(tpl)))    # warped: held and skipped frames
+            out += [tpl[i] + rng.normal(scale=0.01, size=tpl.shape[1:]) for i in steps[steps < len(tpl)]]
+        for k in range(5, n, 11):                      # now and then a joint missing (seen_cost)
+            out[k][k % out[k].shape[0]] = np.nan
         return out[:n]
 
 
@@ -312,6 +358,20 @@ class RestDetector(Stage):
             self.fit(x.shape)
         return [rest_step(x, self._prev, self._state, self._speed, self.rate_hz, self.speed_mps, self.frames)]
 
+    def batch(self, items: list) -> list[bool]:
+        """The independent reference (numpy): the mean finite joint step times the rate per frame,
+        and a frame is at rest when it ends a run of at least ``frames`` frames below the speed."""
+        x = np.array([np.asarray(p, dtype=np.float64) for p in items])
+        if not len(x):
+            return []
+        step = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=2))                   # (T−1, J), NaN if unseen
+        n = np.isfinite(step).sum(axis=1)
+        speed = np.where(n > 0, np.where(np.isfinite(step), step, 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+        still = np.concatenate([[False], speed * self.rate_hz < self.speed_mps])
+        t = np.arange(len(x))
+        run = t - np.maximum.accumulate(np.where(still, 0, t))               # still frames ending at t
+        return list(run >= self.frames)
+
     @classmethod
     def _unit_test_params(cls) -> list[dict]:
         return [dict(rate_hz=100.0)]
@@ -319,7 +379,9 @@ class RestDetector(Stage):
     @classmethod
     def _conformance_inputs(cls, params: dict, n: int, rng: np.random.Generator) -> list:
         steps = np.where((np.arange(n) // 30) % 2 == 0, 0.0005, 0.01)
-        return list(np.cumsum(rng.normal(size=(n, 4, 3)) * steps[:, None, None], axis=0))
+        poses = np.cumsum(rng.normal(size=(n, 4, 3)) * steps[:, None, None], axis=0)
+        poses[7::13, 1] = np.nan                       # now and then a joint missing
+        return list(poses)
 
 
 class RepUpdate(NamedTuple):
