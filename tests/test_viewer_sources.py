@@ -71,10 +71,10 @@ def test_session_file_plays_in_headless_view(tmp_path):
         w.write(2, b"not a message")
         for k, fb in enumerate(_feedbacks()):
             w.write(10 + k, wire.encode_feedback(fb))
-    from coach_live.viewer.sources import session_feedbacks
+    from coach_live.viewer.sources import read_session
 
-    fbs = session_feedbacks(path)
-    assert [fb.seq for fb in fbs] == list(range(12))
+    fbs, expert = read_session(path)
+    assert [fb.seq for fb in fbs] == list(range(12)) and expert is None   # no status names an expert
     parser = argparse.ArgumentParser()
     view.add_arguments(parser)
     out = tmp_path / "snap.png"
@@ -87,7 +87,7 @@ def test_session_file_plays_in_headless_view(tmp_path):
     assert img.shape == (480, 640, 3)
     assert green_mask(img[: 480 - 40]).sum() > 30        # frame 10: the wrist is 0.2 m off, arrow shown
     with pytest.raises(CoachLiveError, match="no feedback"):
-        session_feedbacks(path, performer="nobody")
+        read_session(path, performer="nobody")
 
 
 def test_live_source_newest_feedback_and_connection_states(tmp_path):
