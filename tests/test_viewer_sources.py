@@ -382,3 +382,34 @@ def test_next_feedback_fills_the_hud_and_keeps_the_picture_while_paused():
     assert next_feedback(tl, info, shown, 1.0) is fbs[2]
     info.paused = False                                         # ... until unpaused
     assert next_feedback(tl, info, shown, 2.0) is fbs[0]
+
+
+def test_compare_mode_directive_obeys_the_view_sensitivity_and_level(tmp_path):
+    """``view --compare ... --sensitivity S`` with S above every arrow draws none, so it says no
+    directive either (it used to print "left wrist: 44 cm lower"); at 0.5 m a directive comes
+    only with a drawn arrow; at a low sensitivity and level 'limb' the directive names a limb."""
+    from coach_live.cli import view
+    from coach_live.cli.demo import first_strike
+    from coach_live.engine.expert import Expert
+    from coach_live.io import load_motion
+    from coach_live.model import GROUPS
+    from coach_live.paths import bundled_data_dir
+
+    trial = bundled_data_dir() / "cmu_02_05.c3d"
+    m = load_motion(trial)
+    start, stop = first_strike(m.times, m.joint("r_hand"), m.rate_hz)
+    expert_file = tmp_path / "strike.npz"
+    Expert.build(m, "strike", start=start, stop=stop).save(expert_file)
+    parser = argparse.ArgumentParser()
+    view.add_arguments(parser)
+    quiet, _ = view._source(parser.parse_args(["--compare", str(expert_file), str(trial), "--sensitivity", "5"]))
+    assert quiet.feedbacks and all(not any(a.visible for a in f.arrows) for f in quiet.feedbacks)
+    assert all(f.directive == "" for f in quiet.feedbacks)
+    half, _ = view._source(parser.parse_args(["--compare", str(expert_file), str(trial), "--sensitivity", "0.5"]))
+    assert any(f.directive for f in half.feedbacks)
+    assert all(any(a.visible for a in f.arrows) for f in half.feedbacks if f.directive)
+    loud, _ = view._source(parser.parse_args(["--compare", str(expert_file), str(trial), "--sensitivity", "0.01",
+                                              "--level", "limb"]))
+    said = [f.directive for f in loud.feedbacks if f.directive]
+    limbs = {name.replace("_", " ").replace("r ", "right ").replace("l ", "left ") for name in GROUPS["limb"]}
+    assert said and all(text.split(":")[0] in limbs for text in said), said[:5]

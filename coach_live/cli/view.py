@@ -93,12 +93,16 @@ def _source(args: argparse.Namespace) -> tuple[object, ExpertTime]:
         feedbacks, expert = read_session(args.session, args.performer)
         return Timeline(feedbacks, "recorded", expert), ExpertTime(clip, resolve)
     if args.compare:
+        from ..engine.config import EngineConfig
         from ..engine.expert import resolve_expert
         from ..engine.offline import compare_motion
         from ..io import load_motion
 
-        expert = resolve_expert(args.compare[0])
-        source = Timeline(compare_motion(expert, load_motion(args.compare[1])), "compare")
+        # the comparison runs with the view's level and sensitivity, so the directive it says
+        # names only what the view draws
+        cfg = EngineConfig(level=args.level, sensitivity_m=max(float(args.sensitivity), 0.0))
+        expert = resolve_expert(args.compare[0], cfg)
+        source = Timeline(compare_motion(expert, load_motion(args.compare[1]), cfg), "compare")
         return source, ExpertTime(clip or expert_clip(expert))
     from ..runtime.session_config import load_session_config
 
