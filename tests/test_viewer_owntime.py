@@ -215,7 +215,9 @@ def test_a_learner_slower_than_the_expert_reads_behind_through_the_engine(strike
     fbs = _stretched(strike, factor)
     tl = Timeline(fbs, "compare")
     et = ExpertTime(expert_clip(strike[2]))
-    rep = [(fb, tl.rep_anchor(fb)) for fb in fbs if fb.rep_id == 0 and tl.rep_anchor(fb) is not None]
+    # inside the repetition: between repetitions (a cue) there is no own time to read
+    rep = [(fb, tl.rep_anchor(fb)) for fb in fbs
+           if fb.rep_id == 0 and not fb.cue and tl.rep_anchor(fb) is not None]
     assert len(rep) > 50
     sign = 1 if factor > 1 else -1
     for fb, (t0, _f0) in rep:
