@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import FormatError
 from ..model import JOINTS, Motion
 from .axes import rotate_up, unit_scale
+from .files import read_text
 
 #: Our joint → BVH names tried in order (compared lower-case, with ``_``/``.``/prefixes removed).
 NAME_MAP: dict[str, tuple[str, ...]] = {
@@ -110,7 +111,9 @@ def _parse(text: str, where: str):
     if not joints or any(j["offset"] is None for j in joints):
         raise FormatError(f"cannot read '{where}': every BVH joint needs an OFFSET")
     width = sum(len(j["channels"]) for j in joints)
-    if n < 1 or dt <= 0 or values.size < n * width:
+    if not dt > 0 or dt == float("inf"):
+        raise FormatError(f"cannot read '{where}': BVH Frame Time {dt} is not a positive number of seconds")
+    if n < 1 or values.size < n * width:
         raise FormatError(f"cannot read '{where}': BVH announces {n} frames of {width} values but holds "
                           f"{values.size} values; the file is truncated")
     return joints, values[: n * width].reshape(n, width), dt
@@ -145,10 +148,7 @@ def forward_kinematics(joints: list[dict], values: np.ndarray) -> np.ndarray:
 def read_bvh(path: Path, markerset: object = None, up: str | None = None) -> Motion:
     """A Motion of the joints whose BVH names we recognise (``markerset`` does not apply)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise FormatError(f"cannot read '{p}': {exc.strerror}; check the path") from None
+    text = read_text(p, errors="replace")
     joints, values, dt = _parse(text, str(p))
     pos = forward_kinematics(joints, values)
     canon = {}

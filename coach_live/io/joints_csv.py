@@ -16,16 +16,14 @@ import numpy as np
 from ..errors import FormatError
 from ..model import JOINTS, Motion
 from .axes import rotate_up
-from .rate import rate_from_times
+from .files import read_text
+from .rate import check_timing, rate_from_times
 
 
 def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Motion:
     """A Motion from a wide joint-centre CSV (``markerset`` does not apply; ``up`` rotates)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FormatError(f"cannot read '{p}': {exc}; check the file") from None
+    text = read_text(p)
     rate = None
     meta: dict = {}
     body = []
@@ -74,6 +72,7 @@ def read_csv(path: Path, markerset: object = None, up: str | None = None) -> Mot
     pos[~valid] = np.nan
     if rate is None:
         rate = rate_from_times(times)
+    check_timing(times, rate, str(p))
     meta.update(format="csv", source=str(p), units="m", up="+Y" if up is None else up)
     order = [joints.index(j) for j in JOINTS if j in joints]
     return Motion(times=times, positions=pos[:, order], valid=valid[:, order],

@@ -7,6 +7,7 @@ data) and optionally ``filled`` (T, J).  Readers refuse versions newer than they
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from pathlib import Path
@@ -16,6 +17,8 @@ import numpy as np
 from ..errors import FormatError
 from ..model import Motion
 from .axes import rotate_up
+from .files import read_bytes
+from .rate import check_timing
 
 FORMAT_VERSION = 1
 
@@ -46,8 +49,9 @@ def write_npz(motion: Motion, path: Path) -> None:
 def read_npz(path: Path, markerset: object = None, up: str | None = None) -> Motion:
     """Load a motion saved by :func:`write_npz` (``up`` rotates, ``markerset`` does not apply)."""
     p = Path(path)
+    raw = io.BytesIO(read_bytes(p))
     try:
-        with np.load(p, allow_pickle=False) as z:
+        with np.load(raw, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise FormatError(f"cannot read '{p}': not a coach_live .npz motion ({exc})") from None
@@ -63,7 +67,8 @@ def read_npz(path: Path, markerset: object = None, up: str | None = None) -> Mot
         meta["filled"] = d["filled"].astype(bool)
     pos = rotate_up(d["positions"].astype(np.float64), up)
     try:
+        check_timing(d["times"], float(d["rate_hz"]), str(p))
         return Motion(times=d["times"], positions=pos, valid=d["valid"],
                       joints=tuple(str(j) for j in d["joints"]), rate_hz=float(d["rate_hz"]), meta=meta)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise FormatError(f"cannot read '{p}': inconsistent arrays ({exc})") from None

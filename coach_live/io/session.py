@@ -27,6 +27,7 @@ import numpy as np
 from .. import wire
 from ..errors import DecodeError, FormatError
 from ..model import JOINTS, Motion
+from .files import open_regular
 from .rate import rate_from_times
 
 SUFFIX = ".session"
@@ -109,8 +110,10 @@ class SessionReader:
     @classmethod
     def open(cls, path: str | Path) -> "SessionReader":
         p = Path(path)
+        if not p.exists():
+            raise FormatError(f"session file '{p}' does not exist; check the path")
         try:
-            with p.open("rb") as fh:
+            with open_regular(p, max_bytes=None) as fh:  # read in chunks: no size limit
                 head = fh.read(_FILE_HEADER.size)
                 if len(head) < _FILE_HEADER.size or head[:8] != MAGIC:
                     raise FormatError(f"'{p}' is not a coach_live session file (bad magic); "
@@ -121,8 +124,6 @@ class SessionReader:
                                       f"coach_live reads {FORMAT_MAJOR}.x; open it with the "
                                       "coach_live version that wrote it")
                 meta = json.loads(fh.read(n))
-        except FileNotFoundError:
-            raise FormatError(f"session file '{p}' does not exist; check the path") from None
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise FormatError(f"session file '{p}' has a corrupt header; it cannot be read") from None
         return cls(path=p, meta=meta, _start=_FILE_HEADER.size + n)

@@ -13,16 +13,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
+from .files import read_text
 from .markers import MarkerData
+from .rate import check_timing
 
 
 def read_trc(path: str | Path) -> MarkerData:
     """Markers in the file's own units and axes (``meta['file_units']``, ``meta['up_hint']``)."""
     p = Path(path)
-    try:
-        lines = p.read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError as exc:
-        raise FormatError(f"cannot read '{p}': {exc.strerror}; check the path") from None
+    lines = read_text(p, errors="replace").splitlines()  # a UTF-8 byte-order mark is dropped
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise FormatError(f"cannot read '{p}': not a TRC file (first line must start with 'PathFileType')")
     keys = lines[1].split("\t")
@@ -57,6 +56,7 @@ def read_trc(path: str | Path) -> MarkerData:
         raise FormatError(f"cannot read '{p}': the TRC file has no data rows")
     data = np.asarray(rows, dtype=np.float64)
     times = data[:, 0]
+    check_timing(times, rate, str(p))
     points = data[:, 1:].reshape(len(rows), m, 3)
     valid = np.isfinite(points).all(axis=2)
     points[~valid] = np.nan
