@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 import time
 from dataclasses import dataclass
@@ -61,6 +62,14 @@ _JOINT_BLOCKS: dict[tuple[str, ...], tuple[bytes, int]] = {}
 _MASK_JOINTS: dict[int, tuple[str, ...]] = {}
 _MAX_LAYOUTS = 64  #: bound of each codec cache (joint sets, joint masks, arrow name lists)
 _MAX_TOPIC = 128
+#: Largest message :func:`decode` reads (1 MiB; a 21-joint frame is about 600 bytes, a feedback 3 kB).
+MAX_MESSAGE_BYTES = 1 << 20
+#: Largest JSON text (status, hello, control requests) and deepest nesting of arrays/objects a
+#: receiver parses: JSON nested thousands deep would otherwise overflow the parser's recursion.
+MAX_JSON_BYTES = 256 * 1024
+MAX_JSON_DEPTH = 32
+_JSON_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKETS = re.compile(rb"[\[\]{}]")
 #: Appended to decode errors of messages that have the right header but a body we cannot read.
 _FORMAT_HINT = "; the sender and receiver disagree on the format: run the same coach_live version everywhere"
 
@@ -378,11 +387,27 @@ def _read_arrows(r: _Reader) -> ArrowSet | list[Arrow]:
     return ArrowSet(names, values[:, 0], values[:, 1], block[:, -1].astype(bool))
 
 
-def _read_json(r: _Reader) -> dict:
+def load_json(raw: bytes, what: str, *, max_bytes: int = MAX_JSON_BYTES,
+              max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """Parse UTF-8 JSON text received from a peer; DecodeError (one line) when it is not JSON,
+    longer than ``max_bytes`` or nested deeper than ``max_depth`` (checked before parsing, so a
+    ``[[[[...]]]]`` thousands deep never reaches the recursive parser)."""
+    if len(raw) > max_bytes:
+        raise DecodeError(f"{what} is {len(raw)} bytes of JSON, more than the {max_bytes} accepted")
+    depth = deepest = 0
+    for bracket in _JSON_BRACKETS.findall(_JSON_STRINGS.sub(b"", raw)):
+        depth += 1 if bracket in b"[{" else -1
+        deepest = max(deepest, depth)
+    if deepest > max_depth:
+        raise DecodeError(f"{what} nests JSON {deepest} levels deep, more than the {max_depth} accepted")
     try:
-        body = json.loads(str(r.take(len(r.buf)), "utf-8"))
+        return json.loads(str(raw, "utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError(f"{r.what} payload is not valid JSON ({exc})") from None
+        raise DecodeError(f"{what} is not JSON ({exc})") from None
+
+
+def _read_json(r: _Reader) -> dict:
+    body = load_json(bytes(r.take(len(r.buf))), f"{r.what} payload")
     if not isinstance(body, dict):
         raise DecodeError(f"{r.what} payload is JSON but not an object")
     return body
@@ -442,6 +467,9 @@ def decode(data: bytes) -> Message:
         raise DecodeError(f"cannot decode a {type(data).__name__}; expected bytes")
     data = bytes(data)
     topic, off = _header_at(data)
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise DecodeError(f"message on '{topic}' is {len(data)} bytes, more than the {MAX_MESSAGE_BYTES} "
+                          "a coach_live receiver accepts")
     magic, major, minor, mtype, source, flags, count, seq, capture_ns, send_ns, length = \
         _HEADER.unpack_from(data, off)
     if magic != MAGIC:

@@ -140,3 +140,25 @@ def test_conflating_viewer_keeps_only_the_newest(tmp_path):
     finally:
         pub.close()
         sub.close()
+
+
+def test_a_restarted_driver_is_known_by_its_hello_session(tmp_path):
+    sub = Subscriber(ipc(tmp_path, "s"), ("frame/", "hello/"), bind=True)
+    try:
+        sessions = []
+        for _run in range(2):                    # a driver, then the same driver restarted
+            pub = Publisher(sub.endpoint)
+            join(pub, sub, "hello/")
+            pub.send_hello("p1", JOINTS, extra={"rig": "A"})
+            hello = sub.recv(5.0)
+            assert hello.kind == "hello" and hello.body["rig"] == "A"
+            sessions.append(hello.body["session"])
+            for k in range(300):                 # numbering from 0 again, as a restarted driver does
+                pub.send_frame(_frame("p1", k))
+            assert all(sub.recv(5.0) is not None for _ in range(300))
+            pub.close()
+        assert sessions[0] != sessions[1] and all(len(s) == 16 for s in sessions)
+        s = sub.counters.streams["frame/p1"]
+        assert (s.received, s.late, s.jumps, s.lost) == (600, 0, 0, 0)
+    finally:
+        sub.close()

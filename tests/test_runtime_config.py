@@ -60,3 +60,16 @@ def test_performer_placement_is_parsed_and_checked(tmp_path):
     p.write_text("[performers.p1]\n")
     with pytest.raises(ConfigError, match="has no 'expert'"):
         load_session_config(p)
+
+
+def test_engine_limits_come_from_the_session_config(tmp_path):
+    cfg = tmp_path / "s.toml"
+    cfg.write_text("[engine.limits]\nmax_performers = 3\nmax_time_gap_s = 0.5\n")
+    limits = load_session_config(cfg).engine_limits
+    assert (limits.max_performers, limits.max_time_gap_s, limits.clock_back_tolerance_s) == (3, 0.5, 0.1)
+    cfg.write_text("[engine.limits]\nmax_performer = 3\n")
+    with pytest.raises(ConfigError, match="unknown key 'max_performer'.*did you mean 'max_performers'"):
+        load_session_config(cfg)
+    cfg.write_text("[engine.limits]\nmax_time_gap_s = -1\n")
+    with pytest.raises(ConfigError, match=r"max_time_gap_s must be a positive number of seconds.*\[engine.limits\]"):
+        load_session_config(cfg)

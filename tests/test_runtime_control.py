@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 
 import pytest
+import zmq
 
 from coach_live.engine.expert import Expert
 from coach_live.io import load_motion
@@ -16,7 +17,7 @@ from coach_live.runtime.control import ControlClient, ControlError
 from coach_live.runtime.engine_proc import EngineProcess
 from coach_live.runtime.security import CurveKeys, SecurityError, generate_keys, load_keys
 from conftest import shared_file
-from _runtime_util import free_tcp, ipc
+from _runtime_util import free_tcp, ipc, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -75,3 +76,31 @@ def test_client_survives_a_timeout_and_refuses_remote_plaintext(tmp_path):
                 client.request({"cmd": "stats"}, timeout_s=0.2)
     with pytest.raises(SecurityError, match="refusing to connect to tcp://10.1.2.3:5562 without encryption"):
         ControlClient("tcp://10.1.2.3:5562")
+
+
+def test_a_failed_handshake_is_a_timeout_not_a_send_that_blocks(engine):
+    """ZeroMQ closes a connection whose CURVE handshake the server's ZAP handler denied for good
+    (the socket then has no peer); a REQ socket's send then blocks forever.  The client must still
+    answer within its timeout, every time.  (A client without keys is usually dropped the same
+    way, sometimes only disconnected and retried, so the key the engine does not know is the
+    case that shows the hang every time.)"""
+    server_public = load_keys(engine["dir"] / "lab", "server").public
+    other = load_keys(engine["dir"] / "elsewhere", "client", "coach")
+    client = ControlClient(engine["control"], keys=CurveKeys(other.public, other.secret, server_public))
+    for _ in range(2):                          # and again on the socket the timeout reopened
+        wait_for(lambda: not client._sock.get(zmq.EVENTS) & zmq.POLLOUT)  # denied: no peer left
+        outcome: list[BaseException] = []
+        asker = threading.Thread(target=_ask, args=(client, outcome), daemon=True)
+        asker.start()
+        asker.join(60)                          # a hang detector, far beyond the 0.3 s timeout
+        # (a blocked client is left open: closing a socket under a blocked send aborts libzmq)
+        assert not asker.is_alive(), "ControlClient.request blocked in send"
+        assert isinstance(outcome[0], ControlError) and "no control reply" in str(outcome[0])
+    client.close()
+
+
+def _ask(client: ControlClient, outcome: list[BaseException]) -> None:
+    try:
+        client.request({"cmd": "stats"}, timeout_s=0.3)
+    except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+        outcome.append(exc)

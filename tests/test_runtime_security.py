@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import stat
 import time
 
 import numpy as np
@@ -72,3 +74,23 @@ def test_cli_refuses_with_one_line_and_keys_cli_writes_files(tmp_path):
 def test_missing_key_files_are_a_clear_error(tmp_path):
     with pytest.raises(SecurityError, match="does not exist.*keys generate"):
         load_keys(tmp_path, "server")
+
+
+def test_secret_keys_are_private_and_a_readable_one_is_refused(tmp_path):
+    previous = os.umask(0o022)                  # the usual umask: files 0644 unless made private
+    try:
+        proc = start("keys", "generate", str(tmp_path / "k"), "--client", "coach")
+        _out, err = finish(proc)
+    finally:
+        os.umask(previous)
+    assert proc.returncode == 0, err
+    keys = tmp_path / "k"
+    assert stat.S_IMODE(keys.stat().st_mode) == 0o700
+    for name in ("server.key_secret", "coach.key_secret"):
+        assert stat.S_IMODE((keys / name).stat().st_mode) == 0o600, name
+    load_keys(keys, "client", "coach")          # private: loads
+    (keys / "coach.key_secret").chmod(0o640)
+    with pytest.raises(SecurityError, match=r"coach.key_secret' is readable by other users \(mode 640\); "
+                                            r"run 'chmod 600") as err:
+        load_keys(keys, "client", "coach")
+    assert "\n" not in str(err.value)

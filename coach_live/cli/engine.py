@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     engine = EngineProcess(
         args.expert or cfg.expert, performers=cfg.performers, placements=cfg.placements,
-        config=cfg.engine_config(),
+        config=cfg.engine_config(), limits=cfg.engine_limits,
         frames=args.frames or cfg.endpoints["frames"], feedback=args.feedback or cfg.endpoints["feedback"],
         control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),

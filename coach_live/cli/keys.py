@@ -1,4 +1,7 @@
-"""``coach-live keys generate DIR``: CurveZMQ key pairs for sockets beyond 127.0.0.1."""
+"""``coach-live keys generate DIR``: CurveZMQ key pairs for sockets beyond 127.0.0.1.
+
+DIR is made private (0700) and secret keys are written 0600 (:func:`~coach_live.runtime.security.generate_keys`).
+"""
 
 from __future__ import annotations
 
@@ -24,5 +27,6 @@ def run(args: argparse.Namespace) -> int:
     for name, path in made.items():
         print(f"{name}: {path} (secret: {path}_secret)")
     print(f"set [security] keys_dir = \"{args.directory}\" in the session config; copy server.key and a "
-          "client's .key/.key_secret to each connecting machine")
+          "client's .key/.key_secret to each connecting machine, keeping .key_secret files private "
+          "(chmod 600: coach-live refuses a secret key other users can read)")
     return 0

@@ -13,6 +13,7 @@ slow-joiner effect (messages published before a subscription reaches the publish
 
 from __future__ import annotations
 
+import secrets
 import time
 from typing import Iterable, Sequence
 
@@ -94,7 +95,12 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
 
 
 class Publisher:
-    """Publishes frames, feedback, status and events on one endpoint (``bind`` or connect)."""
+    """Publishes frames, feedback, status and events on one endpoint (``bind`` or connect).
+
+    :attr:`session` is a random identity of this publisher, sent in every hello (``"session"``):
+    a driver that restarts numbers its frames from 0 again, and the new identity tells the engine
+    to start that performer's stream afresh instead of dropping every frame as late.
+    """
 
     def __init__(self, endpoint: str | Sequence[str], *, bind: bool = False, keys: CurveKeys | None = None,
                  hwm: int = DEFAULT_HWM) -> None:
@@ -104,6 +110,7 @@ class Publisher:
         self.socket = open_socket(zmq.XPUB, endpoint, bind=bind, keys=keys, options=opts)
         self.sent = 0
         self.dropped = 0
+        self.session = secrets.token_hex(8)
         self._seq: dict[str, int] = {}
         self._subscriptions: set[bytes] = set()
 
@@ -137,9 +144,11 @@ class Publisher:
     def send_event(self, ev: RepetitionEvent) -> None:
         self.send_raw(wire.encode_event(ev, seq=self._next_seq(f"event/{ev.performer_id}")))
 
-    def send_hello(self, performer_id: str, joints: Sequence[str], **kw: object) -> None:
+    def send_hello(self, performer_id: str, joints: Sequence[str], *, extra: dict | None = None,
+                   **kw: object) -> None:
+        """``hello/<performer_id>`` carrying this publisher's :attr:`session` (``extra`` adds keys)."""
         self.send_raw(wire.encode_hello(performer_id, joints, seq=self._next_seq(f"hello/{performer_id}"),
-                                        **kw))
+                                        extra={"session": self.session, **(extra or {})}, **kw))
 
     def send_end(self, performer_id: str, stream: str = "frame") -> None:
         self.send_raw(wire.encode_end(performer_id, stream, seq=self._next_seq(f"end/{stream}/{performer_id}")))
@@ -231,6 +240,8 @@ class Subscriber:
             self.counters.observe(msg.topic, msg.seq)
         elif msg.kind == "end" and msg.topic in self.counters.streams:
             self.counters.streams[msg.topic].reset()  # the next stream may number from 0
+        elif msg.kind == "hello":
+            self.counters.hello(msg.name, msg.body.get("session"))
         return msg
 
     def close(self) -> None:

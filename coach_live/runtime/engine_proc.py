@@ -15,6 +15,13 @@ undecodable messages, late (reordered) frames and comparator errors are counted,
 flushes that performer's comparator (``finish()``), forwards an end on ``feedback/<id>`` and
 starts the performer afresh, so a replayed file gives exactly the offline comparison.
 
+Peers are not trusted to behave (:mod:`.limits`): at most ``limits.max_performers`` performer
+ids are served (the rest are refused and counted); a frame whose ``time_s`` goes back (a device
+clock reset, a looping simulator) or jumps forward past ``limits.max_time_gap_s`` ends that
+performer's stream segment as an end-of-stream message would, and starts the next one with it;
+a hello with a new ``session`` (a restarted driver, numbering from 0 again) does the same and
+also forgets the sequence position.  Control requests are size- and depth-checked JSON.
+
 Rigid placement per performer (docs/placement.md): an inertial suit pins the pelvis and does not
 know where the body is in the room, so a placement fitted to its frames would turn the learner's
 travel into false arrows (about 14 cm on a drop jump).  A performer whose stream starts with a
@@ -46,11 +53,17 @@ from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
 from ..model import GROUP_LEVELS, JOINTS, Feedback, Frame
 from .bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT, FRAMES_ENDPOINT, Publisher, Subscriber, open_socket
+from .limits import CLOCK_RESET, TIME_JUMP, EngineLimits, StreamTime
 from .security import CurveKeys
 from .stats import LatencyWindow, RateMeter, SequenceTracker
 
 PROCESS = "engine"
 _BATCH = 256  # frames handled before the control socket is looked at again
+#: Largest control request read (JSON); a longer one is answered with an error.
+CONTROL_MAX_BYTES = 64 * 1024
+#: ZeroMQ drops a peer that sends a single message longer than this (memory stays bounded even
+#: before the codec's own checks, which count what is longer than ``wire.MAX_MESSAGE_BYTES``).
+_SOCKET_MAX_BYTES = 4 * wire.MAX_MESSAGE_BYTES
 
 
 @dataclass
@@ -59,6 +72,7 @@ class _Performer:
 
     pid: str
     expert: str
+    time: StreamTime
     comparator: Comparator | None = None
     seq: SequenceTracker = field(default_factory=SequenceTracker)
     hello: dict = field(default_factory=dict)
@@ -67,13 +81,18 @@ class _Performer:
     feedback: int = 0
     errors: int = 0
     streams: int = 0
+    clock_resets: int = 0     #: segments ended because time_s went back
+    time_jumps: int = 0       #: segments ended because time_s jumped forward past the limit
+    driver_restarts: int = 0  #: hellos with a new driver session
     placement: str = ""       #: rigid placement of the current (or last) comparator
     noted: str = ""           #: the placement choice last announced in status
 
     def summary(self) -> dict:
         return {"expert": self.expert, "frames": self.frames, "feedback": self.feedback,
-                "lost": self.seq.lost, "late": self.seq.late, "errors": self.errors,
-                "streams_ended": self.streams, "placement": self.placement}
+                "lost": self.seq.lost, "late": self.seq.late, "seq_jumps": self.seq.jumps,
+                "errors": self.errors, "streams_ended": self.streams, "clock_resets": self.clock_resets,
+                "time_jumps": self.time_jumps, "driver_restarts": self.driver_restarts,
+                "placement": self.placement}
 
 
 class EngineProcess:
@@ -85,9 +104,13 @@ class EngineProcess:
                  frames_bind: bool = True, feedback_bind: bool = True,
                  server_keys: CurveKeys | None = None, client_keys: CurveKeys | None = None,
                  mirror_frames: bool = True, status_period_s: float = 1.0,
-                 placements: Mapping[str, str] | None = None) -> None:
+                 placements: Mapping[str, str] | None = None, limits: EngineLimits | None = None) -> None:
         self.default_expert = expert
         self.mapping = dict(performers or {})
+        self.limits = limits or EngineLimits()
+        if len(self.mapping) > self.limits.max_performers:
+            raise CoachLiveError(f"the session config maps {len(self.mapping)} performers, more than "
+                                 f"max_performers = {self.limits.max_performers}; raise it in [engine.limits]")
         self.config = config
         self.placements = dict(placements or {})
         for placement in self.placements.values():
@@ -103,8 +126,10 @@ class EngineProcess:
             return server_keys if bind else client_keys
         self.sub = Subscriber(frames, ("frame/", "hello/"), bind=frames_bind, keys=keys_for(frames_bind),
                               hwm=100_000)
+        self.sub.socket.setsockopt(zmq.MAXMSGSIZE, _SOCKET_MAX_BYTES)
         self.pub = Publisher(feedback, bind=feedback_bind, keys=keys_for(feedback_bind), hwm=10_000)
-        self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys, options=[(zmq.LINGER, 0)])
+        self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys,
+                               options=[(zmq.LINGER, 0), (zmq.MAXMSGSIZE, _SOCKET_MAX_BYTES)])
         self.mirror = mirror_frames
         self.status_period_s = status_period_s
         self.performers: dict[str, _Performer] = {}
@@ -113,6 +138,7 @@ class EngineProcess:
         self.frame_rate, self.feedback_rate = RateMeter(), RateMeter()
         self.malformed = 0
         self.unassigned = 0
+        self.refused = 0  #: messages for performers beyond limits.max_performers
         self.control_errors = 0
         self.last_error = ""
         self._started = time.monotonic()
@@ -144,13 +170,26 @@ class EngineProcess:
         return self._experts[spec]
 
     def _performer(self, pid: str) -> _Performer | None:
+        """The performer ``pid``, created on first use; None (counted, in ``last_error``) when it
+        has no expert or would exceed ``limits.max_performers``."""
         perf = self.performers.get(pid)
         if perf is None:
             spec = self.mapping.get(pid, self.default_expert)
             if spec is None:
+                self.unassigned += 1
+                self.last_error = (f"no expert for performer '{pid}'; map it in the session config "
+                                   f"([performers.{pid}] expert = ...) or pass --expert")
                 return None
-            perf = self.performers[pid] = _Performer(pid, spec)
+            if len(self.performers) >= self.limits.max_performers:
+                self.refused += 1
+                self.last_error = self._refusal(pid)
+                return None
+            perf = self.performers[pid] = _Performer(pid, spec, StreamTime(self.limits))
         return perf
+
+    def _refusal(self, pid: str) -> str:
+        return (f"performer '{pid}' refused: the engine already serves max_performers = "
+                f"{self.limits.max_performers} ([engine.limits] in the session config)")
 
     def _placement(self, perf: _Performer, first: Frame) -> tuple[str, str]:
         """The rigid placement for a performer whose stream starts with ``first``, and why."""
@@ -180,10 +219,25 @@ class EngineProcess:
 
     def _restart(self, perf: _Performer) -> None:
         """Forget a performer's comparator and sequence position, closing its feedback stream."""
+        self._new_segment(perf)
+        perf.seq.reset()
+        perf.time.reset()
+
+    def _new_segment(self, perf: _Performer) -> None:
+        """Close the performer's feedback stream; its next frame starts a new comparator."""
         if perf.comparator is not None:
             self.pub.send_end(perf.pid, "feedback")
         perf.comparator = None
-        perf.seq.reset()
+
+    def _finish(self, perf: _Performer) -> None:
+        """Flush the performer's comparator (its stream ended), publishing what it still held."""
+        if perf.comparator is None:
+            return
+        try:
+            self._publish(perf, perf.comparator.finish(), 0)
+        except Exception as exc:  # noqa: BLE001 - a comparator bug must not stop the engine
+            self._error(perf, exc)
+        perf.streams += 1
 
     # ------------------------------------------------------------------ frames
 
@@ -220,34 +274,40 @@ class EngineProcess:
                                "publishers at another endpoint")
             return
         perf = self._performer(msg.name)
-        if msg.kind == "frame" and perf is not None:
+        if perf is None:
+            return  # counted by _performer; not mirrored, so a flood of ids is not amplified
+        if msg.kind == "frame":
             self._frame(perf, msg)
             if self.mirror:  # after the feedback it caused: the verdict does not wait for the copy
                 self.pub.send_raw(data)
             return
         if self.mirror:
             self.pub.send_raw(data)
-        if perf is None:
-            self.unassigned += 1
-            self.last_error = (f"no expert for performer '{msg.name}'; map it in the session config "
-                               f"([performers.{msg.name}] expert = ...) or pass --expert")
-            return
         if msg.kind == "hello":
-            perf.hello = msg.body
-            return
-        if msg.kind == "end":
-            if perf.comparator is not None:
-                try:
-                    self._publish(perf, perf.comparator.finish(), 0)
-                except Exception as exc:  # noqa: BLE001 - a comparator bug must not stop the engine
-                    self._error(perf, exc)
-                perf.streams += 1
+            self._hello(perf, msg.body)
+        elif msg.kind == "end":
+            self._finish(perf)
+            self._restart(perf)
+
+    def _hello(self, perf: _Performer, hello: dict) -> None:
+        """Keep a stream's hello; one from another driver session (a restarted driver) ends the
+        old stream and forgets its sequence position, so frames numbered from 0 again are served."""
+        session, before = hello.get("session"), perf.hello.get("session")
+        perf.hello = hello
+        if session is not None and session != before and perf.seq.last is not None:
+            perf.driver_restarts += 1
+            self._finish(perf)
             self._restart(perf)
 
     def _frame(self, perf: _Performer, msg: wire.Message) -> None:
         self.frame_rate.tick()
         if not perf.seq.observe(msg.seq):
-            return  # late or duplicate: alignment only moves forward; counted in perf.seq.late
+            return  # late, duplicate or implausible: counted in perf.seq.late / perf.seq.jumps
+        verdict = perf.time.observe(msg.body.time_s)
+        if verdict is not None:  # the device clock restarted or time jumped: a new segment
+            setattr(perf, verdict, getattr(perf, verdict) + 1)
+            self._finish(perf)
+            self._new_segment(perf)
         perf.frames += 1
         try:
             outputs = self._comparator(perf, msg.body).update(msg.body)
@@ -283,6 +343,8 @@ class EngineProcess:
         if pid is None:
             return list(self.performers.values())
         perf = self._performer(str(pid))
+        if perf is None and self.mapping.get(str(pid), self.default_expert) is not None:
+            raise CoachLiveError(self._refusal(str(pid)))
         if perf is None:
             raise CoachLiveError(f"unknown performer '{pid}' and no default expert; load one for it "
                                  f"first ({{\"cmd\": \"load_expert\", \"expert\": NAME, \"performer\": \"{pid}\"}}) "
@@ -299,6 +361,8 @@ class EngineProcess:
         spec = str(req["expert"])
         expert = self._expert(spec)
         pid = req.get("performer")
+        if pid is not None and str(pid) not in self.performers and len(self.performers) >= self.limits.max_performers:
+            raise CoachLiveError(self._refusal(str(pid)))
         if pid is None:
             self.default_expert = spec
             self.mapping = {k: spec for k in self.mapping}
@@ -347,13 +411,14 @@ class EngineProcess:
         return {"reset": done}
 
     def _serve_control(self) -> None:
-        raw = self.rep.recv()
+        parts = self.rep.recv_multipart()
         try:
-            request = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            if len(parts) != 1:
+                raise DecodeError(f"control request has {len(parts)} message parts, expected one")
+            request = wire.load_json(parts[0], "control request", max_bytes=CONTROL_MAX_BYTES)
+        except DecodeError as exc:
             self.control_errors += 1
-            reply = {"ok": False, "error": f"control request is not JSON ({exc}); send e.g. "
-                                           '{"cmd": "stats"}'}
+            reply = {"ok": False, "error": f"{exc}; send one JSON object, e.g. " '{"cmd": "stats"}'}
         else:
             reply = self.control(request)
             if not reply["ok"]:
@@ -366,6 +431,7 @@ class EngineProcess:
         p50, p99 = self.latency.percentiles_ms()
         perfs = {p.pid: p.summary() for p in self.performers.values()}
         late = sum(p.seq.late for p in self.performers.values())
+        jumps = sum(p.seq.jumps for p in self.performers.values())
         errors = sum(p.errors for p in self.performers.values())
         return {"process": PROCESS, "uptime_s": round(time.monotonic() - self._started, 3),
                 "fps": round(self.frame_rate.rate, 2), "feedback_fps": round(self.feedback_rate.rate, 2),
@@ -373,8 +439,12 @@ class EngineProcess:
                 "frames": sum(p.frames for p in self.performers.values()),
                 "feedback": sum(p.feedback for p in self.performers.values()),
                 "lost": sum(p.seq.lost for p in self.performers.values()), "late": late,
-                "dropped": late + errors + self.unassigned + self.pub.dropped,
+                "seq_jumps": jumps,
+                "dropped": late + jumps + errors + self.unassigned + self.refused + self.pub.dropped,
                 "malformed": self.malformed, "errors": errors, "unassigned": self.unassigned,
+                "refused": self.refused, "max_performers": self.limits.max_performers,
+                **{key: sum(getattr(p, key) for p in self.performers.values())
+                   for key in (CLOCK_RESET, TIME_JUMP, "driver_restarts")},
                 "control_errors": self.control_errors, "last_error": self.last_error,
                 "performers": perfs}
 

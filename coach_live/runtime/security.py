@@ -11,6 +11,8 @@ admitted.  Key files are the ZeroMQ certificate format written by :func:`generat
 from __future__ import annotations
 
 import ipaddress
+import os
+import stat
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,10 +43,13 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     """Write a server key pair, one pair per client name, and ``authorized_clients/`` (their public keys).
 
     Returns name → public key path.  Existing files are left alone (regenerating keys would lock
-    out every machine that has the old ones): delete them first to rotate.
+    out every machine that has the old ones): delete them first to rotate.  The folder is made
+    private (0700) before any key is written, and every ``.key_secret`` file is 0600, so other
+    users of the machine can never read a secret key (:func:`load_keys` refuses one they could).
     """
     d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
+    d.mkdir(parents=True, exist_ok=True, mode=0o700)
+    d.chmod(0o700)
     auth = d / "authorized_clients"
     auth.mkdir(exist_ok=True)
     out = {}
@@ -52,6 +57,7 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
         public = d / f"{name}.key"
         if not public.exists():
             zmq.auth.create_certificates(str(d), name)
+        (d / f"{name}.key_secret").chmod(0o600)
         out[name] = public
         if name != "server":
             (auth / f"{name}.key").write_bytes(public.read_bytes())
@@ -62,6 +68,10 @@ def _load(path: Path, want_secret: bool) -> tuple[bytes, bytes | None]:
     if not path.exists():
         raise SecurityError(f"key file '{path}' does not exist; create keys with "
                             "'coach-live keys generate DIR' and name that folder in the session config")
+    if want_secret and os.name == "posix" and path.stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise SecurityError(f"secret key file '{path}' is readable by other users (mode "
+                            f"{stat.S_IMODE(path.stat().st_mode):o}); run 'chmod 600 {path}' and "
+                            "consider the key leaked: regenerate it if others could log in here")
     try:
         public, secret = zmq.auth.load_certificate(str(path))
     except (ValueError, OSError) as exc:

@@ -14,6 +14,10 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     expert = "DJ1"              # default expert for performers not listed below
     [engine.settings]           # any EngineConfig field
     sensitivity_m = 0.03
+    [engine.limits]             # optional; runtime.limits.EngineLimits (defaults shown)
+    max_performers = 64
+    clock_back_tolerance_s = 0.1
+    max_time_gap_s = 2.0
     [performers.p2]
     expert = "squats1"
     placement = "once"          # optional: pins this performer's rigid placement (see below)
@@ -38,6 +42,7 @@ from ..config import check_keys, load_toml
 from ..errors import ConfigError
 from .bus import (BROKER_BACKEND, BROKER_FRONTEND, CONTROL_ENDPOINT, FEEDBACK_ENDPOINT,
                   FRAMES_ENDPOINT)
+from .limits import EngineLimits
 from .security import CurveKeys, load_keys
 
 if TYPE_CHECKING:  # the engine is imported only when a config asks for it
@@ -66,6 +71,8 @@ class SessionConfig:
     #: performer id → placement set explicitly for it (``[performers.<id>] placement``)
     placements: dict[str, str] = field(default_factory=dict)
     engine_settings: dict[str, Any] = field(default_factory=dict)
+    #: ``[engine.limits]``: what the engine accepts from its peers
+    engine_limits: EngineLimits = field(default_factory=EngineLimits)
 
     def server_keys(self) -> CurveKeys | None:
         """Keys for the binding side, or None when the config names no key folder."""
@@ -115,13 +122,17 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     if "client" in sec:
         cfg.client = _str(sec, "client", f"[security] of {where}")
     eng = doc.get("engine", {})
-    check_keys(eng, {"expert", "settings"}, f"[engine] of {where}")
+    check_keys(eng, {"expert", "settings", "limits"}, f"[engine] of {where}")
     if "expert" in eng:
         cfg.expert = _resolve(_str(eng, "expert", f"[engine] of {where}"), p)
     if "settings" in eng:
         if not isinstance(eng["settings"], dict):
             raise ConfigError(f"'settings' in [engine] of {where} must be a table ([engine.settings])")
         cfg.engine_settings = dict(eng["settings"])
+    if "limits" in eng:
+        if not isinstance(eng["limits"], dict):
+            raise ConfigError(f"'limits' in [engine] of {where} must be a table ([engine.limits])")
+        cfg.engine_limits = EngineLimits.from_table(eng["limits"], f"[engine.limits] of {where}")
     for pid, table in doc.get("performers", {}).items():
         w = f"[performers.{pid}] of {where}"
         if not isinstance(table, dict):
