@@ -113,18 +113,22 @@ def _looped(motion, times=3):
 @pytest.mark.parametrize("learner", ["DJ1", "DJAsym1"])
 def test_looped_drop_jumps_have_no_flare_and_a_start_cue(shared, learner):
     """A drop jump ends on the floor 0.8 m ahead of where it starts on the box; looped, the stream
-    jumps back.  Around each boundary no arrow exceeds the real difference (0 for the identical
-    loop, the asymmetric jump's own 15-16 cm), the frames between carry a cue toward the start
-    ('... m back and ... m higher to the start') with no arrow shown, the alignment restarts at
-    the expert's start within a few frames of the jump back, and all three jumps are found."""
+    jumps back.  Around each boundary no joint differs by more than the real difference (that of
+    the same recording frame compared on its own, + 2 cm; 0 for the identical loop), the frames
+    between carry a cue toward the start ('... m back and ... m higher to the start') with no
+    arrow shown, the alignment restarts at the expert's start within a few frames of the jump
+    back, and all three jumps are found."""
     expert = Expert.build(load_motion(shared(SQUATS.format("DJ1"))), "dj1")
     motion = load_motion(shared(SQUATS.format(learner)))
+    single, _ = run_compare(expert, motion)
+    real = {f.frame: float(np.nanmax(f.distance)) for f in _inside(single)}
     feedback, comp = run_compare(expert, _looped(motion))
     n = motion.n_frames
-    limit = 0.001 if learner == "DJ1" else 0.2
+    slack = 0.001 if learner == "DJ1" else 0.02
     for boundary in (n, 2 * n):
         near = [f for f in feedback if abs(f.frame - boundary) <= 30]
-        assert max(float(np.nanmax(f.distance)) for f in _inside(near)) < limit
+        for f in _inside(near):
+            assert float(np.nanmax(f.distance)) <= real[f.frame % n] + slack, (f.frame, boundary)
         cues = [f for f in near if f.cue]
         assert cues and all(not any(a.visible for a in f.arrows) for f in cues)
         assert all("back" in f.cue and "higher" in f.cue for f in cues if f.frame < boundary)

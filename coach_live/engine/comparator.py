@@ -15,13 +15,14 @@ It composes the stages in the order a frame travels:
 6. ``TemporalAnalyzer`` — tempo and fast/slow/ok per joint;
 7. differences expert − learner, ``Aggregator`` arrows, directive text.
 
-Between repetitions.  Once the live match reaches the expert's last frame the repetition is
-over: until the learner is back in the start pose (RMS joint distance to the expert's start,
-root's horizontal position apart, within the tracker's start-pose neighbourhood) or the
-tracker starts the next repetition, frames carry a ``cue`` ("0.6 m back, 0.4 m higher to the
-start") instead of per-joint arrows, are compared with whichever of the expert's end and start
+Between repetitions.  A stream begins between repetitions, and a repetition ends when the live
+match reaches the expert's last frame (or the tracker starts the next one near that end, or
+with the learner back in the start pose).  Until the learner is back at the expert's start
+pose (see ``_back_at_start``), frames carry a ``cue`` ("0.8 m back and 0.3 m higher to the
+start") with every arrow hidden, are compared with whichever of the expert's end and start
 poses they are nearer (never with an expert frozen at its end while the learner moves on),
-and read ``ok`` in time.  Back at the start pose the alignment restarts at the expert's start.
+and read ``ok`` in time.  Back at the start pose the alignment restarts at the expert's start
+and the placement is refitted.
 
 Live and offline runs use this same object (offline compare streams a file through it), so
 their outputs are identical.  The run-time controls change sensitivity, level, tolerance and
