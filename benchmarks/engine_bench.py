@@ -7,8 +7,11 @@ Setup (algorithms.md §10): a synthetic 21-joint expert of 1,000 frames at 100 H
 sinusoidal joint motion on a full skeleton), a 200-frame DTW band, and a learner that is the
 expert time-warped (0.8–1.25x) with 2 mm noise.  Per-frame latency is ``Comparator.update`` on
 one frame — normalise, B-spline, repetition tracker, DTW column, tempo, differences, arrows,
-directive, Feedback — timed with ``perf_counter_ns``; the stage breakdown times each stage
-alone on the same frames.  The naive baseline recomputes a DTW path over the last 200 learner
+directive, Feedback — timed with ``perf_counter_ns``; the stage breakdown times each stage as
+the comparator calls it on the same frames.  Per-part timing (each joint's bone aligned on its
+own, ``EngineConfig.part_timing``) is timed against the whole-body tempo alone twice: two whole
+comparators, with and without it, fed each frame in turn, and the temporal stage alone on the
+very inputs a comparator gave it.  The naive baseline recomputes a DTW path over the last 200 learner
 frames against the 200-frame band at every frame with dtaidistance's C implementation
 (``dtw_ndim.warping_path``), i.e. the cheapest correct thing without an incremental column.
 The scaling table times the aligner's column update (the part whose cost grows with joints and
@@ -26,6 +29,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 # The engine's arrays are small: BLAS threads only add wake-up latency (and fight over shared
@@ -95,42 +99,93 @@ def time_comparator(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> n
     return out[int(cfg.calibration_s * RATE) + 5:]          # after the calibration window
 
 
-def stage_breakdown(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> dict[str, float]:
-    """Median µs per frame of each stage run alone on the same stream."""
-    comp = Comparator(expert, cfg)
-    warm = int(cfg.calibration_s * RATE) + 5
-    for fr in frames[:warm]:
-        comp.update(fr)
-    j = len(expert.joints)
+def time_interleaved(expert: Expert, frames: list[Frame], configs: tuple[EngineConfig, ...]) -> list[np.ndarray]:
+    """Per-frame ``update`` ns of one comparator per config, fed the same frames in turn (the
+    first one first on even frames, last on odd ones), so a shared machine's load falls on all
+    alike: the fair way to time a setting's extra cost."""
+    comps = [Comparator(expert, cfg) for cfg in configs]
+    out = [np.empty(len(frames), dtype=np.int64) for _ in comps]
     clock = time.perf_counter_ns
-    acc: dict[str, list[int]] = {k: [] for k in ("normalize", "spline", "reps", "align", "temporal",
-                                                  "arrows+directive")}
-    for fr in frames[warm:]:
-        t0 = clock()
-        nfs = comp.normalizer.update(fr)
-        t1 = clock()
-        items = [it for nf in nfs for it in comp.spline.update(comp._spline_item(nf))]
-        t2 = clock()
-        acc["normalize"].append(t1 - t0)
-        acc["spline"].append(t2 - t1)
-        for k, t_k, y, v in items:
-            pose = y.reshape(j, 3)
-            valid = v.reshape(j, 3).all(axis=1)
-            a = clock()
-            comp.reps.update((pose, 0.5))
-            b = clock()
-            m = comp.aligner.update((pose, valid))[0]
-            c = clock()
-            comp.temporal.update((k, pose, m.expert_frame))
-            d = clock()
-            diff = comp._expert_pos[m.expert_frame] - pose
-            comp.aggregator.update((pose, diff))
-            e = clock()
-            acc["reps"].append(b - a)
-            acc["align"].append(c - b)
-            acc["temporal"].append(d - c)
-            acc["arrows+directive"].append(e - d)
+    gc.disable()
+    try:
+        for k, fr in enumerate(frames):
+            order = range(len(comps)) if k % 2 == 0 else range(len(comps) - 1, -1, -1)
+            for i in order:
+                t0 = clock()
+                comps[i].update(fr)
+                out[i][k] = clock() - t0
+    finally:
+        gc.enable()
+    skip = int(configs[0].calibration_s * RATE) + 5
+    return [ts[skip:] for ts in out]
+
+
+def stage_breakdown(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> dict[str, float]:
+    """Median µs per frame spent in each stage, as the Comparator calls it on the same stream.
+
+    Each stage's entry point is wrapped, on this comparator only, by a timer that adds its time
+    to the current frame's row, so the comparator runs its own code path (whatever its internal
+    order) and the breakdown needs none of its private methods.
+    """
+    comp = Comparator(expert, cfg)
+    clock = time.perf_counter_ns
+    names = {"normalize": (comp.normalizer, "update"), "spline": (comp.spline, "update"),
+             "reps": (comp.reps, "update"), "align": (comp.aligner, "update"),
+             "temporal": (comp.temporal, "update"), "arrows": (comp.aggregator, "arrays")}
+    spent = dict.fromkeys(names, 0)
+
+    def timed(name: str, fn):
+        def call(*args, **kwargs):
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += clock() - t0
+        return call
+
+    for name, (stage, method) in names.items():
+        setattr(stage, method, timed(name, getattr(stage, method)))
+    warm = int(cfg.calibration_s * RATE) + 5
+    acc: dict[str, list[int]] = {k: [] for k in names}
+    for k, fr in enumerate(frames):
+        for name in spent:
+            spent[name] = 0
+        comp.update(fr)
+        if k >= warm:
+            for name, ns in spent.items():
+                acc[name].append(ns)
     return {k: float(np.median(v)) / 1e3 for k, v in acc.items() if v}
+
+
+def temporal_pair(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-item ns of ``TemporalAnalyzer.update`` alone with and without per-part timing, on the
+    items a comparator gave its analyser (the same learner poses and aligned frames for both,
+    fed to the two in turn)."""
+    from coach_live.engine.temporal import TemporalAnalyzer
+
+    comp = Comparator(expert, cfg)
+    items: list = []                                  # the analyser's inputs, None for a reset
+    stage = comp.temporal
+    update, reset = stage.update, stage.reset
+    stage.update = lambda item: items.append(item) or update(item)
+    stage.reset = lambda: items.append(None) or reset()
+    for fr in frames:
+        comp.update(fr)
+    pair = [TemporalAnalyzer(np.nan_to_num(expert.positions), expert.rate_hz, expert.joints, profile=expert.profile,
+                             threshold_s=cfg.extremum_threshold_s, tolerance=cfg.tolerance,
+                             weights=np.array(cfg.event_weights), part_timing=on, step_weights=cfg.step_weights)
+            for on in (True, False)]
+    ts: tuple[list[int], list[int]] = ([], [])
+    clock = time.perf_counter_ns
+    for n, item in enumerate(items):
+        for i in ((0, 1) if n % 2 == 0 else (1, 0)):
+            if item is None:
+                pair[i].reset()
+                continue
+            t0 = clock()
+            pair[i].update(item)
+            ts[i].append(clock() - t0)
+    return np.array(ts[0][10:]), np.array(ts[1][10:])
 
 
 def align_only(expert: Expert, frames: list[Frame], cfg: EngineConfig) -> tuple[float, float, float]:
@@ -226,10 +281,16 @@ def main(argv: list[str] | None = None) -> int:
     motion = synthetic_motion(1000)
     expert = Expert.build(motion, "bench", config=cfg)
     frames = warped_frames(motion, n_frames)
-    runs = [time_comparator(expert, frames, cfg) for _ in range(1 if args.quick else 3)]
+    n_runs = 1 if args.quick else 3
+    runs = [time_comparator(expert, frames, cfg) for _ in range(n_runs)]
     p50s, p99s = zip(*(percentiles(r) for r in runs))
     p50, p99 = float(np.median(p50s)), float(np.median(p99s))
     fps = float(np.median([len(r) / (r.sum() / 1e9) for r in runs]))
+    summary_only = replace(cfg, part_timing=False)     # the whole-body tempo alone, per joint
+    pairs = [time_interleaved(expert, frames, (cfg, summary_only)) for _ in range(n_runs)]
+    on50, on99 = (float(np.median(v)) for v in zip(*(percentiles(on) for on, _ in pairs)))
+    off50, off99 = (float(np.median(v)) for v in zip(*(percentiles(off) for _, off in pairs)))
+    t_on, t_off = (percentiles(ts) for ts in temporal_pair(expert, frames, cfg))
     learner_pos = np.array([f.positions for f in frames[:n_naive + 200]])
     naive = naive_baseline(expert.positions, learner_pos, 200, n_naive)
     result = {
@@ -237,6 +298,12 @@ def main(argv: list[str] | None = None) -> int:
         "naive_frames_per_s": round(naive, 1), "speedup": round(fps / naive, 2),
         "joints": len(expert.joints), "band": 200, "expert_frames": expert.n_frames,
         "stage_p50_us": {k: round(v, 1) for k, v in stage_breakdown(expert, frames, cfg).items()},
+        "part_timing": {"comparator_on_p50_us": round(on50, 1), "comparator_on_p99_us": round(on99, 1),
+                        "comparator_off_p50_us": round(off50, 1), "comparator_off_p99_us": round(off99, 1),
+                        "comparator_extra_p50_us": round(on50 - off50, 1),
+                        "temporal_on_p50_us": round(t_on[0], 1), "temporal_on_p99_us": round(t_on[1], 1),
+                        "temporal_off_p50_us": round(t_off[0], 1), "temporal_off_p99_us": round(t_off[1], 1),
+                        "temporal_extra_p50_us": round(t_on[0] - t_off[0], 1)},
         "scaling": scaling((100, 200, 400), (21, 50, 100), n_scale),
     }
     al = align_only(expert, frames, cfg)
@@ -256,6 +323,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"DTW column alone: p50 {result['align_p50_us']} µs, p99 {result['align_p99_us']} µs, "
           f"{result['align_frames_per_s']:.0f} frames/s -> {result['align_speedup']}x naive")
     print("stage medians (µs): " + ", ".join(f"{k} {v}" for k, v in result["stage_p50_us"].items()))
+    pt = result["part_timing"]
+    print(f"per-part timing: comparator p50/p99 {pt['comparator_on_p50_us']}/{pt['comparator_on_p99_us']} µs with, "
+          f"{pt['comparator_off_p50_us']}/{pt['comparator_off_p99_us']} µs with the whole-body tempo alone "
+          f"(+{pt['comparator_extra_p50_us']} µs, interleaved); temporal stage p50/p99 "
+          f"{pt['temporal_on_p50_us']}/{pt['temporal_on_p99_us']} µs with, "
+          f"{pt['temporal_off_p50_us']}/{pt['temporal_off_p99_us']} µs without (+{pt['temporal_extra_p50_us']} µs)")
     print("aligner scaling (p50/p99 µs):")
     for row in result["scaling"]:
         print(f"  joints {row['joints']:3d}  band {row['band']:3d}: {row['align_p50_us']:7.1f} / {row['align_p99_us']:7.1f}")

@@ -95,3 +95,62 @@ def test_kinds_outside_the_weight_table_are_refused():
     with pytest.raises(ValueError, match="kind"):
         online.match(7, 0.0, 0.0)
     assert online.match(START, 0.0, 0.0) == 0
+
+
+def test_swapping_two_table_4_1_weights_changes_the_match():
+    """A learner valley at 1.15 s and 0 m, between an expert valley (1.0 s, −0.2 m) and the peak
+    after it (1.2 s, +0.2 m): in value and time it is nearer the peak, so only the type weights
+    (a valley–peak pair costs 5×) make it match the valley.  Swapping W[V, V] with W[V, P]
+    makes it match the peak.  By hand: the learner's START column is 0, √1.04, + √1.48, + 2·8
+    (the expert starts at 1 m: a START pair costs 0 whatever the values); the valley's costs
+    are S √(1 + 1.15²), V 0.25·w_VV, P √0.0425·w_VP, E 0.85."""
+    expert = (np.array([START, VALLEY, PEAK, END]), np.array([1.0, -0.2, 0.2, 0.0]), np.array([0.0, 1.0, 1.2, 2.0]))
+    first = np.cumsum([0.0, np.sqrt(1.04), np.sqrt(1.48), 16.0])
+    swapped = TABLE_4_1.copy()
+    swapped[VALLEY, [VALLEY, PEAK]] = TABLE_4_1[VALLEY, [PEAK, VALLEY]]
+    for weights, w_vv, w_vp, matched in ((TABLE_4_1, 1.0, 5.0, VALLEY), (swapped, 5.0, 1.0, PEAK)):
+        online = OnlineEventDTW(*expert, weights=weights)
+        (j0, col0), = online.update((START, 0.0, 0.0))
+        np.testing.assert_allclose(col0, first, rtol=1e-15)
+        (j, col), = online.update((VALLEY, 0.0, 1.15))
+        c = np.array([np.sqrt(1 + 1.15 ** 2), 0.25 * w_vv, np.sqrt(0.0425) * w_vp, 0.85])
+        d1 = c[1] + first[0]                              # diagonal from the START pair
+        d2 = c[2] + min(d1, first[1])
+        np.testing.assert_allclose(col, [c[0], d1, d2, c[3] + d2], rtol=1e-12)
+        assert j0 == 0 and expert[0][j] == matched
+
+
+def test_event_weights_are_checked_in_one_line():
+    from coach_live.engine.events import event_weights
+    assert np.array_equal(event_weights(TABLE_4_1.tolist()), TABLE_4_1)
+    for bad, why in (([[1, 2], [3, 4]], "4x4"), (np.full((4, 4), -1.0), "not negative"),
+                     (np.full((4, 4), np.nan), "finite"), ("heavy", "4x4")):
+        with pytest.raises(ValueError, match=why) as err:
+            event_weights(bad)
+        assert "\n" not in str(err.value)
+
+
+def test_the_weights_decide_which_real_events_are_matched():
+    """DJ2 against DJ1, every coordinate signal: with Table 4.1, 270 of the 291 live matches pair
+    events of the same type; with the valley and peak rows swapped (a valley costs least against
+    a peak) only 189 do.  On the pelvis height the learner's first peak then matches a valley."""
+    from coach_live.io import load_motion
+    dj1 = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
+    dj2 = load_motion(shared_file("optical/opencap-subject4/DJ2.trc"))
+    swapped = TABLE_4_1.copy()
+    swapped[[VALLEY, PEAK]] = swapped[[PEAK, VALLEY]]
+    like = {}
+    for name, weights in (("table", TABLE_4_1), ("swapped", swapped)):
+        same = total = 0
+        for j in range(len(dj1.joints)):
+            for c in range(3):
+                exp = _events(np.nan_to_num(dj1.positions[:, j, c]))
+                lea = _events(np.nan_to_num(dj2.positions[:, j, c]))
+                online = OnlineEventDTW(*exp, weights=weights)
+                kinds = [exp[0][online.match(int(k), float(v), float(t))] for k, v, t in zip(*lea)]
+                same += int(np.sum(np.array(kinds) == lea[0]))
+                total += len(kinds)
+                if dj1.joints[j] == "pelvis" and c == 1:
+                    assert lea[0][2] == PEAK and kinds[2] == (PEAK if name == "table" else VALLEY)
+        like[name] = (same, total)
+    assert like == {"table": (270, 291), "swapped": (189, 291)}

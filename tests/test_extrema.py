@@ -97,3 +97,25 @@ def test_masked_samples_and_the_every_finite_default():
         default += tracker.update((row, None))
     default += tracker.finish()
     assert default == tracker.batch([(r, np.isfinite(r)) for r in x]) != ref
+
+
+def test_threshold_is_a_duration_converted_with_the_rate():
+    from coach_live.engine.extrema import threshold_samples
+    assert [threshold_samples(0.05, r) for r in (100.0, 120.0, 250.0, 359.0, 360.0)] == [5, 6, 12, 18, 18]
+    assert threshold_samples(0.001, 100.0) == 1 and threshold_samples(0.2, 100.0) == 20
+
+
+def test_the_whole_recording_table_equals_the_literal_loop_per_signal():
+    from coach_live.engine.extrema import extremum_table
+    from coach_live.io import load_motion
+    m = load_motion(shared_file("optical/hamner-subject04/run200.trc"))
+    x = m.positions.reshape(m.n_frames, -1).copy()
+    x[np.random.default_rng(3).uniform(size=x.shape) < 0.02] = np.nan
+    for threshold, min_delta in ((5, 0.0), (2, 0.0), (5, 0.005)):
+        sig, idx, kind, val = extremum_table(x, threshold, min_delta)
+        assert np.all(np.diff(sig) >= 0)
+        for s in range(x.shape[1]):
+            ref = sorted(find_extrema(x[:, s], threshold, min_delta), key=lambda e: e[0])
+            mine = sig == s
+            assert [(i, k, v) for i, k, v, _ in ref] == list(zip(idx[mine].tolist(), kind[mine].tolist(),
+                                                                  val[mine].tolist()))

@@ -55,7 +55,8 @@ class EngineConfig:
     step_weights: tuple[float, float, float] = (1.5, 1.0, 1.5)  #: cost weight when the expert advances 0, 1, 2 frames
     # temporal analysis (engine-core's TemporalAnalyzer)
     extremum_threshold_s: float = 0.05  #: rises/falls that confirm an extremum, as a duration (5 samples at 100 Hz)
-    event_weights: tuple[tuple[float, ...], ...] = tuple(map(tuple, TABLE_4_1.tolist()))  #: Table 4.1, rows/columns V, P, S, E
+    #: type weights of the extremum matching, rows/columns V, P, S, E (the source design's Table 4.1)
+    event_weights: tuple[tuple[float, ...], ...] = tuple(map(tuple, TABLE_4_1.tolist()))
     part_timing: bool = True            #: tempo per body part (each joint's bone aligned on its own), not one path
     tolerance: float = 0.15             #: tempo within 1 ± tolerance is "ok"
     # spatial feedback

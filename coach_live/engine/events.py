@@ -4,8 +4,9 @@ Local cost of pairing a learner event ``a`` with an expert event ``b``:
 ``sqrt((value_a − value_b)² + (time_scale · (time_a − time_b))²) · W[kind_a, kind_b]``
 — the value-and-time distance of Algorithm 3 (read as a Euclidean distance in (value, time);
 values in metres, times in seconds, ``time_scale`` in metres per second trades them), weighted by
-the type table (rows/columns V, P, S, E).  Recurrence (symmetric1):
-``D(i, j) = c(i, j) + min(D(i−1, j), D(i−1, j−1), D(i, j−1))``.
+the type table (rows/columns V, P, S, E; Table 4.1 by default, any 4×4 table of finite
+non-negative weights through :func:`event_weights`, also while a comparison runs).  Recurrence
+(symmetric1): ``D(i, j) = c(i, j) + min(D(i−1, j), D(i−1, j−1), D(i, j−1))``.
 
 Online (:class:`OnlineEventDTW`), each confirmed learner event adds one column over the expert's
 events with the compiled :func:`event_column` (the temporal analyser's frame kernel calls it on
@@ -30,6 +31,21 @@ TABLE_4_1 = np.array([[1.0, 5.0, 1.0, 1.0],
                       [5.0, 1.0, 1.0, 1.0],
                       [1.0, 1.0, 0.0, 8.0],
                       [1.0, 1.0, 8.0, 0.0]])
+
+
+def event_weights(table: object) -> np.ndarray:
+    """A type weight table as the analysis uses it: 4×4 (rows/columns V, P, S, E, as Table 4.1),
+    finite and not negative, as a fresh float64 array; ValueError in one line otherwise."""
+    try:
+        w = np.array(table, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"event weights must be a 4x4 table of numbers (rows V, P, S, E), got {table!r}") from None
+    if w.shape != TABLE_4_1.shape:
+        raise ValueError(f"event weights must be a 4x4 table (rows/columns V, P, S, E), got shape {w.shape}")
+    if not (np.isfinite(w).all() and (w >= 0).all()):
+        raise ValueError("event weights must be finite and not negative (Table 4.1 is "
+                         f"{TABLE_4_1.astype(int).tolist()})")
+    return np.ascontiguousarray(w)
 
 
 def check_kinds(kinds: np.ndarray, weights: np.ndarray) -> None:

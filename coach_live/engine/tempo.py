@@ -2,10 +2,22 @@
 
 Tempo = expert duration / learner duration of the same stretch of motion: above 1 the learner
 is faster than the expert.  A segment is a stretch between matched events (event-level DTW);
-its duration ratio is measured on the frame-level alignment path, as the least-squares slope
-of the aligned expert frame against the learner frame over the segment so far.  A segment that
-is still shorter than ``min_frames`` is measured over the last ``min_frames`` frames instead,
-and no window is longer than ``max_frames`` (a fresh change of tempo then shows within it).
+its duration ratio is measured on an alignment path (the whole body's, or a body part's), as
+the least-squares slope of the aligned expert frame against the learner frame over the segment
+so far.  A segment that is still shorter than ``min_frames`` is measured over the last
+``min_frames`` frames instead, and no window is longer than ``max_frames`` (a fresh change of
+tempo then shows within it).
+
+A tempo is a ratio of durations, so it is positive.  Two rules keep it so:
+
+- the recorded path never goes back (:func:`path_push` keeps the running maximum).  A live
+  match is the open-end argmin, or a fixed-lag backtrack from it, and both may retreat when a
+  learner holds a pose that earlier expert frames fit better (squats1 against an expert cut
+  from its first squat: the reported expert frame fell from 123 to 116 over 28 frames at the
+  bottom of the second squat, and the slope there read −0.93).  Within one alignment the
+  expert does not run backwards; a retreat only says the learner has not advanced since;
+- a window of m frames over which the path did not advance reads ``1/m`` (the slowest tempo m
+  frames can tell from a stop), not 0 (:func:`segment_tempo`).
 """
 
 from __future__ import annotations
@@ -29,8 +41,8 @@ def classify(tempo: np.ndarray, tolerance: float) -> np.ndarray:
 
 
 class PathTempo:
-    """Ring buffer of the alignment path (one entry per learner frame, consecutive) and per-joint
-    least-squares slopes over the last m frames.
+    """Ring buffer of one alignment path (one entry per learner frame, consecutive) and per-joint
+    tempos: least-squares slopes over the last m frames (:func:`segment_tempo`).
 
     With the newest m entries e_0 (oldest) … e_{m−1} the least-squares slope is
     ``Σ_b (2b − m + 1)·(e_b − e_0) / ((m − 1)·m·(m + 1)/6)`` (:func:`path_slope`, O(m) per joint):
@@ -51,7 +63,8 @@ class PathTempo:
         self._state = np.array([0, 0, -1], dtype=np.int64)    # next position, frames held, last learner frame
 
     def push(self, learner_frame: int, expert_frame: float) -> None:
-        """Record the aligned expert frame of the next learner frame (frames must be consecutive)."""
+        """Record the aligned expert frame of the next learner frame (frames must be consecutive;
+        a frame below the last one recorded is recorded as that one)."""
         path_push(self._buf, self._state, int(learner_frame), float(expert_frame))
 
     @property
@@ -64,11 +77,11 @@ class PathTempo:
         e = path_expert_at(self._buf, self._state, int(learner_frame))
         return None if math.isnan(e) else e
 
-    def slopes(self, now: int, segment_start: np.ndarray) -> np.ndarray:
-        """Slope d(expert)/d(learner) per joint over ``[start_j, now]`` (NaN with < 2 frames)."""
+    def tempos(self, now: int, segment_start: np.ndarray) -> np.ndarray:
+        """:func:`segment_tempo` per joint over ``[start_j, now]`` (NaN with < 2 frames)."""
         start = np.ascontiguousarray(segment_start, dtype=np.int64)
         out = np.empty(len(start))
-        path_slopes(self._buf, self._state, self.min_frames, int(now), start, out)
+        path_tempos(self._buf, self._state, self.min_frames, int(now), start, out)
         return out
 
 
@@ -90,6 +103,8 @@ def path_push(buf: np.ndarray, state: np.ndarray, learner_frame: int, expert_fra
     """:meth:`PathTempo.push` on its arrays (``state`` = next position, frames held, last frame)."""
     w = len(buf) // 2
     pos = state[0]
+    if state[1] > 0 and expert_frame < buf[pos + w - 1]:     # never back: see the module docstring
+        expert_frame = buf[pos + w - 1]
     buf[pos] = expert_frame
     buf[pos + w] = expert_frame
     state[0] = (pos + 1) % w
@@ -123,8 +138,19 @@ def path_slope(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, st
 
 
 @kernel
-def path_slopes(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, segment_start: np.ndarray,
+def segment_tempo(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, start: int) -> float:
+    """The tempo of segment ``[start, now]``: :func:`path_slope` over its m frames, at least
+    ``1/m`` (a path that did not advance; see the module docstring).  NaN with < 2 frames held."""
+    slope = path_slope(buf, state, min_frames, now, start)
+    if state[1] < 2:
+        return slope
+    floor = 1.0 / min(max(now + 1 - start, min_frames), state[1])
+    return slope if slope > floor else floor
+
+
+@kernel
+def path_tempos(buf: np.ndarray, state: np.ndarray, min_frames: int, now: int, segment_start: np.ndarray,
                 out: np.ndarray) -> None:
-    """:func:`path_slope` of every joint's segment start into ``out``."""
+    """:func:`segment_tempo` of every joint's segment start into ``out``."""
     for j in range(len(segment_start)):
-        out[j] = path_slope(buf, state, min_frames, now, segment_start[j])
+        out[j] = segment_tempo(buf, state, min_frames, now, segment_start[j])
