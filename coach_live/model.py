@@ -315,6 +315,9 @@ class Feedback:
     expert's own movement (m/s) there.  ``diff`` = expert - learner per joint (the direction
     the learner should move).  ``timing`` holds ``TIMING_*`` codes per joint.
 
+    ``tempo`` / ``timing`` are per joint (each body part on its own timing); ``body_tempo`` /
+    ``body_timing`` are the whole-body summary (the one body path's tempo and its verdict).
+
     ``cue`` is empty while the learner is inside a repetition.  Between repetitions the engine
     sets it to one short instruction for the whole body (e.g. "1.2 m back to the start"),
     ``expert`` then holds the expert's start pose and ``arrows`` is empty: per-joint arrows
@@ -345,6 +348,8 @@ class Feedback:
     directive: str = ""
     events: list[RepetitionEvent] = field(default_factory=list)
     cue: str = ""
+    body_tempo: float = 1.0
+    body_timing: int = 0
 
     def timing_names(self) -> list[str]:
         return [TIMING_NAMES[int(c)] for c in self.timing]

@@ -28,12 +28,14 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import DecodeError
-from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, Arrow, ArrowSet, Feedback, Frame,
+from .model import (GROUP_LEVELS, JOINTS, SOURCE_KINDS, TIMING_NAMES, Arrow, ArrowSet, Feedback, Frame,
                     RepetitionEvent)
 
 MAGIC = b"CLWM"
 VERSION_MAJOR = 1
-VERSION_MINOR = 1  #: 1.1 appended the feedback ``cue`` after the events; 1.0 payloads still decode
+#: 1.1 appended the feedback ``cue`` after the events, 1.2 the whole-body tempo and timing after
+#: it; older payloads still decode (empty cue, tempo 1.0 / ok)
+VERSION_MINOR = 2
 
 #: Message types (header byte 6).
 MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6}
@@ -51,6 +53,7 @@ _TIMES = struct.Struct("<qq")
 _SOURCE_NAMES = {v: k for k, v in SOURCE_KINDS.items()}
 _JOINT_BIT = {name: 1 << i for i, name in enumerate(JOINTS)}
 _FB_SCALARS = struct.Struct("<qdqqdddB")
+_FB_BODY = struct.Struct("<db")          # body_tempo, body_timing (since 1.2)
 _EVENT = struct.Struct("<qBddBddd")
 _EVENT_KINDS = {"start": 0, "end": 1}
 _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
@@ -255,6 +258,7 @@ def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "
              _text(fb.directive), _arrows_block(fb.arrows), _U16.pack(len(fb.events))]
     parts += [_event_record(ev) for ev in fb.events]
     parts.append(_text(fb.cue))  # since 1.1
+    parts.append(_FB_BODY.pack(float(fb.body_tempo), int(fb.body_timing)))  # since 1.2
     return _pack("feedback", _topic("feedback", fb.performer_id), b"".join(parts), seq=fb.seq,
                  capture_ns=fb.capture_ns, send_ns=send_ns, source=source, flags=flags, joints=n)
 
@@ -513,12 +517,16 @@ def decode(data: bytes) -> Message:
         arrows = _read_arrows(r)
         events = [_read_event(r, name) for _ in range(struct.unpack("<H", r.take(2))[0])]
         cue = r.text() if minor >= 1 else ""  # a 1.0 sender has no cue
+        body_tempo, body_timing = r.unpack(_FB_BODY) if minor >= 2 else (1.0, 0)   # nor a 1.1 one these
+        if body_timing not in TIMING_NAMES:
+            raise DecodeError(f"{r.what} has unknown whole-body timing code {body_timing}")
         body = Feedback(performer_id=name, seq=seq, frame=frame, time_s=time_s, capture_ns=capture_ns,
                         expert_frame=expert_frame, joints=joints, learner=learner, expert=expert,
                         expert_velocity=velocity, diff=diff, distance=distance, tempo=tempo,
                         timing=timing, enabled=enabled, rep_id=rep_id, progress=progress, score=score,
                         level=GROUP_LEVELS[level], sensitivity=sensitivity, arrows=arrows,
-                        directive=directive, events=events, cue=cue)
+                        directive=directive, events=events, cue=cue, body_tempo=body_tempo,
+                        body_timing=body_timing)
     elif kind == "event":
         body = _read_event(r, name)
     elif kind in ("status", "hello"):

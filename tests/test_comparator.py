@@ -275,3 +275,19 @@ def test_learner_at_another_rate_is_resampled_to_the_expert_rate(dj1, dj1_expert
     ef = np.array([f.expert_frame for f in feedback])
     assert np.abs(ef - np.arange(len(ef))).max() <= 1
     assert np.median([np.nanmax(f.distance) for f in feedback]) < 0.005
+
+
+@pytest.mark.parametrize("speed,code", [(0.8, TIMING_SLOW), (1.25, TIMING_FAST)])
+def test_whole_body_summary_reads_a_whole_body_time_warp(dj1, dj1_expert, speed, code):
+    """DJ1 played at 0.8x (1.25x) its speed: the feedback's whole-body summary reads tempo about
+    0.8 (1.25), i.e. slow (fast), on most frames once the jump moves (README: DJ1 is 2.68 s)."""
+    from _engine_util import time_warp
+    from coach_live.model import TIMING_NAMES
+
+    learner = time_warp(dj1, np.arange(0.0, dj1.duration, speed / dj1.rate_hz))
+    feedback, _ = run_compare(dj1_expert, learner)
+    moving = [f for f in feedback if not f.cue and 0.6 <= f.time_s * speed <= 2.4]   # the source's time
+    assert len(moving) > 100
+    codes = np.array([f.body_timing for f in moving])
+    assert (codes == code).mean() > 0.8, {TIMING_NAMES[c]: int((codes == c).sum()) for c in TIMING_NAMES}
+    assert np.median([f.body_tempo for f in moving]) == pytest.approx(speed, rel=0.1)

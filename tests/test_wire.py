@@ -138,7 +138,10 @@ def test_malformed_input_is_a_decode_error(data):
 
 
 def test_random_garbage_never_raises_anything_but_decode_error():
+    """Corrupted feedback is refused with a one-line DecodeError or decodes to a feedback message
+    of its topic; every message cut short (every strict prefix of a good one) is refused."""
     good = wire.encode_feedback(_feedback())
+    decoded = refused = 0
     for k in range(300):
         data = bytearray(good)
         for _ in range(1 + k % 5):
@@ -146,9 +149,17 @@ def test_random_garbage_never_raises_anything_but_decode_error():
         cut = bytes(data[:RNG.integers(1, len(data) + 1)])
         for d in (bytes(data), cut):
             try:
-                wire.decode(d)
-            except DecodeError:
-                pass
+                m = wire.decode(d)
+            except DecodeError as exc:
+                assert str(exc) and "\n" not in str(exc)
+                refused += 1
+            else:
+                assert m.kind in ("feedback", "end") and isinstance(m.body, (Feedback, type(None)))
+                decoded += 1
+    assert decoded > 0 and refused > 0                   # the corruptions reach both outcomes
+    for n in range(len(good)):
+        with pytest.raises(DecodeError):
+            wire.decode(good[:n])
 
 
 def test_feedback_arrows_block_has_the_documented_layout_every_time():
@@ -163,7 +174,8 @@ def test_feedback_arrows_block_has_the_documented_layout_every_time():
             for a in fb.arrows)
         events = struct.pack("<H", 1)
         assert data.find(ref + events) > 0
-        assert data.endswith(struct.pack("<H", len(fb.cue.encode())) + fb.cue.encode())
+        assert data.endswith(struct.pack("<H", len(fb.cue.encode())) + fb.cue.encode()
+                             + struct.pack("<db", fb.body_tempo, fb.body_timing))
     with pytest.raises(ValueError, match="longer than 255"):
         wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x" * 256, np.zeros(3), np.zeros(3), True)]}))
     with pytest.raises(ValueError, match="coordinates"):
@@ -197,10 +209,11 @@ def _cue_feedback(cue: str) -> Feedback:
     return Feedback("p1", 9, 8, 2.0, 123, 0, ("chest", "pelvis"), pos(0.25), pos(1.5), np.zeros((2, 3)),
                     pos(1.25), np.array([1.25, 1.25]), np.array([1.0, 1.0]), np.array([0, -1]),
                     np.array([True, False]), rep_id=4, progress=0.0, score=0.5, level="limb",
-                    sensitivity=0.02, arrows=[], directive="", events=[ev], cue="1.2 m back to the start")
+                    sensitivity=0.02, arrows=[], directive="", events=[ev], cue="1.2 m back to the start",
+                    body_tempo=0.75, body_timing=-1)
 
 
-def _hand_written_cue_payload(with_cue: bool) -> bytes:
+def _hand_written_cue_payload(with_cue: bool, with_body: bool = False) -> bytes:
     """The payload of :func:`_cue_feedback` written from the table in docs/protocol.md, field by
     field, without the codec's structs."""
     le = lambda fmt, *v: struct.pack("<" + fmt, *v)  # noqa: E731
@@ -217,6 +230,8 @@ def _hand_written_cue_payload(with_cue: bool) -> bytes:
                + le("B", 0) + le("3d", *[float("nan")] * 3))                # no end_s, distance, score
     if with_cue:
         payload += le("H", 23) + b"1.2 m back to the start"
+    if with_body:
+        payload += le("d", 0.75) + le("b", -1)                          # body_tempo, body_timing: slow
     return payload
 
 
@@ -225,16 +240,31 @@ def _hand_written_message(minor: int, payload: bytes) -> bytes:
     return b"feedback/p1\x00" + header + payload
 
 
-def test_feedback_1_1_layout_is_the_documented_bytes_with_the_cue_after_the_events():
-    """Version 1.1 appends the cue (u16 length + UTF-8) after the event records; the whole message
-    equals the bytes written by hand from docs/protocol.md, and decodes back to the cue."""
+def test_feedback_1_2_layout_is_the_documented_bytes_with_cue_and_body_timing_after_the_events():
+    """Version 1.1 appended the cue (u16 length + UTF-8) after the event records, 1.2 the
+    whole-body tempo (f64) and timing (i8) after it; the whole message equals the bytes written
+    by hand from docs/protocol.md, and decodes back to them."""
     fb = _cue_feedback("1.2 m back to the start")
-    expected = _hand_written_message(1, _hand_written_cue_payload(with_cue=True))
-    assert wire.VERSION_MINOR == 1
+    expected = _hand_written_message(2, _hand_written_cue_payload(with_cue=True, with_body=True))
+    assert wire.VERSION_MINOR == 2
     assert wire.encode_feedback(fb, send_ns=77) == expected
     got = wire.decode(expected)
-    assert got.version == (1, 1) and got.body.cue == "1.2 m back to the start" and list(got.body.arrows) == []
+    assert got.version == (1, 2) and got.body.cue == "1.2 m back to the start" and list(got.body.arrows) == []
+    assert got.body.body_tempo == 0.75 and got.body.body_timing == -1
     assert _same(got.body.expert, fb.expert) and got.body.events == fb.events
+
+
+def test_a_1_1_feedback_decodes_with_the_whole_body_summary_ok():
+    """A 1.1 payload ends after the cue: it decodes with tempo 1.0 / ok; labelled 1.2 it lacks
+    the summary (truncated); an unknown whole-body timing code is refused."""
+    m = wire.decode(_hand_written_message(1, _hand_written_cue_payload(with_cue=True)))
+    assert m.version == (1, 1) and m.body.cue == "1.2 m back to the start"
+    assert m.body.body_tempo == 1.0 and m.body.body_timing == 0
+    with pytest.raises(DecodeError, match="truncated"):
+        wire.decode(_hand_written_message(2, _hand_written_cue_payload(with_cue=True)))
+    bad = _hand_written_cue_payload(with_cue=True, with_body=True)[:-1] + struct.pack("<b", 7)
+    with pytest.raises(DecodeError, match="timing code 7"):
+        wire.decode(_hand_written_message(2, bad))
 
 
 def test_a_1_0_feedback_without_a_cue_still_decodes_with_an_empty_cue():

@@ -452,7 +452,8 @@ class Comparator:
                         diff=diff, distance=dist, tempo=tempo, timing=timing, enabled=agg.enabled.copy(),
                         rep_id=self._rep_id, progress=self._progress, score=score, level=agg.level,
                         sensitivity=agg.sensitivity_m, arrows=ArrowSet(agg.names, origin, vector, visible),
-                        directive=text, events=events)
+                        directive=text, events=events, body_tempo=self.temporal.body_tempo,
+                        body_timing=self.temporal.body_timing)
 
 
 @kernel
