@@ -485,15 +485,26 @@ def floor_relative(poses: np.ndarray) -> np.ndarray:
     return out
 
 
+@kernel
 def _rms_to(pose: np.ndarray, valid: np.ndarray, target_rel: np.ndarray) -> float:
-    """RMS joint distance of ``pose`` to a :func:`_body_relative` target, over the valid joints
-    (inf when none is, or the root is not)."""
-    if not valid[0]:
+    """RMS joint distance of ``pose`` to a :func:`floor_relative` target, over the joints valid
+    and finite (inf when none is, or the root is not): one compiled call, every frame between
+    repetitions."""
+    rx, rz = pose[0, 0], pose[0, 2]
+    if not (valid[0] and np.isfinite(rx) and np.isfinite(rz)):
         return math.inf
-    rel = floor_relative(np.where(valid[:, None], pose, np.nan))
-    d = np.sum((rel - target_rel) ** 2, axis=1)
-    d = d[valid & np.isfinite(d)]
-    return math.sqrt(float(d.mean())) if len(d) else math.inf
+    total, n = 0.0, 0
+    for j in range(pose.shape[0]):
+        if not valid[j]:
+            continue
+        dx = pose[j, 0] - rx - target_rel[j, 0]
+        dy = pose[j, 1] - target_rel[j, 1]
+        dz = pose[j, 2] - rz - target_rel[j, 2]
+        d = dx * dx + dy * dy + dz * dz
+        if np.isfinite(d):
+            total += d
+            n += 1
+    return math.sqrt(total / n) if n else math.inf
 
 
 #: Body-frame words of the start cue, by axis (forward, left, up) and sign.
