@@ -1,6 +1,10 @@
-"""Fuzz the file readers with mutated real recordings: no crash, no error but the reader's own.
+"""Fuzz the file readers and the NatNet driver with mutated real inputs: no crash, no error but their own.
 
-    python benchmarks/fuzz.py [--count N] [--seed S] [--json PATH] [--target c3d,trc,csv]
+    python benchmarks/fuzz.py [--count N] [--seed S] [--json PATH] [--target c3d,trc,csv,natnet_driver]
+
+``natnet_driver`` sends mutated NatNet sessions (SERVERINFO, MODELDEF, frames; see
+``tests/_natnet_sessions.py``) to a real driver over loopback UDP; its "refused" is a
+DecodeError escaping the driver (there should be none: the driver counts bad packets).
 
 Each target's batch runs in a child process (this script with ``--child``), so a segfault or
 abort kills the child, not the fuzzer: the parent counts it as a crash, notes the input, and

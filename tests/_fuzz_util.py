@@ -191,6 +191,7 @@ def _synthetic_trc() -> str:
 
 
 def _targets() -> dict[str, Target]:
+    import _natnet_sessions as natnet_sessions
     from coach_live.io.c3d import read_c3d
     from coach_live.io.joints_csv import read_csv
     from coach_live.io.trc import read_trc
@@ -199,7 +200,8 @@ def _targets() -> dict[str, Target]:
         return lambda data: _run(reader, data, suffix, (FormatError, MarkerSetError))
     return {"c3d": Target(_binary_inputs(".c3d"), reader_run(read_c3d, ".c3d")),
             "trc": Target(_text_inputs(_trc_sources), reader_run(read_trc, ".trc")),
-            "csv": Target(_text_inputs(_csv_sources), reader_run(read_csv, ".csv"))}
+            "csv": Target(_text_inputs(_csv_sources), reader_run(read_csv, ".csv")),
+            "natnet_driver": Target(natnet_sessions.inputs, natnet_sessions.run)}
 
 
 TARGETS: dict[str, Target] = _targets()

@@ -1,47 +1,40 @@
 """One set of checks for every driver, each run against its real simulator over real sockets.
 
 After python-can's back-to-back interface tests and river's ``check_estimator``: the contract of
-:class:`drivers.base.Driver` is checked the same way for all of them.  A driver takes part by
-defining ``conformance_setup(shared_file, tmp_dir)`` in its package (see
-:mod:`drivers.conformance`); drivers without a simulator, or not written yet, are skipped with
-the reason.
+:class:`drivers.base.Driver` is checked the same way for all of them.  Each driver's rig (its
+simulator and the driver connected to it) is in ``tests/_rigs.py``; every driver in
+``drivers.DRIVERS`` must have one there.
 """
 
 from __future__ import annotations
 
-import importlib
+import os
 import threading
 import time
 
 import numpy as np
 import pytest
 
+from _rigs import RIGS, ConformanceRig
+from coach_live.errors import CoachLiveError
 from conftest import shared_file
 from drivers import DRIVERS
-from drivers.conformance import ConformanceRig
 from simulators import SIMULATORS
 
 COMMON_STATUS_KEYS = ("fps", "frames", "malformed", "lost", "late", "reconnects")
 #: Generous: frames must arrive at all (a rig delivers them within a fraction of a second).
 DEADLINE_S = 15.0
+#: Known breaches of the close contract, each with its cause (strict: the test fails once fixed).
+CLOSE_DOES_NOT_STICK = {"xbus": "MtiDevice reopens its port on the next read after close()"}
 
 
-def _setup(name: str):
-    if name not in SIMULATORS:
-        pytest.skip(f"driver '{name}' has no simulator in simulators.SIMULATORS")
-    try:
-        module = importlib.import_module(DRIVERS[name])
-    except ImportError as exc:
-        pytest.skip(f"{DRIVERS[name]} cannot be imported yet ({exc})")
-    setup = getattr(module, "conformance_setup", None)
-    if setup is None:
-        pytest.skip(f"{DRIVERS[name]} defines no conformance_setup(shared_file, tmp_dir) yet")
-    return setup
+def test_every_driver_has_a_simulator_and_a_rig():
+    assert sorted(RIGS) == sorted(DRIVERS) == sorted(SIMULATORS)
 
 
 @pytest.fixture(params=sorted(DRIVERS))
 def rig(request, tmp_path):
-    rig: ConformanceRig = _setup(request.param)(shared_file, tmp_path)
+    rig: ConformanceRig = RIGS[request.param](shared_file, tmp_path)
     yield rig
     rig.driver.close()
     rig.close()
@@ -85,10 +78,28 @@ def test_read_returns_within_its_timeout_when_nothing_arrives(rig):
         assert time.monotonic() - start < timeout_s + 2.0
 
 
-def test_close_is_idempotent(rig):
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="counts descriptors in /proc/self/fd (Linux)")
+def test_close_releases_the_device_stops_the_stream_and_is_idempotent(rig, request):
+    """close() gives back the driver's socket, port or pty; a second close() is harmless; and a
+    closed driver delivers nothing (a read either returns no frame or says, as a CoachLiveError,
+    that the driver is closed)."""
+    name = request.node.callspec.params["rig"]
+    if name in CLOSE_DOES_NOT_STICK:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=CLOSE_DOES_NOT_STICK[name]))
     _collect(rig, 1)
+    before = _open_fds()
     rig.driver.close()
+    assert _open_fds() < before, "close() released no descriptor"
     rig.driver.close()
+    try:
+        after = rig.driver.read(0.2)
+    except CoachLiveError:
+        after = []
+    assert after == [], "a closed driver still delivers frames"
 
 
 def test_malformed_input_is_counted_and_never_raises(rig):

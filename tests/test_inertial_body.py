@@ -161,7 +161,6 @@ def test_suit_lengths_measured_from_a_motion_file():
 
 
 def test_suit_lengths_from_a_stored_expert(tmp_path):
-    pytest.importorskip("coach_live.engine.expert")
     from conftest import shared_file
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion

@@ -19,8 +19,6 @@ from coach_live.io import load_motion
 from coach_live.model import Frame
 from simulators.imu_synth import LOWER_BODY_8, synthesize
 
-engine = pytest.importorskip("coach_live.engine.comparator")
-
 
 def _arrow_differences(opt, ine):
     by_o, by_i = {f.frame: f for f in opt}, {f.frame: f for f in ine}
@@ -84,7 +82,7 @@ def _through_engine(expert_path, streams, placements, tmp_path):
     eps = {k: ipc(tmp_path, k) for k in ("frames", "feedback", "control")}
     engine = EngineProcess(str(expert_path), frames=eps["frames"], feedback=eps["feedback"],
                            control=eps["control"], placements=placements, mirror_frames=False,
-                           status_period_s=0.1)
+                           status_period_s=0.1, stale_after_s=None)  # frames captured earlier, sent at once
     halt = threading.Event()
     thread = threading.Thread(target=engine.run, args=(halt,))
     thread.start()

@@ -69,7 +69,7 @@ def test_sigterm_ends_the_published_stream(tmp_path):
     """A driver process stopped with SIGTERM (how the demo and service managers stop it) still says
     ``end``, so the engine flushes that performer's last frames."""
     from coach_live.runtime.bus import Subscriber
-    from drivers.conformance import one_sensor_suit
+    from _rigs import one_sensor_suit
 
     sim, endpoint = _start_simulator("joycon", str(shared_file("imu/scikit-kinematics/data_xsens.txt")))
     suit = one_sensor_suit(tmp_path, "SIM-JC-0001", "jc")

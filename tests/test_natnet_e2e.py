@@ -27,16 +27,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import coach_live.engine.offline as engine
 from _natnet_util import free_udp_ports
+from coach_live.engine.comparator import Comparator
+from coach_live.engine.expert import Expert
 from coach_live.io import load_motion
 from conftest import REPO, shared_file
 from drivers.natnet.driver import NatNetDriver
 from simulators.natnet.recording import Recording, load_recording
 from simulators.natnet.server import NatNetServer
-
-engine = pytest.importorskip("coach_live.engine.offline")
-from coach_live.engine.comparator import Comparator  # noqa: E402
-from coach_live.engine.expert import Expert  # noqa: E402
 
 FIELDS = ("frame", "expert_frame", "time_s", "diff", "distance", "tempo", "timing", "learner", "expert")
 

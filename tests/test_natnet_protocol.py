@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from decimal import ROUND_HALF_UP, Decimal
+
 import numpy as np
 import pytest
 
@@ -140,15 +143,55 @@ def test_pcapng_session_decodes_in_order():
         assert packets[index]["payload"] == (V3 / name).read_bytes()
 
 
+def _sample_client_frames(text: str) -> list[dict]:
+    """The frames OptiTrack's SampleClient printed, as the strings it printed (2 decimals)."""
+    frames: list[dict] = []
+    lines = text.splitlines()
+    for k, line in enumerate(lines):
+        if line.startswith("FrameID : "):
+            frames.append({"id": int(line.split(":")[1]), "other": [], "rigid": [], "labeled": []})
+        elif not frames:
+            continue
+        elif line.startswith("Timestamp : "):
+            frames[-1]["timestamp"] = line.split(":")[1].strip()
+        elif re.match(r"Other Marker \d+ : ", line):
+            frames[-1]["other"].append(tuple(line.split(":")[1].split()))
+        elif line.startswith("Rigid Body [ID="):
+            head = dict(re.findall(r"(\w+)=(\S+?)[\s\]]", line))
+            frames[-1]["rigid"].append((head["ID"], head["Error"], head["Valid"], tuple(lines[k + 2].split())))
+        elif line.startswith("Labeled Marker ["):
+            flags = dict(re.findall(r"(\w+)=(-?[\d.]+(?:,-?[\d.]+)*)", line))
+            frames[-1]["labeled"].append(tuple(flags[key] for key in (
+                "ModelID", "MarkerID", "Occluded", "PCSolved", "ModelSolved", "size", "pos")))
+    return frames
+
+
 def test_pcapng_matches_sample_client_output():
-    """The SDK's own SampleClient printout (2-decimal values) agrees with our decode."""
+    """OptiTrack's SampleClient is the oracle: for each of the 251 frames it printed, our decode of
+    the same packet prints the same frame number, timestamp, unlabelled markers, rigid body
+    (id, error, valid, position, orientation) and labelled markers (model id, marker id, flags,
+    size, position), value by value at the printed precision."""
     text = (V3 / "raw" / "SampleClient_output.txt").read_text(errors="replace")
-    packets = [p for p in read_pcapng_udp(V3 / "raw" / "traffic.pcapng") if p["dport"] == 1511]
-    first = P.decode(packets[0]["payload"], (3, 0)).body
+    printed = _sample_client_frames(text)
     assert "Mocap Framerate : 120.00" in text
-    assert "162734" in text and "162984" in text
-    x, y, z = first.rigid_bodies["pos"][0]
-    assert f"{x:.2f}" in text and f"{y:.2f}" in text and f"{z:.2f}" in text
+    assert [f["id"] for f in printed] == list(range(162734, 162985))
+    packets = [p for p in read_pcapng_udp(V3 / "raw" / "traffic.pcapng") if p["dport"] == 1511]
+    ours = {f.frame_number: f for f in (P.decode(p["payload"], (3, 0)).body for p in packets)}
+
+    def fmt(*values) -> tuple[str, ...]:
+        """``%.2f`` as the Windows C runtime SampleClient ran on prints: the value's first 17
+        significant digits rounded half away from zero (1356.17499999999995 prints 1356.18)."""
+        return tuple(str(Decimal(f"{float(v):.17g}").quantize(Decimal("0.01"), ROUND_HALF_UP)) for v in values)
+
+    for want in printed:
+        f = ours[want["id"]]
+        assert fmt(f.timestamp) == (want["timestamp"],), want["id"]
+        assert [fmt(*m) for m in f.unlabeled] == want["other"], want["id"]
+        assert [(str(rb["id"]), fmt(rb["error"])[0], str(int(rb["params"]) & 1), fmt(*rb["pos"], *rb["rot"]))
+                for rb in f.rigid_bodies] == want["rigid"], want["id"]
+        assert [(str(m["id"] >> 16), str(m["id"] & 0xFFFF), str(int(bool(m["params"] & P.MARKER_OCCLUDED))),
+                 str(int(bool(m["params"] & P.MARKER_PC_SOLVED))), str(int(bool(m["params"] & P.MARKER_MODEL_SOLVED))),
+                 fmt(m["size"])[0], ",".join(fmt(*m["pos"]))) for m in f.labeled] == want["labeled"], want["id"]
 
 
 # ------------------------------------------------------------------ NatNet 2.x

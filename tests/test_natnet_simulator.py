@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -13,7 +15,7 @@ from conftest import shared_file
 from drivers.natnet import protocol as P
 from drivers.natnet.driver import NatNetDriver
 from simulators.natnet.recording import Recording
-from simulators.natnet.server import Faults, NatNetServer
+from simulators.natnet.server import Faults, NatNetServer, check_loopback
 
 
 @pytest.fixture(scope="module")
@@ -164,3 +166,27 @@ def test_replays_a_raw_motive_capture():
         assert rf.frame.timestamp == f.timestamp
         mine = f.labeled[(f.labeled["id"] >> 16) == 2]          # RaceQuad's 5 labelled markers
         np.testing.assert_array_equal(rf.frame.labeled["pos"], mine["pos"])
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "", "192.0.2.7"])
+def test_a_bind_beyond_loopback_is_refused_without_the_opt_in(rec, host):
+    with pytest.raises(ValueError, match="not a loopback address.*--allow-remote"):
+        NatNetServer(rec, host=host, command_port=0, data_port=0)
+
+
+def test_loopback_binds_need_no_opt_in_and_the_opt_in_lifts_the_check():
+    for host in ("127.0.0.1", "localhost", "127.4.5.6"):
+        check_loopback(host, allow_remote=False)
+    check_loopback("0.0.0.0", allow_remote=True)
+
+
+def test_cli_refuses_host_0000_with_one_line_naming_the_flag():
+    path = shared_file("optical/opencap-subject4/DJAsym1.trc")
+    out = subprocess.run([sys.executable, "-m", "coach_live", "simulate", "natnet", str(path), "--host", "0.0.0.0"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--allow-remote" in lines[0] and "0.0.0.0" in lines[0]
+    usage = subprocess.run([sys.executable, "-m", "coach_live", "simulate", "natnet", "--help"],
+                           capture_output=True, text=True, timeout=120)
+    assert "--allow-remote" in usage.stdout

@@ -182,7 +182,6 @@ def test_an_expert_the_viewer_cannot_load_is_said_on_screen(clip):
 @pytest.fixture(scope="module")
 def strike():
     """The bundled CMU 02_05 trial and its first strike built into an expert by the engine."""
-    pytest.importorskip("coach_live.engine.offline")
     from coach_live.cli.demo import first_strike
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion

@@ -182,7 +182,6 @@ def test_time_stretched_learner_through_the_engine_is_shaded(viewer, factor, cod
     (too slow); the renderer shades exactly those parts red (blue)."""
     from dataclasses import replace
 
-    pytest.importorskip("coach_live.engine.offline")
     from coach_live.cli.demo import first_strike
     from coach_live.engine.expert import Expert
     from coach_live.engine.offline import compare_motion

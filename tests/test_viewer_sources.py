@@ -178,7 +178,6 @@ def test_control_client_sends_json_and_reports_a_silent_engine(tmp_path):
 
 def test_compare_mode_headless_snapshot_from_real_recordings(tmp_path):
     """``view --compare EXPERT LEARNER --headless``: the offline engine's result, rendered."""
-    pytest.importorskip("coach_live.engine.offline")
     from coach_live.cli import view
     from coach_live.cli.demo import first_strike
     from coach_live.engine.expert import Expert

@@ -141,12 +141,13 @@ def test_random_garbage_never_raises_anything_but_decode_error():
     """Corrupted feedback is refused with a one-line DecodeError or decodes to a feedback message
     of its topic; every message cut short (every strict prefix of a good one) is refused."""
     good = wire.encode_feedback(_feedback())
+    rng = np.random.default_rng(140)          # its own: the outcome does not depend on test order
     decoded = refused = 0
     for k in range(300):
         data = bytearray(good)
         for _ in range(1 + k % 5):
-            data[RNG.integers(0, len(data))] = RNG.integers(0, 256)
-        cut = bytes(data[:RNG.integers(1, len(data) + 1)])
+            data[rng.integers(0, len(data))] = rng.integers(0, 256)
+        cut = bytes(data[:rng.integers(1, len(data) + 1)])
         for d in (bytes(data), cut):
             try:
                 m = wire.decode(d)

@@ -12,19 +12,16 @@ Bluetooth report 0x31 is not decoded yet: connect the controller by USB.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from coach_live.errors import DeviceError
-from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
-from drivers.hid_imu import SuitFrames, add_imu_driver_arguments, imu_sensor_id, run_imu_cli
+from drivers.hid_imu import add_imu_driver_arguments, imu_sensor_id, run_imu_cli
 from drivers.hid_socket import SocketTransport
 from drivers.hid_transport import HidapiTransport, HidTransport
 
 from . import protocol
 from .driver import DualSenseDriver, DualSenseSession
 
-__all__ = ["DualSenseDriver", "DualSenseSession", "protocol", "add_arguments", "run", "open_transport",
-           "conformance_setup"]
+__all__ = ["DualSenseDriver", "DualSenseSession", "protocol", "add_arguments", "run", "open_transport"]
 
 
 def open_transport(serial: str | None = None, device: str | None = None) -> HidTransport:
@@ -46,16 +43,3 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     return run_imu_cli(args, lambda: DualSenseDriver(lambda: open_transport(args.serial, args.device),
                                                      sensor_id=imu_sensor_id(args, "dualsense")))
-
-
-def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
-    """The driver conformance suite's rig: a simulated DualSense over loopback TCP, one-sensor suit."""
-    from simulators.dualsense.device import SimulatedDualSense
-    from simulators.joycon.recording import load_imu_recording
-
-    recording = load_imu_recording(shared_file("imu/scikit-kinematics/data_xsens.txt"))
-    suit = one_sensor_suit(tmp_dir, "SIM-DS-0001", "ds")
-    return hid_rig(lambda: SimulatedDualSense(recording, realtime=True),
-                   lambda ep: DualSenseDriver(lambda: SocketTransport(ep), sensor_id="ds",
-                                              consumer=SuitFrames(str(suit), "ds", "conformance")),
-                   bad_report=bytes([0x01]) + bytes(20))  # an input report cut short

@@ -11,18 +11,15 @@ session config; without keys only on loopback); without it they are printed as C
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from drivers.conformance import ConformanceRig, SharedFile, hid_rig, one_sensor_suit
-from drivers.hid_imu import SuitFrames, add_imu_driver_arguments, imu_sensor_id, run_imu_cli
+from drivers.hid_imu import add_imu_driver_arguments, imu_sensor_id, run_imu_cli
 from drivers.hid_socket import SocketTransport
 from drivers.hid_transport import HidapiTransport, HidTransport
 
 from . import protocol
 from .driver import JoyConDriver, JoyConSession
 
-__all__ = ["JoyConDriver", "JoyConSession", "protocol", "add_arguments", "run", "open_transport",
-           "conformance_setup"]
+__all__ = ["JoyConDriver", "JoyConSession", "protocol", "add_arguments", "run", "open_transport"]
 
 
 def open_transport(serial: str | None = None, device: str | None = None) -> tuple[HidTransport, dict]:
@@ -57,16 +54,3 @@ def _open_driver(args: argparse.Namespace) -> JoyConDriver:
 
 def run(args: argparse.Namespace) -> int:
     return run_imu_cli(args, lambda: _open_driver(args))
-
-
-def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
-    """The driver conformance suite's rig: a simulated right Joy-Con over loopback TCP, one-sensor suit."""
-    from simulators.joycon.device import SimulatedJoyCon
-    from simulators.joycon.recording import load_imu_recording
-
-    recording = load_imu_recording(shared_file("imu/scikit-kinematics/data_xsens.txt"))
-    suit = one_sensor_suit(tmp_dir, "SIM-JC-0001", "jc")
-    return hid_rig(lambda: SimulatedJoyCon(recording, realtime=True),
-                   lambda ep: JoyConDriver(lambda: SocketTransport(ep), sensor_id="jc",
-                                           consumer=SuitFrames(str(suit), "jc", "conformance")),
-                   bad_report=b"\x30\x01\x02")  # a 0x30 report cut short

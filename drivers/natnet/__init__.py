@@ -11,13 +11,8 @@ keys the frames endpoint must be on loopback.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 from drivers.publish import add_publisher_arguments
-
-if TYPE_CHECKING:
-    from drivers.conformance import ConformanceRig, SharedFile
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,28 +50,3 @@ def run(args: argparse.Namespace) -> int:
           f"{pub.endpoint}", flush=True)
     publish_frames(driver, pub, args.performer)
     return 0
-
-
-def conformance_setup(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
-    """The driver conformance suite's rig: the NatNet simulator looping a drop jump on loopback UDP."""
-    import socket
-
-    from drivers.conformance import ConformanceRig
-    from simulators.natnet.recording import load_recording
-    from simulators.natnet.server import NatNetServer
-
-    from .driver import NatNetDriver
-
-    recording = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
-    server = NatNetServer(recording, command_port=0, data_port=0, loop=True).start()
-    driver = NatNetDriver("127.0.0.1", command_port=server.command_port, performer_id="conformance")
-
-    def inject(n: int) -> None:                    # datagrams no NatNet version can decode
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as evil:
-            for _ in range(n):
-                evil.sendto(b"\x07\x00\xff\xff", driver.client._sock.getsockname())
-
-    def pause() -> None:
-        server.faults.drop = 1.0
-
-    return ConformanceRig(driver, "conformance", inject, pause, server.close)

@@ -68,7 +68,6 @@ class _Mapper:
         self.bones: tuple[int, dict[int, str]] | None = None
         table = marker_table(model)
         if source in ("auto", "markers") and len(table):
-            self.table = table
             labels = list(table.labels)
             if all(lab in JOINTS for lab in labels) and not markerset:
                 self.joints = tuple(j for j in JOINTS if j in labels)
@@ -76,16 +75,19 @@ class _Mapper:
                 weights = np.zeros((len(self.joints), len(labels)))
                 weights[np.arange(len(self.joints)), self.direct] = 1.0
                 self.linear = LinearJoints(table, weights)
+                self.table = table
                 return
             try:
                 self.compiled = _compile(labels, markerset)
-                self.joints = tuple(self.compiled.joints)
-                if self.compiled.weights.shape[1] == len(labels):    # no non-linear virtual markers
-                    self.linear = LinearJoints(table, self.compiled.weights)
-                return
             except MarkerSetError:
                 if source == "markers":
                     raise
+            else:       # the table is kept only with the marker set that maps it (else: skeleton)
+                self.joints = tuple(self.compiled.joints)
+                if self.compiled.weights.shape[1] == len(labels):    # no non-linear virtual markers
+                    self.linear = LinearJoints(table, self.compiled.weights)
+                self.table = table
+                return
         if source in ("auto", "skeleton"):
             self.bones = skeleton_bones(model)
             if self.bones is not None:
@@ -117,11 +119,12 @@ class _Mapper:
             return None
         rbs = skel.rigid_bodies
         hit, entries = self._bone_table.columns(rbs["id"].astype(np.int64) & 0xFFFF)
-        tracked = (rbs["params"][hit] & 0x01) != 0
+        bone_pos = rbs["pos"][hit].astype(np.float64)
+        tracked = ((rbs["params"][hit] & 0x01) != 0) & np.isfinite(bone_pos).all(axis=1)
         cols = self._bone_cols[entries[tracked]]
         pos = np.full((len(self.joints), 3), np.nan)
         valid = np.zeros(len(self.joints), bool)
-        pos[cols] = rbs["pos"][hit][tracked].astype(np.float64)
+        pos[cols] = bone_pos[tracked]
         valid[cols] = True
         return pos, valid
 

@@ -13,13 +13,11 @@ keys; without keys the frames endpoint must be on loopback.  A frame's ``capture
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..publish import add_publisher_arguments
 
 if TYPE_CHECKING:
-    from ..conformance import ConformanceRig, SharedFile
     from .driver import XbusDriver
 
 _PRECISIONS = {"float32": 0, "fp1220": 1, "fp1632": 2, "float64": 3}
@@ -119,22 +117,3 @@ def run(args: argparse.Namespace) -> int:
           f"frame/{driver.performer_id} on {pub.endpoint}", flush=True)
     publish_frames(driver, pub, driver.performer_id)
     return 0
-
-
-def conformance_setup(shared_file: "SharedFile", tmp_dir: Path) -> "ConformanceRig":
-    """The driver conformance rig: BROAD trial 02 from a virtual MTi on a pty, fused on the host."""
-    from coach_live.inertial.body import Body, template_offsets
-    from simulators.xbus.recordings import load_broad
-    from simulators.xbus.virtual import VirtualMti
-
-    from ..conformance import ConformanceRig
-    from .device import MtiDevice
-    from .driver import XbusDriver
-
-    sim = VirtualMti(load_broad(shared_file("imu/broad/02_undisturbed_slow_rotation_B.hdf5")),
-                     link=str(tmp_dir / "mti"), loop=True)
-    sim.start()
-    driver = XbusDriver([MtiDevice(sim.path, "pelvis", quaternion=False)],
-                        Body(template_offsets(), {"pelvis": "pelvis"}), "p1", calibration_s=0.2)
-    driver.connect()
-    return ConformanceRig(driver, "p1", inject_malformed=sim.corrupt_next, pause=sim.pause, close=sim.stop)

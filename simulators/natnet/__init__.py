@@ -1,8 +1,11 @@
 """NatNet simulator: replays a recording as Motive streams it (unicast, 127.0.0.1:1510/1511).
 
 ``coach-live simulate natnet RECORDING [--bitstream 3.1|4.1] [--speed X] [--loop]
-[--command-port 1510] [--data-port 1511] [--skeleton] [--wait]`` plus fault injection
-``--drop F --duplicate F --reorder F --corrupt F --jitter-ms X --seed N``.
+[--command-port 1510] [--data-port 1511] [--skeleton [--no-markers]] [--wait]`` plus fault
+injection ``--drop F --duplicate F --reorder F --corrupt F --jitter-ms X --seed N``.
+
+It serves 127.0.0.1 only: ``--host`` beyond loopback (``0.0.0.0``, a LAN address) is refused
+unless ``--allow-remote`` says the simulator is meant to be reached from other machines.
 """
 
 from __future__ import annotations
@@ -17,12 +20,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bitstream", default="3.1", help="NatNet bitstream to speak (default 3.1; 4.1)")
     parser.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
     parser.add_argument("--loop", action="store_true", help="start over at the end (frame numbers go on)")
-    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to serve on (default 127.0.0.1; others need --allow-remote)")
+    parser.add_argument("--allow-remote", action="store_true",
+                        help="allow a --host beyond loopback, so that other machines can connect")
     parser.add_argument("--command-port", type=int, default=1510)
     parser.add_argument("--data-port", type=int, default=1511)
     parser.add_argument("--wait", action="store_true",
                         help="start the replay when the first client connects (Motive streams regardless)")
     parser.add_argument("--skeleton", action="store_true", help="also stream the joint centres as a skeleton")
+    parser.add_argument("--no-markers", action="store_true",
+                        help="stream only the skeleton, no labelled markers (with --skeleton)")
     parser.add_argument("--markerset", default=None, help="marker set for the joint centres (--skeleton)")
     parser.add_argument("--joints", action="store_true",
                         help="stream the joint centres as markers of the 'coach_live' set, not the raw markers")
@@ -38,8 +46,12 @@ def run(args: argparse.Namespace) -> int:
     from drivers.natnet.protocol import parse_version
 
     from .recording import load_recording
-    from .server import Faults, NatNetServer
+    from .server import Faults, NatNetServer, check_loopback
 
+    try:
+        check_loopback(args.host, args.allow_remote)     # before a long recording is read
+    except ValueError as exc:
+        raise CoachLiveError(str(exc)) from None
     version = parse_version(args.bitstream)
     if version not in ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2)):
         raise CoachLiveError(f"--bitstream {args.bitstream}: the simulator speaks 3.0 to 4.2; use 3.1 or 4.1")
@@ -48,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
         faults = Faults(args.drop, args.duplicate, args.reorder, args.corrupt, args.jitter_ms, args.seed)
         server = NatNetServer(rec, host=args.host, command_port=args.command_port, data_port=args.data_port,
                               bitstream=version, speed=args.speed, loop=args.loop, skeleton=args.skeleton,
-                              faults=faults, wait_for_client=args.wait)
+                              markers=not args.no_markers, faults=faults, wait_for_client=args.wait,
+                              allow_remote=args.allow_remote)
     except (ValueError, OSError) as exc:
         raise CoachLiveError(str(exc)) from None
     stop = threading.Event()

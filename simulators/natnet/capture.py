@@ -21,7 +21,7 @@ from coach_live.io.rate import rate_from_times
 from drivers.natnet import protocol as P
 from drivers.natnet.labels import marker_table
 
-from .recording import Recording
+from .track import Recording
 
 _SHB, _IDB, _EPB = 0x0A0D0D0A, 1, 6
 

@@ -9,43 +9,14 @@ is streamed with the labels of its MODELDEF (:mod:`.capture`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from coach_live.errors import CoachLiveError, FormatError
 
-#: Marker-set name used when joint centres are streamed as markers.
-JOINT_SET = "coach_live"
+from .capture import load_capture
+from .track import Recording
 
-
-@dataclass
-class Recording:
-    """(T, M, 3) marker positions in metres, Y up, with labels; optional joint centres."""
-
-    set_name: str
-    labels: tuple[str, ...]
-    times: np.ndarray
-    points: np.ndarray
-    valid: np.ndarray
-    rate_hz: float
-    joints: tuple[str, ...] | None = None
-    joints_pos: np.ndarray | None = None
-    joints_valid: np.ndarray | None = None
-
-    @property
-    def loop_period(self) -> float:
-        """Time from the first frame of one repetition to the first of the next (s)."""
-        n = len(self.times)
-        return float(self.times[-1] - self.times[0]) + 1.0 / self.rate_hz if n else 0.0
-
-    @classmethod
-    def from_motion(cls, motion) -> "Recording":
-        """Joint centres of a :class:`~coach_live.model.Motion` as markers of the ``coach_live`` set."""
-        return cls(JOINT_SET, tuple(motion.joints), np.asarray(motion.times, np.float64),
-                   motion.positions, motion.valid, float(motion.rate_hz),
-                   tuple(motion.joints), motion.positions, motion.valid)
+__all__ = ["Recording", "load_recording"]
 
 
 def load_recording(path: str | Path, *, markerset: str | None = None, joints: bool = False) -> Recording:
@@ -58,8 +29,6 @@ def load_recording(path: str | Path, *, markerset: str | None = None, joints: bo
     if not p.exists():
         raise FormatError(f"cannot replay '{p}': no such file; give a C3D, TRC, pcapng or joint-centre recording")
     if p.suffix.lower() == ".pcapng":
-        from .capture import load_capture
-
         return load_capture(p)
     md = None
     if not joints and hasattr(io, "load_markers"):

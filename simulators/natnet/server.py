@@ -8,11 +8,18 @@ commands are acknowledged (this is a live stream: they change nothing), ECHOREQU
 ECHORESPONSE with the server's clock.  Frames carry frame numbers, the recording's timestamps and
 hi-res stamps of a simulated camera clock; faults (drop, duplicate, reorder, corrupt, jitter) can
 be injected per packet and destination from a seeded generator.
+
+What is streamed covers Motive's asset combinations: the recording's labelled markers (a marker
+set), its joint centres as a skeleton's bone origins, or both; :meth:`NatNetServer.set_assets`
+changes that mid-stream as a user adding or removing an asset in Motive does (frames then say
+"models changed").  The server binds loopback only unless ``allow_remote`` is given: nothing
+listens beyond the machine without a reason.
 """
 
 from __future__ import annotations
 
 import heapq
+import ipaddress
 import itertools
 import select
 import socket
@@ -64,6 +71,29 @@ class Faults:
             raise ValueError(f"--jitter-ms {self.jitter_ms} is negative; give 0 or more")
 
 
+@dataclass(frozen=True)
+class _Assets:
+    """One consistent snapshot of what is streamed (swapped whole, so frames never mix two)."""
+
+    markers: bool
+    skeleton: bool
+    modeldef: P.ModelDef
+    bone_cols: tuple[int, ...] = ()    # joint column streamed as bone 1, 2, ...
+
+
+def check_loopback(host: str, allow_remote: bool) -> None:
+    """Refuse a bind address beyond loopback (``0.0.0.0``, a LAN address) unless ``allow_remote``."""
+    if allow_remote:
+        return
+    try:
+        loopback = ipaddress.ip_address(socket.gethostbyname(host) if host else "0.0.0.0").is_loopback
+    except (OSError, ValueError):
+        loopback = False
+    if not loopback:
+        raise ValueError(f"--host {host or repr(host)} is not a loopback address; the simulator serves "
+                         "127.0.0.1 unless you pass --allow-remote to serve the network")
+
+
 @dataclass
 class ServerStats:
     frames: int = 0                    # frames produced from the recording
@@ -83,16 +113,20 @@ class NatNetServer:
 
     def __init__(self, recording: Recording, *, host: str = "127.0.0.1", command_port: int = 1510,
                  data_port: int = 1511, bitstream: P.Version = (3, 1), speed: float = 1.0,
-                 loop: bool = False, skeleton: bool = False, faults: Faults | None = None,
-                 clock_hz: int = 10_000_000, pipeline_latency_s: float = 0.004,
-                 wait_for_client: bool = False) -> None:
+                 loop: bool = False, skeleton: bool = False, markers: bool = True,
+                 faults: Faults | None = None, clock_hz: int = 10_000_000,
+                 pipeline_latency_s: float = 0.004, wait_for_client: bool = False,
+                 allow_remote: bool = False) -> None:
         if speed <= 0:
             raise ValueError(f"--speed {speed} must be positive")
-        if skeleton and recording.joints is None:
-            raise ValueError("--skeleton needs joint centres: give a recording whose marker set is known")
+        check_loopback(host, allow_remote)
         self.recording = recording
         self.version = bitstream
-        self.speed, self.loop, self.skeleton = speed, loop, skeleton
+        self.speed, self.loop = speed, loop
+        self._ids = (MODEL_ID << 16) | np.arange(1, len(recording.labels) + 1, dtype=np.int32)
+        self._points = np.ascontiguousarray(recording.points, dtype=np.float32)
+        self._valid = np.asarray(recording.valid, dtype=bool)
+        self._assets = self._prepare(markers, skeleton)
         self.faults = faults or Faults()
         self.clock_hz = clock_hz
         self.wait_for_client = wait_for_client
@@ -126,32 +160,43 @@ class NatNetServer:
         self._last_frame: bytes | None = None
         self._models_changed = False
         self.finished = threading.Event()
-        self._prepare()
 
     # ------------------------------------------------------------------ content
 
-    def _prepare(self) -> None:
+    def _prepare(self, markers: bool, skeleton: bool) -> _Assets:
+        """The MODELDEF and bone layout for streaming the markers, the skeleton or both."""
         rec = self.recording
-        m = len(rec.labels)
-        self._ids = (MODEL_ID << 16) | np.arange(1, m + 1, dtype=np.int32)
-        self._points = np.ascontiguousarray(rec.points, dtype=np.float32)
-        self._valid = np.asarray(rec.valid, dtype=bool)
-        descs: list[P.Description] = [P.MarkerSetDescription(rec.set_name, list(rec.labels))]
-        if self.skeleton:
-            names = [b for b, j in BONE_JOINTS.items() if j in rec.joints]
-            self._bones = names
-            self._bone_cols = [rec.joints.index(BONE_JOINTS[b]) for b in names]
-            rbs = []
-            for k, bone in enumerate(names):
-                parent = BONE_PARENTS[bone]
-                pid = names.index(parent) + 1 if parent in names else -1
-                rbs.append(P.RigidBodyDescription(name=bone, id=k + 1, parent_id=pid))
-            descs.append(P.SkeletonDescription(rec.set_name + "_skeleton", SKELETON_ID, rbs))
-        self.modeldef = P.ModelDef(descs)
+        if not (markers or skeleton):
+            raise ValueError("nothing to stream: serve the markers, the skeleton or both")
+        if skeleton and rec.joints is None:
+            raise ValueError("--skeleton needs joint centres: give a recording whose marker set is known")
+        descs: list[P.Description] = [P.MarkerSetDescription(rec.set_name, list(rec.labels))] if markers else []
+        if not skeleton:
+            return _Assets(markers, False, P.ModelDef(descs))
+        names = tuple(b for b, j in BONE_JOINTS.items() if j in rec.joints)
+        rbs = []
+        for k, bone in enumerate(names):
+            parent = BONE_PARENTS[bone]
+            pid = names.index(parent) + 1 if parent in names else -1
+            rbs.append(P.RigidBodyDescription(name=bone, id=k + 1, parent_id=pid))
+        descs.append(P.SkeletonDescription(rec.set_name + "_skeleton", SKELETON_ID, rbs))
+        return _Assets(markers, True, P.ModelDef(descs), tuple(rec.joints.index(BONE_JOINTS[b]) for b in names))
+
+    @property
+    def modeldef(self) -> P.ModelDef:
+        """The model definitions a REQUEST_MODELDEF is answered with."""
+        return self._assets.modeldef
+
+    def set_assets(self, *, markers: bool = True, skeleton: bool = False) -> None:
+        """Stream the markers, the skeleton or both from the next frame on, as when an asset is
+        added or removed in Motive; frames say "models changed" until a client asks again."""
+        self._assets = self._prepare(markers, skeleton)
+        self._models_changed = True
 
     def set_modeldef(self, model: P.ModelDef) -> None:
         """Replace the model definitions; frames say "models changed" until a client asks again."""
-        self.modeldef = model
+        a = self._assets
+        self._assets = _Assets(a.markers, a.skeleton, model, a.bone_cols)
         self._models_changed = True
 
     def ticks(self, t_ns: int | None = None) -> int:
@@ -166,23 +211,24 @@ class NatNetServer:
 
     def frame(self, k: int, loop_index: int, due_ns: int) -> P.FrameOfData:
         """Frame ``k`` of the recording in its ``loop_index``-th repetition, due at ``due_ns``."""
-        rec = self.recording
-        pts, ok = self._points[k], self._valid[k]
-        lab = np.zeros(len(rec.labels), P.MARKER_DTYPE)
-        lab["id"] = self._ids
-        lab["pos"] = np.where(ok[:, None], pts, 0.0)
-        lab["size"] = MARKER_SIZE
-        lab["params"] = np.where(ok, P.MARKER_HAS_MODEL | P.MARKER_MODEL_SOLVED, P.MARKER_OCCLUDED)
+        rec, assets = self.recording, self._assets
         t = float(rec.times[k] + loop_index * rec.loop_period)
         params = P.FRAME_LIVE | (P.FRAME_MODELS_CHANGED if self._models_changed else 0)
-        f = P.FrameOfData(frame_number=1 + k + loop_index * len(rec.times),
-                          marker_sets=[(rec.set_name, lab["pos"].copy())], labeled=lab, timestamp=t,
-                          params=params)
-        if self.skeleton:
-            rb = np.zeros(len(self._bones), P.RIGID_BODY_DTYPE)
-            rb["id"] = (SKELETON_ID << 16) | np.arange(1, len(self._bones) + 1)
-            jp = np.asarray(rec.joints_pos[k][self._bone_cols], np.float32)
-            jv = rec.joints_valid[k][self._bone_cols]
+        f = P.FrameOfData(frame_number=1 + k + loop_index * len(rec.times), timestamp=t, params=params)
+        if assets.markers:
+            pts, ok = self._points[k], self._valid[k]
+            lab = np.zeros(len(rec.labels), P.MARKER_DTYPE)
+            lab["id"] = self._ids
+            lab["pos"] = np.where(ok[:, None], pts, 0.0)
+            lab["size"] = MARKER_SIZE
+            lab["params"] = np.where(ok, P.MARKER_HAS_MODEL | P.MARKER_MODEL_SOLVED, P.MARKER_OCCLUDED)
+            f.marker_sets, f.labeled = [(rec.set_name, lab["pos"].copy())], lab
+        if assets.skeleton:
+            cols = list(assets.bone_cols)
+            rb = np.zeros(len(cols), P.RIGID_BODY_DTYPE)
+            rb["id"] = (SKELETON_ID << 16) | np.arange(1, len(cols) + 1)
+            jp = np.asarray(rec.joints_pos[k][cols], np.float32)
+            jv = rec.joints_valid[k][cols]
             rb["pos"] = np.where(jv[:, None], jp, 0.0)
             rb["rot"][:, 3] = 1.0
             rb["params"] = jv.astype(np.int16)
