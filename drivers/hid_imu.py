@@ -14,7 +14,9 @@ import time
 from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 
 from coach_live.errors import DecodeError, DeviceError
+from coach_live.inertial.samples import check_sample
 from coach_live.model import Frame, ImuSample
+from drivers.hid_socket import check_loopback, parse_tcp_endpoint
 from drivers.hid_transport import HidTransport
 from drivers.publish import add_publisher_arguments, open_frames_publisher, open_with_publisher, publish_frames
 
@@ -43,7 +45,8 @@ def read_reports(transport: HidTransport, size: int, timeout_s: float, max_repor
 
     ``samples_of(report, read_ns)`` decodes one report (``read_ns``: ``time.monotonic_ns()`` as
     soon as it was read, before any parsing: the capture time); a report it rejects with
-    :class:`~coach_live.errors.DecodeError` is counted in ``stats.malformed`` and skipped.
+    :class:`~coach_live.errors.DecodeError` is counted in ``stats.malformed`` and skipped, and so
+    is each sample :func:`~coach_live.inertial.samples.check_sample` refuses (a non-finite signal).
     """
     out: list[ImuSample] = []
     wait_ms = max(0, int(timeout_s * 1000))
@@ -54,9 +57,15 @@ def read_reports(transport: HidTransport, size: int, timeout_s: float, max_repor
             break
         wait_ms = 0
         try:
-            out += samples_of(report, read_ns)
+            samples = samples_of(report, read_ns)
         except DecodeError:
             stats.malformed += 1
+            continue
+        for sample in samples:
+            try:
+                out.append(check_sample(sample))
+            except DecodeError:
+                stats.malformed += 1
     return out
 
 
@@ -151,6 +160,8 @@ def add_imu_driver_arguments(parser: "argparse.ArgumentParser") -> None:
     parser.add_argument("--serial", help="open the controller with this HID serial number (default: the first found)")
     parser.add_argument("--device", metavar="tcp://HOST:PORT",
                         help="use a simulated controller served by 'coach-live simulate' instead of hidapi")
+    parser.add_argument("--allow-remote-device", action="store_true",
+                        help="let --device name a host other than 127.0.0.1 (the link is unencrypted)")
     parser.add_argument("--performer", default="p1", help="performer id of the published frames (default p1)")
     add_publisher_arguments(parser, bind=False)
     parser.add_argument("--suit", metavar="TOML",
@@ -228,7 +239,11 @@ class SuitFrames:
 def run_imu_cli(args: "argparse.Namespace", open_driver: "Callable[[], HidImuDriver]") -> int:
     """``run(args)`` of a HID IMU driver module: with ``--suit`` the frames publisher is opened
     before ``open_driver()`` touches the controller, so a bad endpoint, config or missing keys stop
-    there (and the publisher is closed if opening the controller fails); then :func:`run_imu_driver`."""
+    there (and the publisher is closed if opening the controller fails); then :func:`run_imu_driver`.
+    A ``--device`` off loopback is refused first, without ``--allow-remote-device``."""
+    if args.device:
+        host, _ = parse_tcp_endpoint(args.device)
+        check_loopback(args.device, host, args.allow_remote_device, "--allow-remote-device")
     if not args.suit:
         return run_imu_driver(open_driver(), args)
     publisher, driver = open_with_publisher(args, open_driver)

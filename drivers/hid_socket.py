@@ -3,7 +3,9 @@
 :class:`SocketTransport` is the driver's side (a :class:`~drivers.hid_transport.HidTransport`);
 :func:`serve_transport` exposes any transport (in practice a simulated controller) to one such
 client.  ``coach-live simulate joycon|dualsense`` serves; ``coach-live drive … --device
-tcp://127.0.0.1:PORT`` connects.
+tcp://127.0.0.1:PORT`` connects.  Both ends stay on loopback unless the user opts in
+(:func:`check_loopback`; ``--allow-remote`` for the simulators, ``--allow-remote-device`` for
+the drivers): the link has neither authentication nor encryption.
 
 Framing: each message is ``u8 kind, u16 LE length, payload``.  Kinds: ``R`` input report
 (device → host), ``W`` output report (host → device), ``G`` get feature (host → device, payload
@@ -58,6 +60,17 @@ def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
         raise DeviceError(f"bad device endpoint {endpoint!r}; use tcp://127.0.0.1:PORT as printed "
                           "by 'coach-live simulate'")
     return host, int(port)
+
+
+def check_loopback(endpoint: str, host: str, allow_remote: bool, flag: str) -> None:
+    """Refuse a non-loopback ``host`` unless the user opted in with ``flag``: the HID link is
+    plain TCP without authentication or encryption, so it stays on this machine by default."""
+    from coach_live.runtime.security import SecurityError, is_loopback
+
+    bracketed = f"[{host}]" if ":" in host and not host.startswith("[") else host  # IPv6
+    if not allow_remote and not is_loopback(f"tcp://{bracketed}:0"):
+        raise SecurityError(f"refusing {endpoint}: the simulated HID link is unencrypted, so only "
+                            f"127.0.0.1 (or ::1, localhost) is used by default; pass {flag} to allow it")
 
 
 class SocketTransport:

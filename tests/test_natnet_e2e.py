@@ -180,7 +180,8 @@ def test_through_the_engine_process_equals_offline_compare(data, tmp_path):
     expert, _, motion = data
     expert_file = expert.save(tmp_path / "dj1")
     frames_ep, feedback_ep, control_ep = _tcp(), _tcp(), _tcp()
-    eng = EngineProcess(str(expert_file), frames=frames_ep, feedback=feedback_ep, control=control_ep)
+    eng = EngineProcess(str(expert_file), frames=frames_ep, feedback=feedback_ep, control=control_ep,
+                        stale_after_s=None)  # every output, the calibration burst included, as offline
     stop = threading.Event()
     thread = threading.Thread(target=eng.run, args=(stop,), daemon=True)
     thread.start()

@@ -277,7 +277,7 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
 def test_control_requests_change_the_live_comparator(lab, tmp_path):
     eps = {k: ipc(tmp_path, k) for k in ("frames", "feedback", "control")}
     engine = EngineProcess(str(lab["expert1"]), frames=eps["frames"], feedback=eps["feedback"],
-                           control=eps["control"])
+                           control=eps["control"], expert_dirs=[lab["dir"]])
     try:
         frames = list(lab["learner1"].frames("p1"))
         for f in frames[:120]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..errors import ConfigError
 from ..runtime import stop_on_signals
 from ..runtime.session_config import load_session_config
 
@@ -19,6 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="connect the frame input instead of binding it (e.g. to a broker's back end)")
     parser.add_argument("--connect-feedback", action="store_true",
                         help="connect the output instead of binding it (e.g. to a broker's front end)")
+    parser.add_argument("--expert-dir", action="append", default=[], metavar="FOLDER",
+                        help="a folder whose files the control command load_expert may read (repeatable; "
+                             "stored experts are always allowed)")
+    parser.add_argument("--stale-after", type=float, metavar="S",
+                        help="drop (and count) feedback whose frame is older than S seconds when it would "
+                             "be published (default 0.25; 0: publish every output)")
     parser.add_argument("--no-mirror", action="store_true",
                         help="do not republish received frames on the output socket (implied by --connect-frames)")
 
@@ -34,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames or cfg.endpoints["frames"], feedback=args.feedback or cfg.endpoints["feedback"],
         control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),
-        client_keys=cfg.client_keys(),
+        client_keys=cfg.client_keys(), expert_dirs=[*cfg.expert_dirs, *args.expert_dir],
+        stale_after_s=_stale_limit(args.stale_after),
         # behind a broker the frames are already where every subscriber is; mirroring would loop
         mirror_frames=not (args.no_mirror or args.connect_frames))
     eps = engine.endpoints()
@@ -42,3 +50,16 @@ def run(args: argparse.Namespace) -> int:
           f"control {eps['control']}", flush=True)
     engine.run(stop)
     return 0
+
+
+def _stale_limit(value: float | None) -> float | None:
+    """``--stale-after``: None (not given) is the engine's default, 0 turns the check off."""
+    from ..runtime.engine_proc import STALE_AFTER_S
+
+    if value is None:
+        return STALE_AFTER_S
+    if value == 0:
+        return None
+    if not 0 < value < float("inf"):
+        raise ConfigError(f"--stale-after {value!r} is invalid; use a positive number of seconds, or 0 for no limit")
+    return value

@@ -32,7 +32,8 @@ from .temporal import expert_timing_profile
 EXPERT_VERSION = 1
 #: What reading a damaged ``.npz`` raises (a truncated zip is a BadZipFile, not an OSError).
 _UNREADABLE = (OSError, ValueError, EOFError, zipfile.BadZipFile)
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+#: A whole stored name: ``\Z``, not ``$`` (which also matches before a final newline).
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
 
 
 def experts_dir() -> Path:
@@ -225,8 +226,9 @@ def lead_in_frames(positions: np.ndarray, rate_hz: float, cfg: EngineConfig) -> 
 
 
 def check_name(name: str) -> str:
-    """A stored expert's name: letters, digits, ``_ . -`` (it becomes a file name)."""
-    if not _NAME.match(name or ""):
+    """A stored expert's name: letters, digits, ``_ . -`` (it becomes a file name).  The whole
+    string must match: ``re.match`` with ``$`` would accept a trailing newline."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise ExpertError(f"invalid expert name {name!r}; use letters, digits, '_', '.' or '-' (max 64)")
     return name
 

@@ -3,5 +3,6 @@ orientations into joint centres, so inertial suits feed the engine like optical 
 
 ``fusion``: device quaternion or an AHRS filter (Madgwick default, Mahony, EKF); ``body``: segment
 frames, calibration pose, heading reset, forward kinematics; ``suit``: suit TOML configs;
-``rotations``: the quaternion helpers they share.
+``rotations``: the quaternion helpers they share; ``samples``: the check every sample passes where
+a driver decodes it (finite signals, unit quaternions).
 """

@@ -29,6 +29,20 @@ frame of source ``"inertial"`` therefore gets ``placement="per_frame"`` when the
 says ``"repetition"`` (its default) or ``"once"``; ``placements`` (from ``[performers.<id>]
 placement`` in the session config) pins a performer's placement whatever its source.  The choice is in each performer's status summary
 and, once, in ``notices`` of the next ``status/engine``.
+
+Stale feedback (docs/protocol.md, *Limits*): an output whose learner frame was captured more than
+``stale_after_s`` (:data:`STALE_AFTER_S`) before it would be published describes a pose the
+athlete left long ago, so it is dropped and counted (``stale``); its events still go out.  This
+is what happens to most of the normaliser's calibration window, which a new comparator releases
+in one burst once it has seen ``calibration_s`` of frames.  That first release of each stream
+segment is the warm-up: its oldest age is reported per performer (``warmup_ms``) and kept out of
+``latency_p50_ms``/``latency_p99_ms``, which describe the steady state only.
+
+``load_expert`` reads only what the operator allowed: a stored expert by name
+(:func:`~coach_live.engine.expert.experts_dir`), an expert the engine was started with, or a
+file inside one of ``expert_dirs`` (``--expert-dir``, ``[engine] expert_dirs``).  Anything else
+gets one answer, :data:`NOT_ALLOWED`, whether or not the file exists, so the control socket does
+not tell which paths exist on the engine's machine.
 """
 
 from __future__ import annotations
@@ -40,7 +54,8 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
 
 import zmq
 
@@ -48,7 +63,7 @@ from .. import wire
 from ..engine.comparator import Comparator
 from ..engine.config import EngineConfig
 from ..engine.events import event_weights
-from ..engine.expert import Expert, resolve_expert
+from ..engine.expert import Expert, check_name, resolve_expert, stored_path
 from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
 from ..model import GROUP_LEVELS, JOINTS, Feedback, Frame
@@ -64,6 +79,13 @@ CONTROL_MAX_BYTES = 64 * 1024
 #: ZeroMQ drops a peer that sends a single message longer than this (memory stays bounded even
 #: before the codec's own checks, which count what is longer than ``wire.MAX_MESSAGE_BYTES``).
 _SOCKET_MAX_BYTES = 4 * wire.MAX_MESSAGE_BYTES
+#: Default age (capture → publish) beyond which an output is stale: dropped and counted.  A
+#: quarter second is several movement phases of a jump; a cue that late misleads more than it helps.
+STALE_AFTER_S = 0.25
+#: The one answer to a ``load_expert`` the engine may not (or cannot) serve.
+NOT_ALLOWED = ("expert {spec!r} is not a stored expert nor a file in an allowed folder; store it "
+               "with 'coach-live expert add FILE --name NAME', or start the engine with "
+               "--expert-dir FOLDER ([engine] expert_dirs in the session config)")
 
 
 @dataclass
@@ -86,13 +108,16 @@ class _Performer:
     driver_restarts: int = 0  #: hellos with a new driver session
     placement: str = ""       #: rigid placement of the current (or last) comparator
     noted: str = ""           #: the placement choice last announced in status
+    stale: int = 0            #: outputs dropped because their frame was older than stale_after_s
+    warmup_ms: float | None = None  #: oldest output age in the current segment's first release
+    warm: bool = False        #: the current comparator has released its first outputs
 
     def summary(self) -> dict:
         return {"expert": self.expert, "frames": self.frames, "feedback": self.feedback,
                 "lost": self.seq.lost, "late": self.seq.late, "seq_jumps": self.seq.jumps,
                 "errors": self.errors, "streams_ended": self.streams, "clock_resets": self.clock_resets,
                 "time_jumps": self.time_jumps, "driver_restarts": self.driver_restarts,
-                "placement": self.placement}
+                "placement": self.placement, "stale": self.stale, "warmup_ms": self.warmup_ms}
 
 
 class EngineProcess:
@@ -104,8 +129,15 @@ class EngineProcess:
                  frames_bind: bool = True, feedback_bind: bool = True,
                  server_keys: CurveKeys | None = None, client_keys: CurveKeys | None = None,
                  mirror_frames: bool = True, status_period_s: float = 1.0,
-                 placements: Mapping[str, str] | None = None, limits: EngineLimits | None = None) -> None:
+                 placements: Mapping[str, str] | None = None, limits: EngineLimits | None = None,
+                 expert_dirs: Sequence[str | Path] = (), stale_after_s: float | None = STALE_AFTER_S) -> None:
         self.default_expert = expert
+        #: folders ``load_expert`` may read files from (resolved: a symlink out of one is refused)
+        self.expert_dirs = tuple(Path(d).resolve() for d in expert_dirs)
+        if stale_after_s is not None and not 0 < stale_after_s < math.inf:
+            raise CoachLiveError(f"stale limit {stale_after_s!r} s is invalid; use a positive number "
+                                 "of seconds (e.g. 0.25), or none to publish every output")
+        self._stale_ns = None if stale_after_s is None else int(stale_after_s * 1e9)
         self.mapping = dict(performers or {})
         self.limits = limits or EngineLimits()
         if len(self.mapping) > self.limits.max_performers:
@@ -162,9 +194,10 @@ class EngineProcess:
 
     # ------------------------------------------------------------------ experts and comparators
 
-    def _expert(self, spec: str) -> Expert:
+    def _expert(self, spec: str, source: str | Path | None = None) -> Expert:
+        """The expert ``spec`` names, loaded (from ``source`` when given) and warmed up once."""
         if spec not in self._experts:
-            expert = resolve_expert(spec)
+            expert = resolve_expert(source or spec)
             warm_up(expert, self.config)  # compiled kernels ready before this expert's first live frame
             self._experts[spec] = expert
         return self._experts[spec]
@@ -210,7 +243,7 @@ class EngineProcess:
             comp = Comparator(self._expert(perf.expert), config=config)
             for key, value in {**self.settings, **perf.settings}.items():
                 _apply(comp, key, value)
-            perf.comparator, perf.placement = comp, placement
+            perf.comparator, perf.placement, perf.warm = comp, placement, False
             note = f"performer '{perf.pid}' ({first.source}): placement {placement} ({why})"
             if note != perf.noted:  # once per performer, again only if the choice changes
                 perf.noted = note
@@ -234,7 +267,7 @@ class EngineProcess:
         if perf.comparator is None:
             return
         try:
-            self._publish(perf, perf.comparator.finish(), 0)
+            self._publish(perf, perf.comparator.finish())
         except Exception as exc:  # noqa: BLE001 - a comparator bug must not stop the engine
             self._error(perf, exc)
         perf.streams += 1
@@ -246,18 +279,33 @@ class EngineProcess:
         perf.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, CoachLiveError) else str(exc)
 
-    def _publish(self, perf: _Performer, outputs: list[Feedback], capture_ns: int) -> None:
+    def _publish(self, perf: _Performer, outputs: list[Feedback]) -> None:
+        """Publish ``outputs`` but the stale ones (counted, see :data:`STALE_AFTER_S`).  Latency is
+        each published output's age when sent (now − its ``capture_ns``, as a viewer measures
+        it); the segment's first release is the warm-up, kept out of the steady-state window."""
         if not outputs:
             return
-        perf.feedback += len(outputs)
-        send = self.pub.send_raw
+        now = time.monotonic_ns()
+        warmup, perf.warm = not perf.warm, True
+        limit, sent = self._stale_ns, []
         for fb in outputs:
-            send(wire.encode_feedback(fb))
-            for ev in fb.events:
+            if limit is not None and fb.capture_ns > 0 and now - fb.capture_ns > limit:
+                perf.stale += 1
+            else:
+                self.pub.send_raw(wire.encode_feedback(fb))
+                sent.append(fb.capture_ns)
+            for ev in fb.events:  # a repetition's start, end and score are news however late
                 self.pub.send_event(ev)
-        self.feedback_rate.tick(len(outputs))
-        if capture_ns > 0:
-            self.latency.add(time.monotonic_ns() - capture_ns, len(outputs))
+        perf.feedback += len(sent)
+        self.feedback_rate.tick(len(sent))
+        if warmup:
+            oldest = min((fb.capture_ns for fb in outputs if fb.capture_ns > 0), default=0)
+            perf.warmup_ms = round((now - oldest) / 1e6, 3) if oldest else None
+            return
+        done = time.monotonic_ns()
+        for capture_ns in sent:
+            if capture_ns > 0:
+                self.latency.add(done - capture_ns)
 
     def handle(self, data: bytes) -> None:
         """Process one received message (public so tests and benchmarks can drive it directly)."""
@@ -314,7 +362,7 @@ class EngineProcess:
         except Exception as exc:  # noqa: BLE001 - counted and reported, the session goes on
             self._error(perf, exc)
             return
-        self._publish(perf, outputs, msg.capture_ns)
+        self._publish(perf, outputs)
 
     # ------------------------------------------------------------------ control
 
@@ -357,9 +405,31 @@ class EngineProcess:
                                        "expert_joints": list(self._expert(p.expert).joints)}
                                for p in self.performers.values()}}
 
+    def _allowed_source(self, spec: str) -> str | Path:
+        """What ``load_expert`` may read for ``spec``: an expert already loaded (the operator's
+        start-up choice), a stored expert's file, or a file inside ``expert_dirs``; else
+        :data:`NOT_ALLOWED`, the same for a file that exists and one that does not."""
+        if spec in self._experts:
+            return spec
+        try:
+            stored = stored_path(check_name(spec))
+            if stored.is_file():
+                return stored
+        except CoachLiveError:  # not a valid name: perhaps a file
+            pass
+        try:
+            path = Path(spec).resolve()  # symlinks and '..' resolved before the folder check
+            if path.is_file() and any(path.is_relative_to(d) for d in self.expert_dirs):
+                return path
+        except (OSError, ValueError, RuntimeError):  # a NUL byte, a symlink loop, an unreadable folder
+            pass
+        raise CoachLiveError(NOT_ALLOWED.format(spec=spec))
+
     def _cmd_load_expert(self, req: dict) -> dict:
-        spec = str(req["expert"])
-        expert = self._expert(spec)
+        spec = req["expert"]
+        if not isinstance(spec, str):
+            raise CoachLiveError(f"'expert' must be a string (a stored expert's name or a file), not {spec!r}")
+        expert = self._expert(spec, self._allowed_source(spec))
         pid = req.get("performer")
         if pid is not None and str(pid) not in self.performers and len(self.performers) >= self.limits.max_performers:
             raise CoachLiveError(self._refusal(str(pid)))
@@ -443,6 +513,8 @@ class EngineProcess:
                 "dropped": late + jumps + errors + self.unassigned + self.refused + self.pub.dropped,
                 "malformed": self.malformed, "errors": errors, "unassigned": self.unassigned,
                 "refused": self.refused, "max_performers": self.limits.max_performers,
+                "stale": sum(p.stale for p in self.performers.values()),
+                "stale_after_ms": None if self._stale_ns is None else self._stale_ns / 1e6,
                 **{key: sum(getattr(p, key) for p in self.performers.values())
                    for key in (CLOCK_RESET, TIME_JUMP, "driver_restarts")},
                 "control_errors": self.control_errors, "last_error": self.last_error,

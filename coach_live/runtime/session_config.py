@@ -12,6 +12,7 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     client = "client"           # which client key pair this machine uses
     [engine]
     expert = "DJ1"              # default expert for performers not listed below
+    expert_dirs = ["experts"]   # optional: folders load_expert may read (relative to this file)
     [engine.settings]           # any EngineConfig field
     sensitivity_m = 0.03
     [engine.limits]             # optional; runtime.limits.EngineLimits (defaults shown)
@@ -73,6 +74,8 @@ class SessionConfig:
     engine_settings: dict[str, Any] = field(default_factory=dict)
     #: ``[engine.limits]``: what the engine accepts from its peers
     engine_limits: EngineLimits = field(default_factory=EngineLimits)
+    #: ``[engine] expert_dirs``: folders whose files the control command ``load_expert`` may read
+    expert_dirs: list[Path] = field(default_factory=list)
 
     def server_keys(self) -> CurveKeys | None:
         """Keys for the binding side, or None when the config names no key folder."""
@@ -122,7 +125,12 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     if "client" in sec:
         cfg.client = _str(sec, "client", f"[security] of {where}")
     eng = doc.get("engine", {})
-    check_keys(eng, {"expert", "settings", "limits"}, f"[engine] of {where}")
+    check_keys(eng, {"expert", "expert_dirs", "settings", "limits"}, f"[engine] of {where}")
+    if "expert_dirs" in eng:
+        dirs = eng["expert_dirs"]
+        if not isinstance(dirs, list) or not all(isinstance(d, str) and d for d in dirs):
+            raise ConfigError(f"'expert_dirs' in [engine] of {where} must be a list of folder names, not {dirs!r}")
+        cfg.expert_dirs = [Path(d) if Path(d).is_absolute() else p.parent / d for d in dirs]
     if "expert" in eng:
         cfg.expert = _resolve(_str(eng, "expert", f"[engine] of {where}"), p)
     if "settings" in eng:

@@ -20,6 +20,7 @@ import numpy as np
 import serial
 
 from coach_live.errors import DecodeError, DeviceError
+from coach_live.inertial.samples import check_sample
 from coach_live.model import ImuSample
 
 from . import protocol as xp
@@ -227,7 +228,8 @@ class MtiDevice:
         return list(self.bus.values())
 
     def to_sample(self, items: list[xp.DataItem], capture_ns: int, bid: int = xp.BID_MASTER) -> ImuSample:
-        """An :class:`ImuSample` (ENU orientation, sensor-frame signals) from decoded items."""
+        """An :class:`ImuSample` (ENU orientation, sensor-frame signals) from decoded items, checked
+        by :func:`~coach_live.inertial.samples.check_sample` (a DecodeError refuses it)."""
         s = ImuSample(self.bus.get(bid, self.sensor_id), capture_ns / 1e9, capture_ns)
         stf = None
         for it in items:
@@ -257,4 +259,4 @@ class MtiDevice:
                 if gap < 0x8000:
                     self.lost += gap
             self._last_counter[bid] = s.counter
-        return s
+        return check_sample(s)

@@ -170,19 +170,39 @@ class XbusParser:
     dropped; otherwise the parser hunts byte by byte from one past its preamble (so a false
     preamble inside garbage cannot swallow the next good message).  While hunting, a failing
     candidate counts only if a preamble follows it (a damaged message, not a stray 0xFA).
+
+    Hunting is linear in the bytes received: every candidate's checksum is the difference of two
+    running byte sums (``_sums[k]`` is the sum modulo 256 of every byte before ``k``), so a
+    candidate costs the same whatever length its header claims.  Summing each candidate's bytes
+    instead made a stream of false preambles with long lengths cost up to 2 KB of work per byte
+    (1 MB took seconds).  ``work`` counts what the parser did: bytes added to the running sum
+    plus header bytes read per candidate (at most 6; an incomplete candidate is read again at the
+    next :meth:`feed`), so it stays below 7 per byte received plus 6 per call.
     """
 
     def __init__(self) -> None:
         self._buf = bytearray()
+        self._sums = bytearray(1)  # running byte sums (mod 256) at each buffer position, one longer
         self.garbage_bytes = 0
         self.checksum_errors = 0
         self.length_errors = 0
+        self.work = 0
         self._resync = False
 
-    def feed(self, data: bytes) -> list[Message]:
+    def _append(self, data: bytes) -> None:
+        """Add ``data`` to the buffer and extend the running sums (uint8 arithmetic wraps mod 256)."""
+        if not data:
+            return
         self._buf += data
+        sums = np.cumsum(np.frombuffer(data, dtype=np.uint8), dtype=np.uint8)
+        sums += np.uint8(self._sums[-1])
+        self._sums += sums.tobytes()
+        self.work += len(data)
+
+    def feed(self, data: bytes) -> list[Message]:
+        self._append(data)
         out: list[Message] = []
-        buf = self._buf
+        buf, sums = self._buf, self._sums
         i = 0
         n = len(buf)
         while True:
@@ -195,11 +215,13 @@ class XbusParser:
             i = j
             if n - i < 5:
                 break
+            self.work += 4
             bid, mid, ln = buf[i + 1], buf[i + 2], buf[i + 3]
             hdr = 4
             if ln == 0xFF:
                 if n - i < 6:
                     break
+                self.work += 2
                 ln = (buf[i + 4] << 8) | buf[i + 5]
                 hdr = 6
                 if ln > MAX_DATA:
@@ -210,7 +232,7 @@ class XbusParser:
             end = i + hdr + ln + 1
             if end > n:
                 break
-            if sum(buf[i + 1:end]) & 0xFF:
+            if (sums[end] - sums[i + 1]) & 0xFF:  # the bytes BID..CS do not sum to 0 mod 256
                 if end == n:  # is the length trustworthy? the next byte will tell
                     break
                 framed = buf[end] == PREAMBLE  # another message starts right behind: a real one
@@ -228,6 +250,7 @@ class XbusParser:
             out.append(Message(bid, mid, bytes(buf[i + hdr:end - 1])))
             i = end
         del buf[:i]
+        del sums[:i]
         return out
 
 

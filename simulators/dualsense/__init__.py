@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     recording = load_imu_recording(args.recording)
     try:
-        serve(lambda: SimulatedDualSense(recording, loop=args.loop), args.host, args.port)
+        serve(lambda: SimulatedDualSense(recording, loop=args.loop), args.host, args.port,
+              allow_remote=args.allow_remote)
     except KeyboardInterrupt:
         pass
     return 0

@@ -28,7 +28,11 @@ def add_hid_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by the simulated HID controllers."""
     parser.add_argument("recording", help="IMU recording: x-io Fusion CSV, Xsens text export or BROAD .hdf5 "
                                           "(e.g. shared/data/imu/xio-fusion/sensor_data.csv)")
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on (default 127.0.0.1; others need --allow-remote)")
+    parser.add_argument("--allow-remote", action="store_true",
+                        help="let --host be an address other than loopback: anyone who can reach it "
+                             "drives the device (the link is unencrypted)")
     parser.add_argument("--port", type=int, default=0, help="TCP port (default 0: any free port, printed)")
     parser.add_argument("--loop", action="store_true", help="repeat the recording instead of going quiet at its end")
 
@@ -43,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     recording = load_imu_recording(args.recording)
     product = protocol.PRODUCT_CHOICES[args.product]
     try:
-        serve(lambda: SimulatedJoyCon(recording, product_id=product, loop=args.loop), args.host, args.port)
+        serve(lambda: SimulatedJoyCon(recording, product_id=product, loop=args.loop), args.host, args.port,
+              allow_remote=args.allow_remote)
     except KeyboardInterrupt:
         pass
     return 0

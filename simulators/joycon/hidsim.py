@@ -25,7 +25,7 @@ import time
 from typing import Callable
 
 from coach_live.errors import DeviceError
-from drivers.hid_socket import serve_transport
+from drivers.hid_socket import check_loopback, serve_transport
 
 
 class SimulatedHidDevice:
@@ -171,12 +171,16 @@ class SimulatedHidDevice:
 
 
 def serve(make_device: Callable[[], SimulatedHidDevice], host: str = "127.0.0.1", port: int = 0,
-          stop: threading.Event | None = None, announce: Callable[[str], None] | None = None) -> None:
+          stop: threading.Event | None = None, announce: Callable[[str], None] | None = None,
+          allow_remote: bool = False) -> None:
     """Serve fresh devices from ``make_device()`` to one TCP client at a time until ``stop``.
 
     ``announce(endpoint)`` is called once the socket listens (default: print it), so a caller
-    can pass the printed ``tcp://`` endpoint to ``coach-live drive … --device``.
+    can pass the printed ``tcp://`` endpoint to ``coach-live drive … --device``.  A ``host``
+    other than loopback (``0.0.0.0`` included) is refused unless ``allow_remote``
+    (``--allow-remote``): anyone who can reach the port can drive the simulated device.
     """
+    check_loopback(f"--host {host}", host, allow_remote, "--allow-remote")
     stop = stop or threading.Event()
     with socket.create_server((host, port)) as server:
         server.settimeout(0.2)
