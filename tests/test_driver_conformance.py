@@ -25,7 +25,6 @@ COMMON_STATUS_KEYS = ("fps", "frames", "malformed", "lost", "late", "reconnects"
 #: Generous: frames must arrive at all (a rig delivers them within a fraction of a second).
 DEADLINE_S = 15.0
 #: Known breaches of the close contract, each with its cause (strict: the test fails once fixed).
-CLOSE_DOES_NOT_STICK = {"xbus": "MtiDevice reopens its port on the next read after close()"}
 
 
 def test_every_driver_has_a_simulator_and_a_rig():
@@ -83,13 +82,10 @@ def _open_fds() -> int:
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="counts descriptors in /proc/self/fd (Linux)")
-def test_close_releases_the_device_stops_the_stream_and_is_idempotent(rig, request):
+def test_close_releases_the_device_stops_the_stream_and_is_idempotent(rig):
     """close() gives back the driver's socket, port or pty; a second close() is harmless; and a
     closed driver delivers nothing (a read either returns no frame or says, as a CoachLiveError,
     that the driver is closed)."""
-    name = request.node.callspec.params["rig"]
-    if name in CLOSE_DOES_NOT_STICK:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=CLOSE_DOES_NOT_STICK[name]))
     _collect(rig, 1)
     before = _open_fds()
     rig.driver.close()

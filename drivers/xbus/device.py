@@ -74,6 +74,7 @@ class MtiDevice:
         self._last_stf: dict[int, int] = {}
         self._next_try = 0.0
         self._ever_connected = False
+        self._closed = False        # close() was called: no reconnect until connect() again
 
     # ---------------------------------------------------------------- connection
     @property
@@ -89,6 +90,7 @@ class MtiDevice:
         With ``measure=False`` the device is left configured in config mode; :meth:`start` then
         sends GoToMeasurement (a driver starts all its sensors together that way).
         """
+        self._closed = False
         try:
             self.serial = serial.Serial(self.port, self.baudrate, timeout=0)
         except (serial.SerialException, OSError) as exc:
@@ -162,6 +164,9 @@ class MtiDevice:
         self._next_try = time.monotonic() + self.retry_s
 
     def close(self) -> None:
+        """Put the device back in config mode and release the port; it stays closed (a later
+        read reconnects only an unplugged port, never a closed one)."""
+        self._closed = True
         if self.serial is not None:
             try:
                 self.serial.write(xp.encode_message(xp.MID_GOTO_CONFIG))
@@ -173,7 +178,7 @@ class MtiDevice:
         """Try to reopen an unplugged port (at most every ``retry_s``); True when connected."""
         if self.serial is not None:
             return True
-        if time.monotonic() < self._next_try:
+        if self._closed or time.monotonic() < self._next_try:
             return False
         try:
             self.connect()
