@@ -79,6 +79,7 @@ class Comparator:
         self.normalizer = Normalizer(expert.reference, calibration_s=cfg.calibration_s,
                                      placement=cfg.placement, retarget=cfg.retarget)
         self.spline = BSplineResampler(expert.rate_hz, 3 * j + 1)     # + the learner's leg length
+        self._y, self._v = np.empty(3 * j + 1), np.empty(3 * j + 1, dtype=bool)   # its input (it copies)
         self.placement = None if cfg.placement != "repetition" else RepetitionPlacement(
             self.joints, self._expert_pos, expert.size, fit_frames=round(cfg.placement_fit_s * expert.rate_hz))
         self.aligner = OnlineAligner(self._expert_pos, band=cfg.band, pattern=cfg.pattern, loss=cfg.loss,
@@ -135,7 +136,8 @@ class Comparator:
         self._prev_placed: np.ndarray | None = None   # the last frame's placed pose
         self._segment_frames = 0               # learner frames since the alignment (re)started
         self._t_first: float | None = None
-        self._meta: deque = deque()            # (k, seq, capture_ns, performer_id, time_s, pose, valid, size)
+        # (k, seq, capture_ns, performer_id, time_s, pose, valid, size, placed pose, placement version)
+        self._meta: deque = deque()
         self._events: list[RepetitionEvent] = []
         self._performer = "p1"
         self._last_time = 0.0
@@ -244,11 +246,10 @@ class Comparator:
             self._t_first = float(nf.time_s)
             self._begin_placement()
         self._last_seq, self._last_capture = nf.seq, nf.capture_ns
-        y = np.empty(nf.positions.size + 1)
+        y, v = self._y, self._v
         y[:-1] = nf.positions.reshape(-1)
         y[-1] = size
-        v = np.empty(y.size, dtype=bool)
-        v[:-1] = np.repeat(nf.valid, 3)
+        v[:-1].reshape(-1, 3)[:] = nf.valid[:, None]
         v[-1] = math.isfinite(size)
         return (float(nf.time_s), y, v)
 
@@ -296,7 +297,9 @@ class Comparator:
                 out.append(self._between_feedback(k, self._last_seq, self._last_capture, self._performer,
                                                   time_s, pose, valid))
                 continue
-            self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid, size))
+            version = -1 if self.placement is None else self.placement.version
+            self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid, size,
+                               placed, version))
             out += self._aligned(self.aligner.update((placed, valid)))
             self._segment_frames += 1
             if self._segment_frames > 2 and self.aligner.live_frame >= self._last - 1:
@@ -393,10 +396,11 @@ class Comparator:
     def _aligned(self, matches: list) -> list[Feedback]:
         out = []
         for m in matches:
-            k, seq, cap, pid, time_s, pose, valid, size = self._meta.popleft()
+            k, seq, cap, pid, time_s, pose, valid, size, placed, version = self._meta.popleft()
             if self.placement is not None:
                 self.placement.observe(pose, valid, size, m.expert_frame)
-                pose = self.placement.apply(pose)
+                # placed as it entered, unless the fit has moved since
+                pose = placed if self.placement.version == version else self.placement.apply(pose)
             out.append(self._feedback(k, seq, cap, pid, time_s, pose, valid, m.expert_frame))
         return out
 

@@ -119,6 +119,7 @@ class RepetitionPlacement:
                                dtype=np.int64)
         self._feet = np.array([joints.index(j) for j in FOOT_JOINTS if j in joints], dtype=np.int64)
         self._sums = np.zeros(11)
+        self.version = 0                        #: changes whenever the placement does
         self.reset()
 
     def reset(self) -> None:
@@ -131,6 +132,7 @@ class RepetitionPlacement:
         self._size_e = self._size_l = 0.0
         self._sums.fill(0.0)
         self._last_i = -1                       # the expert frame of the last aligned pair
+        self.version += 1
         self.fits = 0                           # repetitions whose placement has been fitted
 
     def begin(self, rotation: np.ndarray, translation: np.ndarray, scale: float, root: np.ndarray) -> None:
@@ -143,6 +145,7 @@ class RepetitionPlacement:
         self.translation = np.array([translation[0], 0.0, translation[2]], dtype=np.float64)      # see level()
         if np.all(np.isfinite(root)):
             self.anchor = np.array([root[0], 0.0, root[2]], dtype=np.float64)
+        self.version += 1
 
     def level(self, q: np.ndarray, expert_start: np.ndarray) -> None:
         """The first guess's height: learner pose ``q``'s lowest foot joint on the expert start
@@ -155,6 +158,7 @@ class RepetitionPlacement:
         low_e = np.nanmin(expert_start[self._feet, 1])
         if math.isfinite(low_l) and math.isfinite(low_e):
             self.translation[1] += low_e - low_l
+            self.version += 1
 
     def restart(self) -> None:
         """A new repetition: its first aligned frames refit the yaw and translation."""
@@ -170,6 +174,7 @@ class RepetitionPlacement:
             self._last_i = i
             return                  # the fit is done, or the expert stalls here (no corresponding pose)
         self._last_i = i
+        self.version += 1
         if math.isfinite(size) and size > 0 and math.isfinite(es):
             self._size_e += es
             self._size_l += size
