@@ -320,8 +320,9 @@ class Feedback:
 
     ``cue`` is empty while the learner is inside a repetition.  Between repetitions the engine
     sets it to one short instruction for the whole body (e.g. "1.2 m back to the start"),
-    ``expert`` then holds the expert's start pose and ``arrows`` is empty: per-joint arrows
-    toward a pose the learner is not yet performing would only be noise.
+    ``expert`` then holds whichever of the expert's end and start poses the learner is nearer,
+    and every arrow is hidden: per-joint arrows toward a pose the learner is not performing
+    would only be noise.
     """
 
     performer_id: str

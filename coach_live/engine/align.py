@@ -233,15 +233,14 @@ def _align_step(x: np.ndarray, valid: np.ndarray, planes: np.ndarray, weights: n
     ``d`` is the previous column over all expert frames (2 cells of padding in front, inf outside
     its band), ``work`` (2, N) scratch for the costs and the new column, ``ring`` (lag, band) the
     back-pointers of the last ``lag`` columns, ``state`` = (t, lo, hi, best of the previous
-    column, lead-in, first, then the first expert frame of each ring row; the first learner
-    frame may match expert frames first..lead-in) and ``offset[0]`` the Σ of the column minima
-    subtracted.  Returns the frame to report: the best cell without a lag, else the
+    column, lead-in, then the first expert frame of each ring row) and ``offset[0]`` the Σ of the
+    column minima subtracted.  Returns the frame to report: the best cell without a lag, else the
     backtracked frame of learner frame t − lag (−1 while t < lag).
     """
     n = planes.shape[2]
     lag = ring.shape[0]
-    ring_lo = state[6:]
-    lead_in, first = state[4], state[5]
+    ring_lo = state[5:]
+    lead_in = state[4]
     t = state[0] + 1
     c, col = work[0], work[1]
     if t == 0:
@@ -253,7 +252,7 @@ def _align_step(x: np.ndarray, valid: np.ndarray, planes: np.ndarray, weights: n
             s = 0.0
             g = _INF
             for k in range(m):
-                a = 0.0 if first <= k < k_in else _INF
+                a = 0.0 if k < k_in else _INF
                 if k:
                     a -= s
                 s += c[k]
@@ -262,7 +261,7 @@ def _align_step(x: np.ndarray, valid: np.ndarray, planes: np.ndarray, weights: n
                 col[k] = s + g
         else:
             for k in range(m):
-                col[k] = c[k] if first <= k < k_in else _INF
+                col[k] = c[k] if k < k_in else _INF
     else:
         lo = min(max(state[3] - band // 4, 0), n - band)
         hi = lo + band
@@ -347,7 +346,7 @@ class OnlineAligner(Stage):
         self._d = np.empty(n + 2)
         self._work = np.empty((2, n))
         self._ring = np.empty((self.lag, self.band), dtype=np.int8)
-        self._state = np.empty(6 + self.lag, dtype=np.int64)
+        self._state = np.empty(5 + self.lag, dtype=np.int64)
         self._offset = np.empty(1)
         cost = self.cost
         self._args = (cost.planes, cost.weights, cost.loss_code, cost.tau2, pattern == "symmetric1",
@@ -358,17 +357,14 @@ class OnlineAligner(Stage):
     def reset(self) -> None:
         self.restart(0)
 
-    def restart(self, lead_in: int = 0, first: int = 0) -> None:
+    def restart(self, lead_in: int = 0) -> None:
         """Begin a new alignment (e.g. a new repetition): its first learner frame may match any
-        expert frame first..lead_in (0..0 = closed begin at the expert's first frame, 0..N−1 =
-        open begin; first = lead_in begins exactly there, e.g. a learner known to be in that
-        frame's pose)."""
+        expert frame 0..lead_in (0 = closed begin, N−1 = open begin)."""
         self._d.fill(_INF)
         self._ring.fill(0)
         self._state.fill(0)
         self._state[0] = -1
         self._state[4] = min(max(lead_in, 0), self.n_frames - 1)
-        self._state[5] = min(max(first, 0), self._state[4])
         self._offset[0] = 0.0
 
     def update(self, item: np.ndarray | tuple[np.ndarray, np.ndarray | None]) -> list[Match]:
@@ -388,7 +384,7 @@ class OnlineAligner(Stage):
         if not self.lag or t < 0:
             return []
         first = max(0, t - self.lag + 1)
-        return [Match(f, _backtrack(self._ring, self._state[6:], t, best, t - f), self.distance)
+        return [Match(f, _backtrack(self._ring, self._state[5:], t, best, t - f), self.distance)
                 for f in range(first, t + 1)]
 
     # --- inspection ------------------------------------------------------------------
@@ -423,7 +419,7 @@ class OnlineAligner(Stage):
         return [expert[i] + rng.normal(scale=0.01, size=expert.shape[1:]) for i in idx]
 
 
-def offline_path(cost: np.ndarray, *, lead_in: int = 0, first: int = 0,
+def offline_path(cost: np.ndarray, *, lead_in: int = 0,
                  step_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> tuple[np.ndarray, float]:
     """Optimal open-end asymmetric DTW path of a whole (T, N) cost matrix: expert index per learner frame.
 
@@ -434,8 +430,7 @@ def offline_path(cost: np.ndarray, *, lead_in: int = 0, first: int = 0,
     d = np.full((t_len, n), _INF)
     bp = np.zeros((t_len, n), dtype=np.int8)
     k = int(min(max(lead_in, 0), n - 1)) + 1
-    f = int(min(max(first, 0), k - 1))
-    d[0, f:k] = cost[0, f:k]
+    d[0, :k] = cost[0, :k]
     pad = np.full(n + 2, _INF)
     for t in range(1, t_len):
         pad[2:] = d[t - 1]

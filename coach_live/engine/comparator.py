@@ -51,17 +51,17 @@ from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
 
 
-#: Expert frames a restarted alignment's first frame may match beyond the still lead-in.
+#: Expert frames a restarted alignment's first frame may match at least (the still lead-in, if
+#: longer, is the range): a closest approach is seen a frame or two after it.
 _START_SLACK = 3
 
 
 class Segment(NamedTuple):
     """One alignment: from output ``frame`` on, its first frame matched to an expert frame in
-    ``first..lead_in``."""
+    ``0..lead_in``."""
 
     frame: int
     lead_in: int
-    first: int
 
 
 class Comparator:
@@ -94,6 +94,8 @@ class Comparator:
             rep_w = np.array([1.0 if name in cfg.rep_joints else 0.0 for name in self.joints])
         self._all_joints = np.ones(j, dtype=bool)   # shared 'every joint valid' flags (never written)
         self._all_joints.flags.writeable = False
+        self._no_joints = np.zeros(j, dtype=bool)   # ... and 'no joint valid'
+        self._no_joints.flags.writeable = False
         # repetitions match poses less the root's (chest's) horizontal position: where in the room
         # a repetition happens does not matter, its vertical path (e.g. a jump) does
         self.reps = RepetitionTracker(self._expert_pos, expert.rate_hz, root=0,
@@ -125,6 +127,7 @@ class Comparator:
             stage.reset()
         if self.placement is not None:
             self.placement.reset()
+        self.directive.reset()
         # before the first repetition and after each, until the learner is back at the start pose
         self._between = True
         self._between_frames = 0               # frames since the last repetition's end
@@ -280,6 +283,8 @@ class Comparator:
             self._last_time = time_s
             if self.placement is not None and k == 0:
                 self.placement.level(pose, self._expert_pos[self._start])
+            if self.placement is not None and not valid[0]:
+                valid = self._no_joints              # nothing is placed without its root
             placed = pose if self.placement is None else self.placement.apply(pose)
             if self._prev_placed is None:
                 self._prev_placed = placed
@@ -346,6 +351,8 @@ class Comparator:
         """
         rms = self._rms_start(placed, valid)
         self._between_frames += 1
+        if not math.isfinite(rms):              # no root this frame: nothing to judge by
+            return False
         # the tracker may never see a start (continuous motion far from the expert's start pose):
         # after as long as the expert lasts, the closest approach begins the next repetition anyway
         self._cue_started = self._cue_started or starting or self._between_frames > self.expert.n_frames
@@ -368,16 +375,16 @@ class Comparator:
         ``_START_SLACK`` frames (a closest approach is seen a frame or two after it); a stream
         whose very first frame is in the start pose begins with the expert's first frame."""
         lead = max(self.expert.lead_in, _START_SLACK) if k > 0 else 0
-        first = 0
         out = [] if self._between else self._aligned(self.aligner.finish())
-        self.aligner.restart(lead, first)
+        self.aligner.restart(lead)
+        self._progress = 0.0
         self.temporal.reset()
         if self.placement is not None:
             self.placement.restart()
         self._sq_sum, self._sq_n = 0.0, 0
         self._between = False
         self._segment_frames = 0
-        self.segments.append(Segment(k, lead, first))
+        self.segments.append(Segment(k, lead))
         return out
 
     def _rep_events(self, ru, time_s: float) -> None:
@@ -418,7 +425,7 @@ class Comparator:
         j = len(self.joints)
         diff, dist = np.empty((j, 3)), np.empty(j)
         _differences(e, pose, valid, diff, dist)
-        self._progress = 1.0
+        self._progress = 1.0 if self.segments else 0.0     # a repetition is over, or none began yet
         agg = self.aggregator
         events, self._events = self._events, []
         score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan

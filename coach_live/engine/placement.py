@@ -170,6 +170,8 @@ class RepetitionPlacement:
         the expert frame ``i`` it matched."""
         e = self._expert[i]
         es = self._size[i]
+        if not valid[self.root]:
+            return                  # nothing to fit without the root (its pose is not placed)
         if self._sums[_N] >= self.fit_frames or i == self._last_i:
             self._last_i = i
             return                  # the fit is done, or the expert stalls here (no corresponding pose)
@@ -179,7 +181,7 @@ class RepetitionPlacement:
             self._size_e += es
             self._size_l += size
             self.scale = self._size_e / self._size_l
-        if self._sums[_N] == 0 and valid[self.root]:
+        if self._sums[_N] == 0:
             self.anchor = np.array([q[self.root, 0], 0.0, q[self.root, 2]])
         _observe(q, valid, e, self.root, self._torso, self._feet, self._sums)
         self._fit()

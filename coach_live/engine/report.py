@@ -36,11 +36,11 @@ def path_agreement(feedbacks: list[Feedback], comp: Comparator) -> dict:
                      truncation_m=comp.config.truncation_m)
     starts = [seg.frame for seg in comp.segments] + [int(frames[-1]) + 1 if len(frames) else 0]
     err, total, segs = [], 0.0, []
-    for (k0, lead, first), k1 in zip(comp.segments, starts[1:]):
+    for (k0, lead), k1 in zip(comp.segments, starts[1:]):
         sel = (frames >= k0) & (frames < k1)
         if not sel.any():
             continue
-        path, dist = offline_path(cost.matrix(poses[sel]), lead_in=lead, first=first,
+        path, dist = offline_path(cost.matrix(poses[sel]), lead_in=lead,
                                   step_weights=comp.config.step_weights)
         e = np.abs(online[sel] - path)
         err.append(e)

@@ -611,7 +611,7 @@ class RepetitionTracker(Stage):
         left = [f for f in self._leaves if f <= start]
         came = [f for f in self._arrives if f <= start]
         if left and (not came or left[-1] > came[-1]):     # moving at the match start ...
-            if left and left[-1] >= start - self.rest.frames - self.stride:
+            if left[-1] >= start - self.rest.frames - self.stride:
                 return left[-1]                            # ... having left rest just before
             return start                                   # ... long since (a template cut mid-motion)
         later = [f for f in self._leaves if start < f <= end]      # at rest: where it leaves

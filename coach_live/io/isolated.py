@@ -75,11 +75,13 @@ class _Worker:
     """One worker process and the parent's ends of its pipes."""
 
     def __init__(self) -> None:
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[2]),
-                                                          os.environ.get("PYTHONPATH", "")]))
-        self.proc = subprocess.Popen([sys.executable, "-c", "from coach_live.io.isolated import serve; serve()"],
-                                     stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env=env, close_fds=True)
+        # isolated mode (-I): neither the current directory nor PYTHON* variables reach the
+        # worker's imports (a recording's folder could hold a 'numpy.py'); the package's own root
+        # is put first explicitly, so it imports this very coach_live
+        root = str(Path(__file__).resolve().parents[2])
+        boot = f"import sys; sys.path.insert(0, {root!r}); from coach_live.io.isolated import serve; serve()"
+        self.proc = subprocess.Popen([sys.executable, "-I", "-c", boot], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, close_fds=True)
         self.pid = os.getpid()
 
     def kill(self) -> None:
@@ -113,6 +115,12 @@ def call_isolated(module: str, name: str, args: tuple, timeout_s: float, what: s
             _worker = None
             raise FormatError(f"{what}: the parser crashed on it (exit code {w.proc.returncode}); "
                               "the file is corrupt") from None
+        except BaseException:
+            # interrupted between request and reply (Ctrl-C): the reply would answer the next
+            # call, so this worker is done
+            w.kill()
+            _worker = None
+            raise
     if status == "err":
         raise FormatError(f"{what}: the parser rejected it ({value}); the file is corrupt")
     return value

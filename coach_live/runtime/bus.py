@@ -198,9 +198,11 @@ class Subscriber:
 
     def __init__(self, endpoint: str | Sequence[str], topics: Sequence[str] = ("frame/",), *,
                  bind: bool = False, conflate: bool = False, keys: CurveKeys | None = None,
-                 hwm: int = DEFAULT_HWM) -> None:
+                 hwm: int = DEFAULT_HWM, max_message_bytes: int | None = None) -> None:
         opts = [(zmq.LINGER, 0)]
         opts.append((zmq.CONFLATE, 1) if conflate else (zmq.RCVHWM, hwm))
+        if max_message_bytes is not None:   # before bind/connect: ZeroMQ applies it to new pipes only
+            opts.append((zmq.MAXMSGSIZE, int(max_message_bytes)))
         self.socket = open_socket(zmq.SUB, endpoint, bind=bind, keys=keys, options=opts)
         for t in topics:
             self.socket.setsockopt(zmq.SUBSCRIBE, t.encode())

@@ -31,8 +31,10 @@ placement`` in the session config) pins a performer's placement whatever its sou
 and, once, in ``notices`` of the next ``status/engine``.
 
 Stale feedback (docs/protocol.md, *Limits*): an output whose learner frame was captured more than
-``stale_after_s`` (:data:`STALE_AFTER_S`) before it would be published describes a pose the
-athlete left long ago, so it is dropped and counted (``stale``); its events still go out.  This
+``stale_after_s`` (:data:`STALE_AFTER_S`) before it would be published (on the engine's clock:
+a driver on another host stamps ``capture_ns`` on its own monotonic clock, so each performer's
+capture stamps are shifted by the least receive − capture seen) describes a pose the athlete
+left long ago, so it is dropped and counted (``stale``); its events still go out.  This
 is what happens to most of the normaliser's calibration window, which a new comparator releases
 in one burst once it has seen ``calibration_s`` of frames.  That first release of each stream
 segment is the warm-up: its oldest age is reported per performer (``warmup_ms``) and kept out of
@@ -111,6 +113,9 @@ class _Performer:
     stale: int = 0            #: outputs dropped because their frame was older than stale_after_s
     warmup_ms: float | None = None  #: oldest output age in the current segment's first release
     warm: bool = False        #: the current comparator has released its first outputs
+    #: least (engine receive time − capture_ns) seen: the sender's clock on the engine's (another
+    #: host's monotonic clock has another origin), so a frame's age is measured on one clock
+    clock_offset_ns: int | None = None
 
     def summary(self) -> dict:
         return {"expert": self.expert, "frames": self.frames, "feedback": self.feedback,
@@ -157,8 +162,7 @@ class EngineProcess:
         def keys_for(bind: bool) -> CurveKeys | None:
             return server_keys if bind else client_keys
         self.sub = Subscriber(frames, ("frame/", "hello/"), bind=frames_bind, keys=keys_for(frames_bind),
-                              hwm=100_000)
-        self.sub.socket.setsockopt(zmq.MAXMSGSIZE, _SOCKET_MAX_BYTES)
+                              hwm=100_000, max_message_bytes=_SOCKET_MAX_BYTES)
         self.pub = Publisher(feedback, bind=feedback_bind, keys=keys_for(feedback_bind), hwm=10_000)
         self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys,
                                options=[(zmq.LINGER, 0), (zmq.MAXMSGSIZE, _SOCKET_MAX_BYTES)])
@@ -255,6 +259,7 @@ class EngineProcess:
         self._new_segment(perf)
         perf.seq.reset()
         perf.time.reset()
+        perf.clock_offset_ns = None
 
     def _new_segment(self, perf: _Performer) -> None:
         """Close the performer's feedback stream; its next frame starts a new comparator."""
@@ -288,8 +293,9 @@ class EngineProcess:
         now = time.monotonic_ns()
         warmup, perf.warm = not perf.warm, True
         limit, sent = self._stale_ns, []
+        offset = perf.clock_offset_ns or 0
         for fb in outputs:
-            if limit is not None and fb.capture_ns > 0 and now - fb.capture_ns > limit:
+            if limit is not None and fb.capture_ns > 0 and now - fb.capture_ns - offset > limit:
                 perf.stale += 1
             else:
                 self.pub.send_raw(wire.encode_feedback(fb))
@@ -323,7 +329,11 @@ class EngineProcess:
             return
         perf = self._performer(msg.name)
         if perf is None:
-            return  # counted by _performer; not mirrored, so a flood of ids is not amplified
+            # counted by _performer; one without an expert is still mirrored (a recorder records
+            # the whole session), a refused one is not (a flood of ids is not amplified)
+            if self.mirror and self.mapping.get(msg.name, self.default_expert) is None:
+                self.pub.send_raw(data)
+            return
         if msg.kind == "frame":
             self._frame(perf, msg)
             if self.mirror:  # after the feedback it caused: the verdict does not wait for the copy
@@ -351,6 +361,10 @@ class EngineProcess:
         self.frame_rate.tick()
         if not perf.seq.observe(msg.seq):
             return  # late, duplicate or implausible: counted in perf.seq.late / perf.seq.jumps
+        if msg.capture_ns > 0:
+            offset = time.monotonic_ns() - msg.capture_ns
+            if perf.clock_offset_ns is None or offset < perf.clock_offset_ns:
+                perf.clock_offset_ns = offset
         verdict = perf.time.observe(msg.body.time_s)
         if verdict is not None:  # the device clock restarted or time jumped: a new segment
             setattr(perf, verdict, getattr(perf, verdict) + 1)

@@ -41,11 +41,12 @@ class EngineLimits:
     max_time_gap_s: float = 2.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.max_performers, int) and self.max_performers >= 1):
+        if not (isinstance(self.max_performers, int) and not isinstance(self.max_performers, bool)
+                and self.max_performers >= 1):
             raise ConfigError(f"max_performers must be a whole number of at least 1, not {self.max_performers!r}")
         for name in ("clock_back_tolerance_s", "max_time_gap_s"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0 < value < math.inf):
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
                 raise ConfigError(f"{name} must be a positive number of seconds, not {value!r}")
 
     @classmethod

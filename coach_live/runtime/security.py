@@ -43,13 +43,16 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     """Write a server key pair, one pair per client name, and ``authorized_clients/`` (their public keys).
 
     Returns name → public key path.  Existing files are left alone (regenerating keys would lock
-    out every machine that has the old ones): delete them first to rotate.  The folder is made
-    private (0700) before any key is written, and every ``.key_secret`` file is 0600, so other
-    users of the machine can never read a secret key (:func:`load_keys` refuses one they could).
+    out every machine that has the old ones): delete them first to rotate.  A folder this call
+    creates is private (0700) before any key is written, and every ``.key_secret`` file is 0600,
+    so other users of the machine can never read a secret key (:func:`load_keys` refuses one
+    they could).
     """
     d = Path(directory)
+    created = not d.exists()
     d.mkdir(parents=True, exist_ok=True, mode=0o700)
-    d.chmod(0o700)
+    if created:                  # a folder the user already had (say ~) keeps its own mode
+        d.chmod(0o700)
     auth = d / "authorized_clients"
     auth.mkdir(exist_ok=True)
     out = {}
@@ -57,7 +60,9 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
         public = d / f"{name}.key"
         if not public.exists():
             zmq.auth.create_certificates(str(d), name)
-        (d / f"{name}.key_secret").chmod(0o600)
+        secret = d / f"{name}.key_secret"
+        if secret.exists():                      # a client's secret may live only on the client
+            secret.chmod(0o600)
         out[name] = public
         if name != "server":
             (auth / f"{name}.key").write_bytes(public.read_bytes())
