@@ -338,9 +338,9 @@ class Comparator:
 
         For an expert that starts still: once the RMS joint distance to it (root's horizontal
         position apart) is within the tracker's start-pose neighbourhood (the alignment's begin
-        is open over the still lead-in), or, without a lead-in, at the closest approach there.  For an expert cut in mid-motion (it moves at its
-        start): at the closest approach to that pose (the RMS stops falling), within the
-        neighbourhood, moving its way (positive dot product of the joint steps with the
+        is open over the still lead-in), or, without a lead-in, at the closest approach there.
+        For an expert cut in mid-motion (it moves at its start): at the closest approach to that
+        pose (the RMS stops falling), within the neighbourhood, moving its way (positive dot product of the joint steps with the
         expert's velocity): a squat's start pose with the arms half raised is passed once
         rising, once lowering, and only the first begins a repetition, where it matches best.
         Once the learner has left rest or the tracker has seen the next repetition begin
