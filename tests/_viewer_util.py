@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from coach_live.model import JOINTS, TIMING_OK, Feedback
 from coach_live.paths import bundled_data_dir
@@ -66,3 +67,13 @@ def green_mask(img: np.ndarray) -> np.ndarray:
 def in_viewport(mask: np.ndarray, vp: tuple[int, int, int, int]) -> np.ndarray:
     x, y, w, h = vp
     return mask[y:y + h, x:x + w]
+
+
+def offscreen_viewer(size: tuple[int, int]):
+    """An offscreen viewer of ``size`` (EGL on Mesa), or skip with the reason none can be made."""
+    from coach_live.viewer.headless import HeadlessError, OffscreenViewer
+
+    try:
+        return OffscreenViewer(size)
+    except HeadlessError as exc:
+        pytest.skip(str(exc))

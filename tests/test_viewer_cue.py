@@ -8,7 +8,7 @@ import argparse
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at
+from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, offscreen_viewer
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.scene import ViewState, build_scene
 
@@ -19,11 +19,7 @@ AWAY = np.array([1.2, 0.0, 0.0])  # the learner stands 1.2 m to the expert's sta
 
 @pytest.fixture(scope="module")
 def gl():
-    from coach_live.viewer.headless import HeadlessError, OffscreenViewer
-    try:
-        viewer = OffscreenViewer(SIZE)
-    except HeadlessError as exc:
-        pytest.skip(str(exc))
+    viewer = offscreen_viewer(SIZE)
     yield viewer
     viewer.release()
 

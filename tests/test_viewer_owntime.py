@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, real_pose, rgb_at
+from _viewer_util import feedback, real_pose, rgb_at, offscreen_viewer
 from coach_live.model import RepetitionEvent
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.controls import Panel, handle_key
@@ -25,11 +25,7 @@ STEP = np.array([0.02, 0.0, 0.0])  # the synthetic expert walks 2 cm along x per
 
 @pytest.fixture(scope="module")
 def gl():
-    from coach_live.viewer.headless import HeadlessError, OffscreenViewer
-    try:
-        viewer = OffscreenViewer(SIZE)
-    except HeadlessError as exc:
-        pytest.skip(str(exc))
+    viewer = offscreen_viewer(SIZE)
     yield viewer
     viewer.release()
 

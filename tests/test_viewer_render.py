@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at
+from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, offscreen_viewer
 from coach_live.model import TIMING_FAST, TIMING_SLOW
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.hud import HudInfo
@@ -20,11 +20,7 @@ SIZE = (800, 640)
 
 @pytest.fixture(scope="module")
 def gl():
-    from coach_live.viewer.headless import HeadlessError, OffscreenViewer
-    try:
-        viewer = OffscreenViewer(SIZE)
-    except HeadlessError as exc:
-        pytest.skip(str(exc))
+    viewer = offscreen_viewer(SIZE)
     yield viewer
     viewer.release()
 

@@ -176,9 +176,8 @@ def test_control_client_sends_json_and_reports_a_silent_engine(tmp_path):
     client.close()
 
 
-def test_compare_mode_headless_snapshot_from_real_recordings(tmp_path):
-    """``view --compare EXPERT LEARNER --headless``: the offline engine's result, rendered."""
-    from coach_live.cli import view
+def _strike_files(tmp_path):
+    """(the bundled CMU 02_05 trial, an expert file of its first strike) for ``view --compare``."""
     from coach_live.cli.demo import first_strike
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion
@@ -189,6 +188,14 @@ def test_compare_mode_headless_snapshot_from_real_recordings(tmp_path):
     start, stop = first_strike(m.times, m.joint("r_hand"), m.rate_hz)
     expert_file = tmp_path / "strike.npz"
     Expert.build(m, "strike", start=start, stop=stop).save(expert_file)
+    return trial, expert_file
+
+
+def test_compare_mode_headless_snapshot_from_real_recordings(tmp_path):
+    """``view --compare EXPERT LEARNER --headless``: the offline engine's result, rendered."""
+    from coach_live.cli import view
+
+    trial, expert_file = _strike_files(tmp_path)
     parser = argparse.ArgumentParser()
     view.add_arguments(parser)
     out = tmp_path / "compare.png"
@@ -388,17 +395,9 @@ def test_compare_mode_directive_obeys_the_view_sensitivity_and_level(tmp_path):
     directive either (it used to print "left wrist: 44 cm lower"); at 0.5 m a directive comes
     only with a drawn arrow; at a low sensitivity and level 'limb' the directive names a limb."""
     from coach_live.cli import view
-    from coach_live.cli.demo import first_strike
-    from coach_live.engine.expert import Expert
-    from coach_live.io import load_motion
     from coach_live.model import GROUPS
-    from coach_live.paths import bundled_data_dir
 
-    trial = bundled_data_dir() / "cmu_02_05.c3d"
-    m = load_motion(trial)
-    start, stop = first_strike(m.times, m.joint("r_hand"), m.rate_hz)
-    expert_file = tmp_path / "strike.npz"
-    Expert.build(m, "strike", start=start, stop=stop).save(expert_file)
+    trial, expert_file = _strike_files(tmp_path)
     parser = argparse.ArgumentParser()
     view.add_arguments(parser)
     quiet, _ = view._source(parser.parse_args(["--compare", str(expert_file), str(trial), "--sensitivity", "5"]))
