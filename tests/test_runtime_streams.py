@@ -179,3 +179,19 @@ def test_a_flood_of_performer_ids_is_refused_beyond_the_limit(lab, engine):
     assert len(wire.encode_status("engine", st)) < 64 * 1024
     reply = proc.control({"cmd": "set_sensitivity", "value": 0.1, "performer": "id-999"})
     assert reply["ok"] is False and "refused" in reply["error"]
+
+
+def test_the_session_configs_performers_keep_their_place_in_a_flood(lab, engine):
+    """A flood of unknown ids fills the places the session config leaves; the performers the
+    config maps are still admitted afterwards (before: refused once 64 other ids had arrived)."""
+    proc, _viewer = engine
+    m = lab["learner"]
+    proc.mapping = {"coach": proc.default_expert}
+    frame = _frames(m)[0]
+    for k in range(200):
+        frame.performer_id = f"id-{k}"
+        proc.handle(wire.encode_frame(frame))
+    assert len(proc.performers) == EngineLimits().max_performers - 1     # one place kept for 'coach'
+    frame.performer_id = "coach"
+    proc.handle(wire.encode_frame(frame))
+    assert "coach" in proc.performers and proc.stats()["refused"] == 200 - (EngineLimits().max_performers - 1)

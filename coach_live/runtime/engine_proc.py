@@ -217,7 +217,10 @@ class EngineProcess:
                 self.last_error = (f"no expert for performer '{pid}'; map it in the session config "
                                    f"([performers.{pid}] expert = ...) or pass --expert")
                 return None
-            if len(self.performers) >= self.limits.max_performers:
+            # the session config's performers always have their place (the config is bounded by
+            # the same limit): a flood of other ids cannot lock them out
+            unmapped = sum(1 for p in self.performers if p not in self.mapping)
+            if pid not in self.mapping and unmapped + len(self.mapping) >= self.limits.max_performers:
                 self.refused += 1
                 self.last_error = self._refusal(pid)
                 return None
