@@ -18,10 +18,10 @@ learner pose ``q`` (J, 3) to
 - ``θ`` (a yaw about +Y) and ``t`` are **refitted at the start of every repetition** (every
   restart of the alignment), over its first ``fit_frames`` aligned frames (frames where the
   expert stalls, e.g. its still lead-in, are left out: they pair no corresponding poses) and
-  then held for the rest of it: the yaw by a 2-D Kabsch fit of the torso joints' root-relative horizontal
-  positions, the horizontal translation from the root (chest), and the vertical one from the
-  lowest foot joint (the floor), each against the expert frame the learner frame was matched
-  to.  Where the athlete stands in the room and which way they face therefore never shows as
+  then held for the rest of it: the yaw by a 2-D Kabsch fit of the torso joints'
+  root-relative horizontal positions, the horizontal translation from the root (chest), and
+  the vertical one from the lowest foot joint (the floor), each against the expert frame the
+  learner frame was matched to.  Where the athlete stands in the room and which way they face therefore never shows as
   an arrow, wherever the expert was cut and whenever the learner starts, while everything the
   motion does after its start (a shallower squat, a shorter jump, a drift) still does.
 
