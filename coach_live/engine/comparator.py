@@ -286,6 +286,7 @@ class Comparator:
             if self.placement is not None and not valid[0]:
                 valid = self._no_joints              # nothing is placed without its root
             placed = pose if self.placement is None else self.placement.apply(pose)
+            version = -1 if self.placement is None else self.placement.version
             if self._prev_placed is None:
                 self._prev_placed = placed
             ru = self.reps.update((placed, self._progress))[0]
@@ -299,10 +300,11 @@ class Comparator:
             self._rep_events(ru, time_s)
             self._prev_placed = placed
             if self._between:
+                if self.placement is not None and self.placement.version != version:
+                    placed = self.placement.apply(pose)     # the lag's flush just refitted it
                 out.append(self._between_feedback(k, self._last_seq, self._last_capture, self._performer,
-                                                  time_s, pose, valid))
+                                                  time_s, placed, valid))
                 continue
-            version = -1 if self.placement is None else self.placement.version
             self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid, size,
                                placed, version))
             out += self._aligned(self.aligner.update((placed, valid)))
@@ -340,8 +342,8 @@ class Comparator:
         position apart) is within the tracker's start-pose neighbourhood (the alignment's begin
         is open over the still lead-in), or, without a lead-in, at the closest approach there.
         For an expert cut in mid-motion (it moves at its start): at the closest approach to that
-        pose (the RMS stops falling), within the neighbourhood, moving its way (positive dot product of the joint steps with the
-        expert's velocity): a squat's start pose with the arms half raised is passed once
+        pose (the RMS stops falling), within the neighbourhood, moving its way (positive dot
+        product of the joint steps with the expert's velocity): a squat's start pose with the arms half raised is passed once
         rising, once lowering, and only the first begins a repetition, where it matches best.
         Once the learner has left rest or the tracker has seen the next repetition begin
         (``starting``), the closest approach while moving counts wherever it is (a learner
@@ -413,12 +415,10 @@ class Comparator:
 
     def _between_feedback(self, k: int, seq: int, cap: int, pid: str, time_s: float, pose: np.ndarray,
                           valid: np.ndarray) -> Feedback:
-        """A frame between repetitions: compared with the nearer of the expert's end and start
-        poses, no arrow shown (the set keeps its groups, all hidden), ``ok`` in time, and the
-        cue toward the start pose."""
+        """A frame between repetitions (``pose`` already placed): compared with the nearer of the
+        expert's end and start poses, no arrow shown (the set keeps its groups, all hidden),
+        ``ok`` in time, and the cue toward the start pose."""
         self._counts["frames_out"] += 1
-        if self.placement is not None:
-            pose = self.placement.apply(pose)
         at_end = _rms_to(pose, valid, self._end_rel) < self._rms_start(pose, valid)
         i = self._last if at_end else self._start
         e = self._expert_pos[i]
