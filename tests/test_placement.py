@@ -175,3 +175,24 @@ def test_placement_fit_recovers_a_known_rigid_motion():
     assert np.degrees(pl.theta) == pytest.approx(-30.0, abs=1e-9)
     for i in range(20):
         assert np.allclose(pl.apply(q[i]), expert[i], atol=1e-9)
+
+
+def test_leg_length_is_hip_knee_ankle_averaged_over_the_legs_seen():
+    """The body-size measure, batch and per-frame kernel alike, against hand-computed lengths:
+    right leg 0.5 + 0.4 m, left 0.45 + 0.4 m → 0.875 m; the left knee missing → 0.9 m (right
+    only); no leg seen → NaN."""
+    from coach_live.model import JOINTS
+    from coach_live.normalize import leg_chains, leg_length, leg_length_one
+
+    pose = np.zeros((len(JOINTS), 3))
+    for side, thigh in (("r", 0.5), ("l", 0.45)):
+        pose[JOINTS.index(f"{side}_hip")] = (0.1 if side == "r" else -0.1, 1.0, 0.0)
+        pose[JOINTS.index(f"{side}_knee")] = pose[JOINTS.index(f"{side}_hip")] - (0.0, thigh, 0.0)
+        pose[JOINTS.index(f"{side}_ankle")] = pose[JOINTS.index(f"{side}_knee")] + (0.0, -0.24, 0.32)  # 0.4 m
+    chains = leg_chains(JOINTS)
+    valid = np.ones(len(JOINTS), dtype=bool)
+    assert leg_length_one(pose, valid, chains) == pytest.approx(0.875) == float(leg_length(pose, valid, chains))
+    valid[JOINTS.index("l_knee")] = False
+    assert leg_length_one(pose, valid, chains) == pytest.approx(0.9) == float(leg_length(pose, valid, chains))
+    valid[JOINTS.index("r_ankle")] = False
+    assert np.isnan(leg_length_one(pose, valid, chains)) and np.isnan(leg_length(pose, valid, chains))
