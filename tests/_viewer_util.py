@@ -69,7 +69,11 @@ def in_viewport(mask: np.ndarray, vp: tuple[int, int, int, int]) -> np.ndarray:
     return mask[y:y + h, x:x + w]
 
 
-def offscreen_viewer(size: tuple[int, int]):
+#: The size of the offscreen viewer the rendering tests share (the ``gl`` fixture in conftest.py).
+SIZE = (800, 640)
+
+
+def offscreen_viewer(size: tuple[int, int] = SIZE):
     """An offscreen viewer of ``size`` (EGL on Mesa), or skip with the reason none can be made."""
     from coach_live.viewer.headless import HeadlessError, OffscreenViewer
 

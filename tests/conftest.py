@@ -51,3 +51,13 @@ def _compiled_kernels():
     from coach_live.paths import bundled_data_dir
 
     warm_up(Expert.build(load_motion(bundled_data_dir() / "cmu_02_05.c3d"), "warm-up"))
+
+
+@pytest.fixture(scope="module")
+def gl():
+    """One offscreen viewer (``_viewer_util.SIZE``) per rendering test module; skip without EGL."""
+    from _viewer_util import offscreen_viewer
+
+    viewer = offscreen_viewer()
+    yield viewer
+    viewer.release()

@@ -8,20 +8,12 @@ import argparse
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, offscreen_viewer
+from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, SIZE
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.scene import ViewState, build_scene
 
-SIZE = (800, 640)
 CUE = "1.2 m back to the start"
 AWAY = np.array([1.2, 0.0, 0.0])  # the learner stands 1.2 m to the expert's start pose's side
-
-
-@pytest.fixture(scope="module")
-def gl():
-    viewer = offscreen_viewer(SIZE)
-    yield viewer
-    viewer.release()
 
 
 @pytest.fixture

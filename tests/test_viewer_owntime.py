@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, real_pose, rgb_at, offscreen_viewer
+from _viewer_util import feedback, real_pose, rgb_at, SIZE
 from coach_live.model import RepetitionEvent
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.controls import Panel, handle_key
@@ -18,16 +18,8 @@ from coach_live.viewer.owntime import ExpertClip, ExpertTime, lag_text
 from coach_live.viewer.scene import ViewState, build_scene
 from coach_live.viewer.sources import RepAnchors, Timeline
 
-SIZE = (800, 640)
 RATE = 100.0
 STEP = np.array([0.02, 0.0, 0.0])  # the synthetic expert walks 2 cm along x per frame
-
-
-@pytest.fixture(scope="module")
-def gl():
-    viewer = offscreen_viewer(SIZE)
-    yield viewer
-    viewer.release()
 
 
 @pytest.fixture

@@ -9,20 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, offscreen_viewer
+from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, SIZE
 from coach_live.model import TIMING_FAST, TIMING_SLOW
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.hud import HudInfo
 from coach_live.viewer.scene import BODY_RGB, ViewState
 
-SIZE = (800, 640)
-
-
-@pytest.fixture(scope="module")
-def gl():
-    viewer = offscreen_viewer(SIZE)
-    yield viewer
-    viewer.release()
 
 
 @pytest.fixture
