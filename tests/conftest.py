@@ -21,12 +21,17 @@ SHARED_DATA = _shared_data_dir()
 
 
 def shared_file(relative: str) -> Path:
-    """Path of a file under the shared real-data folder, or skip the test when it is absent."""
-    path = SHARED_DATA / relative
-    if not path.exists():
-        pytest.skip(f"real data '{relative}' not found under {SHARED_DATA} "
-                    "(set COACH_LIVE_SHARED_DATA to the shared/data folder to run this test)")
-    return path
+    """Path of a file of the shared real-data corpus, or skip the test when it is absent.
+
+    The redistributable files are also bundled under ``tests/data`` at the same relative path
+    (byte-for-byte copies, licences beside them; see ``tests/data/README.md``), so a fresh clone
+    without ``../shared`` still runs the tests that read them."""
+    for root in (SHARED_DATA, BUNDLED):
+        path = root / relative
+        if path.exists():
+            return path
+    pytest.skip(f"real data '{relative}' not found under {SHARED_DATA} "
+                "(set COACH_LIVE_SHARED_DATA to the shared/data folder to run this test)")
 
 
 @pytest.fixture
