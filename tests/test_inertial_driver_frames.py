@@ -17,6 +17,7 @@ import types
 import numpy as np
 import pytest
 
+from _runtime_util import wait_for
 from conftest import shared_file
 from drivers.dualsense.driver import DualSenseSession
 from drivers.joycon.driver import JoyConSession
@@ -100,7 +101,9 @@ def test_xbus_frames_carry_the_time_of_the_serial_read_that_completed_their_samp
         deadline = time.monotonic() + 20
         while len(frames) < 20 and time.monotonic() < deadline:
             frames += driver.read(0.1)
-        time.sleep(0.2)                      # let samples pile up: the next read brings many at once
+        # let samples pile up on the port (256 bytes: about four MTData2 messages), so the next
+        # read brings several at once
+        wait_for(lambda: device.stamped.in_waiting >= 256, 10, 0.005)
         frames += driver.read(0.1)
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and len(frames) < 60:

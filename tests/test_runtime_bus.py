@@ -130,16 +130,29 @@ def test_slow_subscriber_does_not_block_the_publisher_or_other_subscribers(tmp_p
 
 
 def test_conflating_viewer_keeps_only_the_newest(tmp_path):
-    pub, sub = _pair(ipc(tmp_path, "c"), ("frame/",), conflate=True)
+    """A conflating subscriber that reads after 200 frames were sent gets the newest, not the
+    backlog.  A plain subscriber on the same publisher is the witness that all 200 have arrived."""
+    pub = Publisher(ipc(tmp_path, "c"), bind=True)
+    sub = Subscriber(pub.endpoint, ("frame/",), conflate=True)
+    witness = Subscriber(pub.endpoint, ("frame/", "hello/witness"))
     try:
+        join(pub, sub, "frame/")
+        join(pub, witness, "hello/witness")  # its own topic: sent after its "frame/" subscription
         for k in range(200):
             pub.send_frame(_frame("p1", k))
-        time.sleep(0.5)  # let everything arrive; the queue holds one message whatever came
-        m = sub.recv(5.0)
-        assert m.seq == 199 and sub.recv(0.1) is None
+        seen = []
+        while not seen or seen[-1] != 199:
+            m = witness.recv(5.0)
+            assert m is not None, f"witness stopped after {seen[-1:]}"
+            seen.append(m.seq)
+        assert seen == list(range(200))
+        got = [sub.recv(5.0)]
+        got += list(iter(lambda: sub.recv(0.2), None))
+        assert got[-1].seq == 199
+        assert len(got) <= 2  # at most one message still in flight beside the newest, never the backlog
     finally:
-        pub.close()
-        sub.close()
+        for s in (pub, sub, witness):
+            s.close()
 
 
 def test_a_restarted_driver_is_known_by_its_hello_session(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import time
 
 import numpy as np
@@ -31,12 +32,14 @@ def _recording(n: int = 2000, rate: float = 100.0, seed: int = 1) -> ImuRecordin
     return ImuRecording("pelvis", t, acc, gyr, mag, quat)
 
 
-def _collect(dev: MtiDevice, seconds: float) -> list:
+def _collect(dev: MtiDevice, count: int, timeout_s: float = 20.0) -> list:
+    """At least ``count`` samples from ``dev``, waiting on its port for bytes (fail after ``timeout_s``)."""
     out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    deadline = time.monotonic() + timeout_s
+    while len(out) < count:
+        assert time.monotonic() < deadline, f"only {len(out)} of {count} samples within {timeout_s} s"
+        select.select([dev.serial.fileno()], [], [], 0.1)
         out += dev.read()
-        time.sleep(0.003)
     return out
 
 
@@ -56,7 +59,7 @@ def test_handshake_sequence_and_decoded_samples(sim):
                                     xp.MID_GOTO_MEASUREMENT]
         assert dev.device_id == 0x037003F8
         assert sim.output == output_configuration()
-        samples = _collect(dev, 0.4)
+        samples = _collect(dev, 25)
     finally:
         dev.close()
     assert len(samples) > 20
@@ -77,7 +80,7 @@ def test_precisions_and_coordinate_systems_round_trip(sim, precision, coords):
     dev = MtiDevice(sim.path, "pelvis", precision=precision, coords=coords)
     dev.connect()
     try:
-        samples = _collect(dev, 0.25)
+        samples = _collect(dev, 10)
     finally:
         dev.close()
     assert samples
@@ -162,7 +165,7 @@ def test_real_imu_recording_streams_through_pty(tmp_path):
     try:
         dev = MtiDevice(sim.path, "broad", quaternion=False)
         dev.connect()
-        samples = _collect(dev, 0.3)
+        samples = _collect(dev, 10)
         dev.close()
     finally:
         sim.stop()
@@ -228,7 +231,7 @@ def test_xsens_text_export_streams_with_its_device_quaternion(tmp_path):
     try:
         dev = MtiDevice(sim.path, "x")
         dev.connect()
-        samples = _collect(dev, 0.3)
+        samples = _collect(dev, 10)
         dev.close()
     finally:
         sim.stop()

@@ -206,7 +206,7 @@ def paced_run_check(check) -> None:
             fb.capture_ns = time.monotonic_ns()
             pub.send_feedback(fb)
             seq += 1
-            time.sleep(0.01)
+            time.sleep(0.01)  # paces a 100 Hz live stream (an engine's output rate), not a wait
 
     sender = threading.Thread(target=send, daemon=True)
     sender.start()
