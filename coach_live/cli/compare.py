@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from ..engine.expert import resolve_expert
     from ..engine.offline import run_compare, write_diff
     from ..engine.report import plot, summary, write_summary
+    from ..engine.stream_time import MAX_TIME_GAP_S
     from ..io import load_motion
 
     fmt = args.format or {".npz": "npz", ".json": "json"}.get(Path(args.output).suffix.lower(), "csv")
@@ -63,9 +64,14 @@ def run(args: argparse.Namespace) -> int:
         raise CoachLiveError(f"the learner shares only {len(common)} joints with expert '{expert.name}' "
                              f"({', '.join(common) or 'none'}); use recordings with the same marker set")
     show = not args.no_progress and learner.duration > PROGRESS_AFTER_S
-    feedbacks, comp = run_compare(expert, learner, cfg, _progress if show else None)
+    starts: list[float] = []
+    feedbacks, comp = run_compare(expert, learner, cfg, _progress if show else None, segments=starts)
     path = write_diff(feedbacks, args.output, fmt)
     print(f"wrote {len(feedbacks)} frames x {len(comp.joints)} joints -> {path}")
+    if len(starts) > 1:
+        print(f"note: the learner's time jumps forward by more than {MAX_TIME_GAP_S:g} s at "
+              f"{', '.join(f'{t:.3f} s' for t in starts[1:])}: compared as {len(starts)} segments, each "
+              "from its own start (frame numbers restart; the summary's statistics are the last segment's)")
     if args.summary:
         print(f"summary -> {write_summary(summary(feedbacks, comp), args.summary)}")
     if args.plot:

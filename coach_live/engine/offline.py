@@ -18,19 +18,35 @@ from ..model import TIMING_NAMES, Feedback, Motion
 from .comparator import Comparator
 from .config import EngineConfig
 from .expert import Expert
+from .stream_time import StreamTime
 
 CSV_COLUMNS = ("frame", "time", "expert_frame", "joint", "dx", "dy", "dz", "distance", "tempo", "timing")
 FORMATS = ("csv", "npz", "json")
 
 
 def run_compare(expert: Expert, motion: Motion, config: EngineConfig | None = None,
-                progress: Callable[[int, int], None] | None = None) -> tuple[list[Feedback], Comparator]:
-    """Stream ``motion`` through a new Comparator; returns the feedback and the comparator (for stats)."""
+                progress: Callable[[int, int], None] | None = None,
+                segments: list[float] | None = None) -> tuple[list[Feedback], Comparator]:
+    """Stream ``motion`` through a new Comparator; returns the feedback and the comparator (for stats).
+
+    A forward jump in the recording's time longer than :data:`~.stream_time.MAX_TIME_GAP_S` ends
+    the stream segment there, as in the live engine: the comparator is finished and a fresh one
+    takes the frames after the gap, so nothing is made up for it (frame numbers start again at
+    0).  The comparator returned is the last segment's; the learner time of each segment's first
+    frame is appended to ``segments`` when given.
+    """
     comp = Comparator(expert, config)
+    clock = StreamTime()
     out: list[Feedback] = []
     n = motion.n_frames
     step = max(1, n // 100)
     for i, frame in enumerate(motion.frames()):
+        if clock.observe(frame.time_s) is not None or i == 0:
+            if i:
+                out.extend(comp.finish())
+                comp = Comparator(expert, config)
+            if segments is not None:
+                segments.append(frame.time_s)
         out.extend(comp.update(frame))
         if progress is not None and (i % step == 0 or i == n - 1):
             progress(i + 1, n)

@@ -224,7 +224,8 @@ class EngineProcess:
                 self.refused += 1
                 self.last_error = self._refusal(pid)
                 return None
-            perf = self.performers[pid] = _Performer(pid, spec, StreamTime(self.limits))
+            perf = self.performers[pid] = _Performer(pid, spec, StreamTime(
+                self.limits.clock_back_tolerance_s, self.limits.max_time_gap_s))
         return perf
 
     def _refusal(self, pid: str) -> str:

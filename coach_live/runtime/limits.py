@@ -2,9 +2,10 @@
 
 The engine serves whatever publishes on its frame socket, so a bad or buggy peer must cost it a
 counted drop, not memory or silence.  :class:`EngineLimits` holds the bounds (session config
-``[engine.limits]``, defaults below); :class:`StreamTime` watches one performer's sample times
-and says when a frame cannot continue the stream it follows: a device clock that restarted (a
-looping simulator, a rebooted device) or a jump forward longer than the engine should bridge.
+``[engine.limits]``, defaults below); :class:`~coach_live.engine.stream_time.StreamTime` (shared
+with the offline comparison) watches one performer's sample times and says when a frame cannot
+continue the stream it follows: a device clock that restarted (a looping simulator, a rebooted
+device) or a jump forward longer than the engine should bridge.
 Either way the engine ends that performer's stream segment as at an end-of-stream message and
 starts a new one with the frame, so feedback resumes at once and nothing is made up for the gap.
 """
@@ -16,11 +17,10 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from ..config import check_keys
+from ..engine.stream_time import CLOCK_BACK_TOLERANCE_S, CLOCK_RESET, MAX_TIME_GAP_S, TIME_JUMP, StreamTime
 from ..errors import ConfigError
 
-#: Verdicts of :meth:`StreamTime.observe` that start a new stream segment.
-CLOCK_RESET = "clock_resets"
-TIME_JUMP = "time_jumps"
+__all__ = ["CLOCK_RESET", "TIME_JUMP", "EngineLimits", "StreamTime"]
 
 
 @dataclass(frozen=True)
@@ -37,8 +37,8 @@ class EngineLimits:
     """
 
     max_performers: int = 64
-    clock_back_tolerance_s: float = 0.1
-    max_time_gap_s: float = 2.0
+    clock_back_tolerance_s: float = CLOCK_BACK_TOLERANCE_S
+    max_time_gap_s: float = MAX_TIME_GAP_S
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_performers, int) and not isinstance(self.max_performers, bool)
@@ -57,31 +57,3 @@ class EngineLimits:
             return cls(**table)
         except ConfigError as exc:
             raise ConfigError(f"{exc} (in {where})") from None
-
-
-class StreamTime:
-    """The newest sample time of one performer's stream segment, and the verdict on each next one."""
-
-    def __init__(self, limits: EngineLimits) -> None:
-        self.limits = limits
-        self.newest: float | None = None
-
-    def observe(self, time_s: float) -> str | None:
-        """Note a frame's ``time_s``; :data:`CLOCK_RESET` or :data:`TIME_JUMP` when it starts a
-        new segment (it is then the new segment's first time), else None.  A non-finite time
-        passes unnoted (the comparator counts that frame as bad)."""
-        if not math.isfinite(time_s):
-            return None
-        newest, self.newest = self.newest, time_s
-        if newest is None:
-            return None
-        if time_s < newest - self.limits.clock_back_tolerance_s:
-            return CLOCK_RESET
-        if time_s > newest + self.limits.max_time_gap_s:
-            return TIME_JUMP
-        self.newest = max(newest, time_s)
-        return None
-
-    def reset(self) -> None:
-        """Forget the segment (the stream ended)."""
-        self.newest = None
