@@ -16,6 +16,7 @@ republishes the very bytes that were recorded.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -26,9 +27,9 @@ import numpy as np
 
 from .. import wire
 from ..errors import DecodeError, FormatError
-from ..model import JOINTS, Motion
+from ..model import JOINTS, Frame, Motion
 from .files import open_regular
-from .rate import rate_from_times
+from .rate import check_rate, rate_from_times
 
 SUFFIX = ".session"
 MAGIC = b"CLSESS\r\n"
@@ -199,11 +200,30 @@ def read_session_motion(path: str | Path, markerset: object = None, up: object =
     if any(f.joints != joints for f in frames):
         raise FormatError(f"session file '{path}': the joints of '{frames[0].performer_id}' change "
                           "mid-session; split the session where the driver was reconfigured")
+    frames, dropped = _in_time_order(frames)
+    if not frames:
+        raise FormatError(f"session file '{path}': no frame of '{performer or performers[0]}' has a valid time")
     times = np.array([f.time_s for f in frames])
+    rate = rate_from_times(times)
+    check_rate(rate, str(path))
     return Motion(times=times, positions=np.stack([f.positions for f in frames]),
-                  valid=np.stack([f.valid for f in frames]), joints=joints, rate_hz=rate_from_times(times),
+                  valid=np.stack([f.valid for f in frames]), joints=joints, rate_hz=rate,
                   meta={"performer_id": frames[0].performer_id, "source": "session",
-                        "performers": performers, "truncated": reader.truncated, "path": str(path)})
+                        "performers": performers, "truncated": reader.truncated, "path": str(path),
+                        "dropped_out_of_order": dropped})
+
+
+def _in_time_order(frames: list[Frame]) -> tuple[list[Frame], int]:
+    """The frames whose time is finite and later than every kept frame before them, and how many
+    others were dropped: a live session records frames as they arrived, so a reordered datagram
+    or a duplicate is there too, and the engine dropped it as late; a motion needs increasing times."""
+    kept: list[Frame] = []
+    newest = -math.inf
+    for f in frames:
+        if math.isfinite(f.time_s) and f.time_s > newest:
+            kept.append(f)
+            newest = f.time_s
+    return kept, len(frames) - len(kept)
 
 
 def write_motion_session(motion: Motion, path: str | Path, performer: str | None = None) -> None:
