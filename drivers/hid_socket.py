@@ -65,10 +65,9 @@ def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
 def check_loopback(endpoint: str, host: str, allow_remote: bool, flag: str) -> None:
     """Refuse a non-loopback ``host`` unless the user opted in with ``flag``: the HID link is
     plain TCP without authentication or encryption, so it stays on this machine by default."""
-    from coach_live.runtime.security import SecurityError, is_loopback
+    from coach_live.runtime.security import SecurityError, is_loopback_host
 
-    bracketed = f"[{host}]" if ":" in host and not host.startswith("[") else host  # IPv6
-    if not allow_remote and not is_loopback(f"tcp://{bracketed}:0"):
+    if not allow_remote and not is_loopback_host(host):
         raise SecurityError(f"refusing {endpoint}: the simulated HID link is unencrypted, so only "
                             f"127.0.0.1 (or ::1, localhost) is used by default; pass {flag} to allow it")
 

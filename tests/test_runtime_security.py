@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import stat
 import time
 
@@ -11,7 +12,7 @@ import pytest
 
 from coach_live.model import JOINTS, Frame
 from coach_live.runtime.bus import Publisher, Subscriber
-from coach_live.runtime.security import SecurityError, generate_keys, is_loopback, load_keys
+from coach_live.runtime.security import SecurityError, generate_keys, is_loopback, is_loopback_host, load_keys
 from _runtime_util import finish, free_tcp, start
 
 
@@ -55,6 +56,14 @@ def test_loopback_detection():
     assert all(map(is_loopback, ["tcp://127.0.0.1:1", "tcp://127.3.4.5:1", "tcp://localhost:1",
                                  "tcp://[::1]:1", "ipc:///tmp/x", "inproc://y"]))
     assert not any(map(is_loopback, ["tcp://0.0.0.0:1", "tcp://*:1", "tcp://eth0:1", "tcp://192.168.1.2:1"]))
+
+
+def test_loopback_hosts_are_literal_and_never_resolved():
+    """Every listener (ZeroMQ, the HID link, the NatNet simulator) uses this one rule: a name is
+    not looked up (no DNS traffic; a hosts file cannot turn a LAN name into 'loopback')."""
+    assert all(map(is_loopback_host, ["127.0.0.1", "127.255.0.9", "::1", "[::1]", "localhost"]))
+    assert not any(map(is_loopback_host, ["", "0.0.0.0", "::", "*", "192.0.2.7", "localhost.example",
+                                          socket.gethostname(), "127.0.0.1.nip.io"]))
 
 
 def test_cli_refuses_with_one_line_and_keys_cli_writes_files(tmp_path):

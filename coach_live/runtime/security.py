@@ -106,12 +106,19 @@ def is_loopback(endpoint: str) -> bool:
     scheme, _, rest = endpoint.partition("://")
     if scheme in ("ipc", "inproc"):
         return True
-    host = urlsplit(f"//{rest}").hostname or ""
+    return is_loopback_host(urlsplit(f"//{rest}").hostname or "")
+
+
+def is_loopback_host(host: str) -> bool:
+    """True for a host that is provably this machine: ``localhost``, an address in 127.0.0.0/8 or
+    ``::1`` (brackets allowed).  Names are not resolved (no DNS traffic, no surprises from a
+    hosts file); '*', '0.0.0.0', an interface or any other name is not loopback."""
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
     if host == "localhost":
         return True
     try:
         return ipaddress.ip_address(host).is_loopback
-    except ValueError:  # '*', an interface name or a host name: not provably loopback
+    except ValueError:
         return False
 
 

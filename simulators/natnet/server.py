@@ -19,7 +19,6 @@ listens beyond the machine without a reason.
 from __future__ import annotations
 
 import heapq
-import ipaddress
 import itertools
 import select
 import socket
@@ -30,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coach_live.errors import DecodeError
+from coach_live.runtime.security import is_loopback_host
 from drivers.natnet import protocol as P
 from drivers.natnet.labels import BONE_JOINTS
 
@@ -82,14 +82,9 @@ class _Assets:
 
 
 def check_loopback(host: str, allow_remote: bool) -> None:
-    """Refuse a bind address beyond loopback (``0.0.0.0``, a LAN address) unless ``allow_remote``."""
-    if allow_remote:
-        return
-    try:
-        loopback = ipaddress.ip_address(socket.gethostbyname(host) if host else "0.0.0.0").is_loopback
-    except (OSError, ValueError):
-        loopback = False
-    if not loopback:
+    """Refuse a bind address beyond loopback (``0.0.0.0``, a LAN address, a host name) unless
+    ``allow_remote``; the same rule as every other listener (``runtime.security.is_loopback_host``)."""
+    if not allow_remote and not is_loopback_host(host):
         raise ValueError(f"--host {host or repr(host)} is not a loopback address; the simulator serves "
                          "127.0.0.1 unless you pass --allow-remote to serve the network")
 
