@@ -1,5 +1,5 @@
 """Body model: calibration (N-pose, T-pose), forward kinematics, estimated segments, heading reset,
-and suit configs."""
+and suit configs.  Lengths measured from real recordings use the bundled CMU files."""
 
 from __future__ import annotations
 
@@ -148,9 +148,9 @@ def test_suit_keys_are_strict():
 
 
 def test_suit_lengths_measured_from_a_motion_file():
-    from conftest import shared_file
-    trc = shared_file("optical/opencap-subject4/DJ1.trc")
-    suit = parse_suit({"suit": {"lengths": f"measured:{trc}"}, "lengths": {"l_shank": 0.4},
+    from coach_live.paths import bundled_data_dir
+    c3d = bundled_data_dir() / "cmu_02_05.c3d"
+    suit = parse_suit({"suit": {"lengths": f"measured:{c3d}"}, "lengths": {"l_shank": 0.4},
                        "sensors": {"pelvis": {}, "r_thigh": {}}})
     offs = suit.offsets()
     thigh = np.linalg.norm(offs["r_thigh"]["r_knee"])
@@ -165,9 +165,9 @@ def test_suit_lengths_from_a_stored_expert(tmp_path):
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion
     from coach_live.inertial.body import measure_offsets
-    motion = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    expert = Expert.build(motion, "dj1")
-    path = expert.save(tmp_path / "dj1.npz")
+    motion = load_motion(shared_file("optical/cmu/cmu_dribble_shoot_basketball.c3d"))
+    expert = Expert.build(motion, "dribble")
+    path = expert.save(tmp_path / "dribble.npz")
     suit = parse_suit({"suit": {"lengths": f"expert:{path}"}, "sensors": {"pelvis": {}}})
     got = suit.offsets()["r_thigh"]["r_knee"]
     want = measure_offsets(Expert.load(path).motion)["r_thigh"]["r_knee"]

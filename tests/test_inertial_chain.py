@@ -1,7 +1,10 @@
-"""Full inertial chain on real optical data: OpenCap DJ1 → synthesised IMUs (8 segments) → virtual
-MTis on ptys → Xbus driver → fusion → body model → joint centres, compared with DJ1's."""
+"""Full inertial chain on real optical data: the bundled CMU basketball dribble-and-shoot (120 Hz)
+→ synthesised IMUs (8 segments) → virtual MTis on ptys → Xbus driver → fusion → body model →
+joint centres, compared with the recording's own."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,17 +15,19 @@ from coach_live.inertial.body import Body
 from coach_live.io import load_motion
 from simulators.imu_synth import LOWER_BODY_8, NoiseModel, synthesize
 
+RATE = 120.0                                          # the recording's rate (data README)
+
 
 @pytest.fixture(scope="module")
-def dj1():
-    return load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
+def rec():
+    return load_motion(shared_file("optical/cmu/cmu_dribble_shoot_basketball.c3d"))
 
 
 def _errors(frames, body, target, skip_s: float = 0.0):
     """Per-frame, per-measured-joint distance (pelvis-relative) between frames and ``target``."""
     idx = [target.joints.index(j) for j in body.joints]
     k = np.array([int(round(f.time_s * target.rate_hz)) for f in frames])
-    keep = target.times[k] >= skip_s
+    keep = (target.times[np.minimum(k, len(target.times) - 1)] >= skip_s) & (k < len(target.times))
     out = np.array([f.positions for f in frames])[keep]
     want = target.positions[k[keep]][:, idx]
     p = body.joints.index("pelvis")
@@ -30,46 +35,62 @@ def _errors(frames, body, target, skip_s: float = 0.0):
     return d[:, ~body.estimated], frames[0].estimated
 
 
-def _run(dj1, tmp_path, noise, raw):
-    syn = synthesize(dj1, noise=noise, quaternion=not raw)
+def _floor(syn, body, skip_s: float) -> np.ndarray:
+    """What a perfect chain leaves: the rigid body's distance from the recording's joint centres
+    (joint centres are not rigid segments), measured without the chain."""
+    rj = [syn.rigid.joints.index(j) for j in body.joints if j in syn.rigid.joints]
+    fj = [syn.reference.joints.index(j) for j in body.joints if j in syn.rigid.joints]
+    meas = [not e for j, e in zip(body.joints, body.estimated) if j in syn.rigid.joints]
+    keep = syn.reference.times >= skip_s
+    a, b = syn.rigid.positions[keep][:, rj], syn.reference.positions[keep][:, fj]
+    p = [j for j in body.joints if j in syn.rigid.joints].index("pelvis")
+    return np.linalg.norm((a - a[:, [p]]) - (b - b[:, [p]]), axis=-1)[:, meas]
+
+
+def _run(rec, tmp_path, noise, raw):
+    syn = synthesize(rec, noise=noise, quaternion=not raw)
     body = Body(syn.offsets, {s: s for s in LOWER_BODY_8})
     frames, driver, sims = run_chain([syn.recordings[s] for s in LOWER_BODY_8], body, raw=raw,
                                      tmpdir=str(tmp_path), speed=4.0)
     assert all(s.finished for s in sims)
     assert driver.stats.malformed == 0 and driver.stats.lost == 0
-    # every DJ1 sample after calibration became a frame
-    assert len(frames) >= len(syn.reference.times) - round(syn.calibration_s * 100) - 5
+    # every sample after calibration became a frame
+    assert len(frames) >= len(syn.reference.times) - round(syn.calibration_s * RATE) - 5
     return syn, body, frames
 
 
-def test_noise_free_chain_reproduces_dj1(dj1, tmp_path, record_property):
-    syn, body, frames = _run(dj1, tmp_path, None, raw=False)
-    n_pre = len(syn.reference.times) - len(dj1.times)
-    # exact up to float32 on the wire: the rigid body with DJ1's segment lengths
+def test_noise_free_chain_reproduces_the_recording(rec, tmp_path, record_property):
+    syn, body, frames = _run(rec, tmp_path, None, raw=False)
+    n_pre = len(syn.reference.times) - len(rec.times)
+    # exact up to float32 on the wire: the rigid body with the recording's segment lengths
     rigid, est = _errors(frames, body, syn.rigid)
     assert rigid.mean() < 1e-4 and rigid.max() < 1e-3
     assert est.tolist() == body.estimated.tolist()
-    assert set(np.array(body.joints)[body.estimated]) == {"r_shoulder", "l_shoulder", "r_elbow", "l_elbow",
-                                                          "r_wrist", "l_wrist"}
-    # DJ1's own joint centres: the floor is their deviation from rigid segments
-    real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / 100)
-    record_property("dj1_chain_error_cm", 100 * real.mean())
-    print(f"DJ1 noise-free chain: mean {100 * real.mean():.2f} cm (rigid-body reproduction "
-          f"{1000 * rigid.mean():.3f} mm)")
-    assert real.mean() < 0.012
+    # no sensor on the arms and head (LOWER_BODY_8): those joints of the CMU set are estimated
+    assert set(np.array(body.joints)[body.estimated]) == {"head", "r_shoulder", "l_shoulder", "r_elbow",
+                                                          "l_elbow", "r_wrist", "l_wrist", "r_hand", "l_hand"}
+    # the recording's own joint centres: the chain is off by exactly what rigid segments leave
+    real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / RATE)
+    floor = _floor(syn, body, n_pre / RATE)
+    record_property("cmu_dribble_chain_error_cm", 100 * real.mean())
+    print(f"CMU dribble noise-free chain: mean {100 * real.mean():.2f} cm, rigid-segment floor "
+          f"{100 * floor.mean():.2f} cm (rigid-body reproduction {1000 * rigid.mean():.3f} mm)")
+    assert real.shape[0] >= len(rec.times) - 5
+    assert abs(real.mean() - floor.mean()) < 1e-3
 
 
-def test_noisy_raw_chain_stays_within_3cm(dj1, tmp_path, record_property):
-    syn, body, frames = _run(dj1, tmp_path, NoiseModel.realistic(seed=7), raw=True)
-    n_pre = len(syn.reference.times) - len(dj1.times)
-    real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / 100)
-    record_property("dj1_noisy_chain_error_cm", 100 * real.mean())
-    print(f"DJ1 noisy raw chain (host Madgwick): mean {100 * real.mean():.2f} cm")
-    assert real.mean() < 0.03
-    # and the comparison can fail: the same frames against another drop jump are far off
-    other = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
-    syn2 = synthesize(other)
-    n2 = len(syn2.reference.times)
-    wrong, _ = _errors([f for f in frames if round(f.time_s * 100) < n2], body, syn2.reference,
-                       skip_s=n_pre / 100)
+def test_noisy_raw_chain_stays_within_3cm(rec, tmp_path, record_property):
+    syn, body, frames = _run(rec, tmp_path, NoiseModel.realistic(seed=7), raw=True)
+    n_pre = len(syn.reference.times) - len(rec.times)
+    # sensor noise and host fusion on top of the floor rigid segments leave (previous test)
+    fused, _ = _errors(frames, body, syn.rigid, skip_s=n_pre / RATE)
+    real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / RATE)
+    record_property("cmu_dribble_noisy_chain_error_cm", 100 * real.mean())
+    print(f"CMU dribble noisy raw chain (host Madgwick): mean {100 * real.mean():.2f} cm "
+          f"({100 * fused.mean():.2f} cm from the rigid body)")
+    assert fused.mean() < 0.03 and real.mean() < _floor(syn, body, n_pre / RATE).mean() + 0.03
+    # and the comparison can fail: the same frames against the recording half a second later
+    later = replace(syn.reference, positions=np.roll(syn.reference.positions, -60, axis=0))
+    wrong, _ = _errors([f for f in frames if round(f.time_s * RATE) < len(later.times) - 60], body, later,
+                       skip_s=n_pre / RATE)
     assert wrong.mean() > 0.03

@@ -1,7 +1,8 @@
-"""Inertial learner through the engine: expert DJ1, learner DJAsym1 synthesised as 8 IMUs and
-streamed over ptys through the Xbus driver, gets the same arrows as the optical DJAsym1 — in a
-Comparator, and through the engine process over real ZeroMQ sockets, where the engine itself
-chooses the per-frame placement for a stream whose frames say they are inertial."""
+"""Inertial learner through the engine: expert the package's CMU 02_05, learner the bundled CMU
+basketball dribble-and-shoot synthesised as 8 IMUs and streamed over ptys through the Xbus driver,
+gets the same arrows as the optical dribble — in a Comparator, and through the engine process over
+real ZeroMQ sockets, where the engine itself chooses the per-frame placement for a stream whose
+frames say they are inertial."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from conftest import shared_file
 from coach_live.inertial.body import Body
 from coach_live.io import load_motion
 from coach_live.model import Frame
+from coach_live.paths import bundled_data_dir
 from simulators.imu_synth import LOWER_BODY_8, synthesize
 
 
@@ -32,21 +34,22 @@ def _arrow_differences(opt, ine):
 
 @pytest.fixture(scope="module")
 def chain(tmp_path_factory):
-    """DJ1, DJAsym1, and DJAsym1 as the Xbus driver delivers it from 8 virtual MTis on ptys:
-    the learner part of its frames (after the synthesised calibration pose), re-timed from 0."""
-    base = "optical/opencap-subject4/"
-    dj1, asym = load_motion(shared_file(base + "DJ1.trc")), load_motion(shared_file(base + "DJAsym1.trc"))
-    syn = synthesize(asym)
+    """CMU 02_05 (the expert), the dribble, and the dribble as the Xbus driver delivers it from
+    8 virtual MTis on ptys: the learner part of its frames (after the synthesised calibration
+    pose), re-timed from 0."""
+    expert_motion = load_motion(bundled_data_dir() / "cmu_02_05.c3d")
+    learner_motion = load_motion(shared_file("optical/cmu/cmu_dribble_shoot_basketball.c3d"))
+    syn = synthesize(learner_motion)
     body = Body(syn.offsets, {s: s for s in LOWER_BODY_8})
     frames, _, _ = run_chain([syn.recordings[s] for s in LOWER_BODY_8], body,
                              tmpdir=str(tmp_path_factory.mktemp("xbus")))
     measured = [j for j, e in zip(body.joints, body.estimated) if not e]
     idx = [body.joints.index(j) for j in measured]
-    t_pre = (len(syn.reference.times) - len(asym.times)) / asym.rate_hz
+    t_pre = (len(syn.reference.times) - len(learner_motion.times)) / learner_motion.rate_hz
     learner = [Frame("p1", k, f.time_s - t_pre, f.capture_ns, tuple(measured), f.positions[idx],
                      np.ones(len(idx), bool), source=f.source)
                for k, f in enumerate(f for f in frames if f.time_s >= t_pre - 1e-6)]
-    return dj1, asym, measured, learner
+    return expert_motion, learner_motion, measured, learner
 
 
 def test_inertial_learner_gets_the_optical_arrows(chain, record_property):
@@ -55,12 +58,12 @@ def test_inertial_learner_gets_the_optical_arrows(chain, record_property):
     from coach_live.engine.expert import Expert
     from coach_live.engine.offline import compare_motion
 
-    dj1, asym, measured, learner = chain
+    expert_motion, learner_motion, measured, learner = chain
     assert {f.source for f in learner} == {"inertial"}  # what the Xbus driver says its frames are
     # inertial sensors do not measure where the body is, only its posture: place every frame
     cfg = EngineConfig(placement="per_frame")
-    expert = Expert.build(dj1.select(measured), "dj1", config=cfg)
-    optical = compare_motion(expert, asym.select(measured), cfg)
+    expert = Expert.build(expert_motion.select(measured), "cmu_02_05", config=cfg)
+    optical = compare_motion(expert, learner_motion.select(measured), cfg)
     comp = Comparator(expert, cfg)
     inertial = []
     for f in learner:
@@ -125,16 +128,16 @@ def _through_engine(expert_path, streams, placements, tmp_path):
 
 
 def test_engine_places_an_inertial_learner_every_frame(chain, tmp_path, record_property):
-    """Inertial and optical DJAsym1 through one engine with its default config (placement "once"):
+    """Inertial and optical dribble through one engine with its default config (placement "once"):
     the engine sees the inertial source in the first frame and places every frame, and its arrows
     are those of the optical stream placed every frame (pinned so, as a session config may; an
     inertial suit measures posture only, so that is the optical path it can match) within 3 cm.
     The same inertial stream pinned to "once" shows the false arrow the choice avoids."""
     from coach_live.engine.expert import Expert
 
-    dj1, asym, measured, learner = chain
-    expert_path = Expert.build(dj1.select(measured), "dj1").save(tmp_path / "dj1.npz")
-    optical = list(asym.select(measured).frames())
+    expert_motion, learner_motion, measured, learner = chain
+    expert_path = Expert.build(expert_motion.select(measured), "cmu_02_05").save(tmp_path / "cmu_02_05.npz")
+    optical = list(learner_motion.select(measured).frames())
     for f in optical:
         f.source = "optical"
     pinned = [Frame(f.performer_id, f.seq, f.time_s, f.capture_ns, f.joints, f.positions, f.valid,

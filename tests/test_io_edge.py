@@ -1,25 +1,55 @@
-"""Edge cases of the real files (README oracles), gap filling, and lossless CSV/npz round trips."""
+"""Edge cases of the real files (README oracles), gap filling, and lossless CSV/npz round trips.
+
+Most tests read bundled files (the package's CMU 02_05, the CMU dribble-and-shoot and the
+kineticstoolkit trials); those pinning a test-only file of ``../shared`` (the Xsens MVN and
+Optotrak exports, the sprinter, OpenCap DJ1) skip without it."""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import pytest
 
 from _formats_util import markers, motion
-from coach_live.io import load_motion, save_motion
+from coach_live.io import load_markers, load_motion, save_motion
 from coach_live.io.gaps import fill_gaps
 from coach_live.io.rate import rate_from_times
 from coach_live.markersets import load_markerset
+from coach_live.paths import bundled_data_dir
+
+CMU_02_05 = bundled_data_dir() / "cmu_02_05.c3d"      # byte-identical to shared optical/cmu/cmu_02_05.c3d
 
 
-def test_dec_int16_storage():
-    for rel, proc, storage, missing in [("kineticstoolkit/walkingOptiTrack.c3d", "dec", "int16", 2996),
-                                        ("cmu/cmu_dribble_shoot_basketball.c3d", "dec", "int16", 0),
-                                        ("formats/sample34_Xsens_Basketball.c3d", "intel", "int16", 0)]:
-        d = markers(rel)
-        assert (d.meta["processor"], d.meta["storage"]) == (proc, storage)
-        assert d.meta["gaps_filled"] + d.meta["gaps_left"] == missing
-    # DEC floats decoded right: a person in metres, not garbage
+@functools.lru_cache(maxsize=None)
+def _cmu_markers():
+    return load_markers(CMU_02_05)
+
+
+@functools.lru_cache(maxsize=None)
+def _cmu_motion():
+    return load_motion(CMU_02_05)
+
+
+def _runs(invalid: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of each run of True in a 1-D mask."""
+    edges = np.diff(np.concatenate([[0], invalid.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
+
+
+@pytest.mark.parametrize("rel,proc,storage,missing", [
+    ("kineticstoolkit/walkingOptiTrack.c3d", "dec", "int16", 2996),
+    ("cmu/cmu_dribble_shoot_basketball.c3d", "dec", "int16", 0),
+    ("formats/sample34_Xsens_Basketball.c3d", "intel", "int16", 0),   # test-only: skips without ../shared
+])
+def test_int16_storage(rel, proc, storage, missing):
+    d = markers(rel)
+    assert (d.meta["processor"], d.meta["storage"]) == (proc, storage)
+    assert d.meta["gaps_filled"] + d.meta["gaps_left"] == missing
+
+
+def test_dec_floats_decoded_right():
+    """DEC floats decoded right: a person in metres, not garbage."""
     m = motion("cmu/cmu_dribble_shoot_basketball.c3d")
     travel = m.joint("pelvis")[-1] - m.joint("pelvis")[0]
     assert np.linalg.norm(travel[[0, 2]]) == pytest.approx(4.3, abs=0.4)  # README: ~4.3 m along +X
@@ -38,13 +68,13 @@ def test_lying_header_frame_count():
 
 
 def test_subject_prefix_labels_match():
-    d = markers("cmu/cmu_02_05.c3d")
+    d = _cmu_markers()
     assert all(s.startswith("CMU_subj_02:") for s in d.labels)
-    assert motion("cmu/cmu_02_05.c3d").meta["markerset"] == "cmu41"
+    assert _cmu_motion().meta["markerset"] == "cmu41"
     renamed = tuple("Subject:" + s.split(":")[1] for s in d.labels)
     c = load_markerset("cmu41").compile(renamed)
     pos, ok = c.apply(d.points, d.valid)
-    ref = motion("cmu/cmu_02_05.c3d")
+    ref = _cmu_motion()
     assert c.joints == ref.joints
     assert np.array_equal(pos[ok], ref.positions[ok])
 
@@ -77,6 +107,32 @@ def test_short_gaps_filled_long_gaps_left():
     assert filled[10:15].all() and filled.sum() == 5
     assert not ok[40:70].any() and np.isnan(out[40:70]).all() and not ok[:3].any()
     assert np.max(np.abs(out[10:15] - pts[10:15])) < 1e-5  # cubic interpolation of a smooth path
+
+
+def test_real_gaps_short_interior_filled_the_rest_left():
+    """racing_full.c3d stores its gaps as NaN: of the raw gaps, exactly the interior runs of at
+    most round(0.1 s x 70 Hz) = 7 frames are filled by default, every other sample stays invalid."""
+    raw = markers("kineticstoolkit/racing_full.c3d", max_gap_s=0.0)
+    d = markers("kineticstoolkit/racing_full.c3d")
+    assert raw.meta["gaps_filled"] == 0 and raw.meta["gaps_left"] == int((~raw.valid).sum())
+    expect = np.zeros_like(raw.valid)
+    n = len(raw.times)
+    for m in range(raw.valid.shape[1]):
+        for a, b in _runs(~raw.valid[:, m]):
+            if a > 0 and b < n and b - a <= 7:
+                expect[a:b, m] = True
+    assert 0 < expect.sum() < (~raw.valid).sum()                 # both kinds occur in this file
+    assert d.meta["gaps_filled"] == int(expect.sum())
+    assert d.meta["gaps_left"] == int((~raw.valid).sum() - expect.sum())
+    assert np.array_equal(d.valid, raw.valid | expect)
+    assert np.array_equal(d.points[raw.valid], raw.points[raw.valid])   # measured samples untouched
+    assert np.isfinite(d.points[expect]).all()
+    # a leading gap has nothing to interpolate from: CMU 02_05's only missing samples (README: 3,
+    # one marker) are RSHN's first three frames, and they stay missing
+    cmu = _cmu_markers()
+    assert cmu.meta["gaps_filled"] == 0 and cmu.meta["gaps_left"] == 3
+    assert np.flatnonzero(~cmu.valid.all(axis=0)).tolist() == [cmu.labels.index("CMU_subj_02:RSHN")]
+    assert np.flatnonzero(~cmu.valid.all(axis=1)).tolist() == [0, 1, 2]
 
 
 def test_opencap_gaps_filled_and_flagged():
@@ -127,10 +183,8 @@ def test_rotation_to_y_up_is_proper_for_every_axis():
 
 
 def test_up_given_overrides_detection():
-    from coach_live.io import load_markers
-    from conftest import shared_file
-    auto = markers("cmu/cmu_02_05.c3d")
-    forced = load_markers(shared_file("optical/cmu/cmu_02_05.c3d"), up="-Z")
+    auto = _cmu_markers()
+    forced = load_markers(CMU_02_05, up="-Z")
     assert forced.meta["up"] == "-Z" and forced.meta["up_source"] == "given"
     assert np.allclose(forced.points[..., 1], -auto.points[..., 1], equal_nan=True)
 
@@ -163,7 +217,7 @@ def test_register_reader_adds_a_format(tmp_path):
 
 def test_rate_from_times_of_a_real_recording_with_dropped_frames():
     """A file without a stated rate gets 1 / the median step: a few dropped frames don't move it."""
-    d = markers("cmu/cmu_02_05.c3d")                     # README: 120 Hz
+    d = _cmu_markers()                                   # README: 120 Hz
     keep = np.ones(len(d.times), bool)
     keep[10:200:17] = False                              # 12 frames lost along the way
     assert rate_from_times(d.times[keep]) == pytest.approx(d.rate_hz, rel=1e-9)

@@ -1,16 +1,29 @@
 """Marker-set definitions: loading and checking the TOML, compiling to a weight matrix, the
-Harrington hip regression, auto-selection and its errors."""
+Harrington hip regression, auto-selection and its errors.
+
+Real labels come from bundled files (the package's CMU 02_05, kineticstoolkit's wheelchair racing);
+the Hamner set's virtual-marker chain is checked on the shared Hamner run when present."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+import functools
+
 from _formats_util import markers
 from coach_live.errors import MarkerSetError
+from coach_live.io import load_markers
 from coach_live.markersets import (MarkerSet, available_markersets, harrington_hjc, load_markerset,
                                    select_markerset)
 from coach_live.model import JOINTS
+from coach_live.paths import bundled_data_dir
+
+
+@functools.lru_cache(maxsize=None)
+def _cmu():
+    """The package's CMU 02_05 markers (byte-identical to shared optical/cmu/cmu_02_05.c3d)."""
+    return load_markers(bundled_data_dir() / "cmu_02_05.c3d")
 
 
 def test_every_shipped_set_loads_and_documents_its_hips():
@@ -24,18 +37,22 @@ def test_every_shipped_set_loads_and_documents_its_hips():
 
 
 def test_apply_is_the_weight_matrix_product():
-    d = markers("opencap-subject4/DJ2.trc")
-    c = load_markerset("opencap").compile(d.labels)
+    d = markers("kineticstoolkit/racing_full.c3d")                # gaps left in it (probes never seen)
+    c = load_markerset("ktk_racing").compile(d.labels)
     assert c.weights.shape == (len(c.joints), len(d.labels))  # no non-linear virtual markers
     pos, ok = c.apply(d.points, d.valid)
-    assert ok.all()
-    assert np.allclose(pos, np.einsum("jm,tmd->tjd", c.weights, d.points), atol=1e-12)
-    p5, ok5 = c.apply(d.points[5], d.valid[5])  # one frame, as a driver calls it
-    assert p5.shape == (len(c.joints), 3) and np.array_equal(p5, pos[5]) and ok5.all()
+    # a joint is valid exactly when every marker it weighs is
+    need = c.weights != 0
+    assert np.array_equal(ok, ~np.einsum("jm,tm->tj", need.astype(int), (~d.valid).astype(int)).astype(bool))
+    assert 0 < ok.sum() < ok.size
+    assert np.allclose(pos[ok], np.einsum("jm,tmd->tjd", c.weights, np.nan_to_num(d.points))[ok], atol=1e-12)
+    full = int(np.flatnonzero(ok.all(axis=1))[0])
+    p5, ok5 = c.apply(d.points[full], d.valid[full])  # one frame, as a driver calls it
+    assert p5.shape == (len(c.joints), 3) and np.array_equal(p5, pos[full]) and ok5.all()
 
 
 def test_invalid_marker_invalidates_only_its_joints():
-    d = markers("cmu/cmu_02_05.c3d")
+    d = _cmu()
     c = load_markerset("cmu41").compile(d.labels)
     pts, valid = d.points[0].copy(), d.valid[0].copy()
     lelb = [i for i, s in enumerate(d.labels) if s.endswith(":LELB")][0]
@@ -67,16 +84,16 @@ def test_harrington_regression_in_a_rotated_pelvis():
 
 
 def test_mismatched_set_lists_missing_labels():
-    d = markers("opencap-subject4/DJ1.trc")
+    d = markers("kineticstoolkit/racing_full.c3d")              # head markers, but not CMU's LFHD
     with pytest.raises(MarkerSetError, match="marker set 'cmu41' does not match: missing labels .*LFHD"):
         load_markerset("cmu41").compile(d.labels)
 
 
 def test_select_names_closest_set_and_missing_labels():
-    labels = [s for s in markers("cmu/cmu_02_05.c3d").labels if not s.endswith(":LFHD")]
+    labels = [s for s in _cmu().labels if not s.endswith(":LFHD")]
     with pytest.raises(MarkerSetError, match="closest is 'cmu41', missing LFHD"):
         select_markerset(labels)
-    assert select_markerset(markers("cmu/cmu_02_05.c3d").labels).name == "cmu41"
+    assert select_markerset(_cmu().labels).name == "cmu41"
 
 
 def test_unnamed_and_ambiguous_labels():
@@ -126,6 +143,17 @@ def test_set_from_a_toml_path(tmp_path):
 
 
 def test_dependencies_reach_through_virtual_markers():
+    """CMU 02_05: the pelvis is the mean of the two Harrington hips, virtual markers of the four
+    waist markers; the shin markers feed no joint."""
+    d = _cmu()
+    c = load_markerset("cmu41").compile(d.labels)
+    deps = {d.labels[i].split(":")[1] for i in np.flatnonzero(c.depends[c.joints.index("pelvis")])}
+    assert deps == {"RFWT", "LFWT", "RBWT", "LBWT"}
+    assert {d.labels[i].split(":")[1] for i in np.flatnonzero(c.depends[c.joints.index("r_knee")])} == {"RKNE"}
+    assert not {"RSHN", "LSHN"} & {d.labels[i].split(":")[1] for i in c.used}
+
+
+def test_dependencies_reach_through_chained_virtual_markers():
     d = markers("hamner-subject04/run200.trc")
     c = load_markerset("hamner").compile(d.labels)
     knee = c.joints.index("r_knee")

@@ -1,4 +1,8 @@
-"""Normalisation: retarget onto the expert's bone lengths, yaw + root placement, stream == whole motion."""
+"""Normalisation: retarget onto the expert's bone lengths, yaw + root placement, stream == whole motion.
+
+Every test runs on a bundled recording (the CMU basketball dribble-and-shoot, retargeted onto the
+proportions of the package's CMU 02_05 subject); the tests marked ``BOTH`` run again on the shared
+OpenCap drop jump DJ1 (retargeted onto the Hamner runner), which skips when ``../shared`` is absent."""
 
 from __future__ import annotations
 
@@ -10,11 +14,20 @@ import pytest
 from coach_live.model import Motion, Skeleton
 from coach_live.normalize import (Calibration, ExpertReference, Normalizer, bone_lengths, expert_reference,
                                   normalize_motion, yaw_matrix)
+from coach_live.paths import bundled_data_dir
 from conftest import shared_file
+
+#: recording → the recording of another person whose proportions it is retargeted onto
+BODIES = {
+    "cmu-dribble": ("optical/cmu/cmu_dribble_shoot_basketball.c3d", "package:cmu_02_05.c3d"),
+    "opencap-dj1": ("optical/opencap-subject4/DJ1.trc", "optical/hamner-subject04/run200.trc"),
+}
 
 
 def _load(rel: str) -> Motion:
     from coach_live.io import load_motion
+    if rel.startswith("package:"):
+        return load_motion(bundled_data_dir() / rel.removeprefix("package:"))
     return load_motion(shared_file(rel))
 
 
@@ -37,19 +50,36 @@ def _stream(norm: Normalizer, m: Motion) -> list:
     return out + norm.finish()
 
 
+#: run a test on every recording of BODIES, not only the bundled one
+BOTH = pytest.mark.parametrize("body", list(BODIES), indirect=True)
+
+
 @pytest.fixture(scope="module")
-def dj1() -> Motion:
-    return _load("optical/opencap-subject4/DJ1.trc")
+def body(request) -> str:
+    return getattr(request, "param", "cmu-dribble")
 
 
-def test_expert_comes_back_exactly_whole_and_streamed(dj1):
-    canon = normalize_motion(dj1, dj1)
+@pytest.fixture(scope="module")
+def rec(body) -> Motion:
+    """The recording under test."""
+    return _load(BODIES[body][0])
+
+
+@pytest.fixture(scope="module")
+def other(body) -> Motion:
+    """Another person's recording of the same joints: a second set of proportions."""
+    return _load(BODIES[body][1])
+
+
+@BOTH
+def test_expert_comes_back_exactly_whole_and_streamed(rec):
+    canon = normalize_motion(rec, rec)
     lengths = bone_lengths(canon.positions, canon.valid, Skeleton(canon.joints).parent_indices())
     assert np.nanmax(np.abs(lengths - np.nanmedian(lengths, axis=0))) < 1e-12   # constant bones
     rng = np.random.default_rng(0)
     learner, _ = _disguise(canon, rng, np.radians(37.0), [1.5, 0.3, -2.0])
     assert np.abs(learner.positions - canon.positions).max() > 0.3
-    back = normalize_motion(learner, dj1)
+    back = normalize_motion(learner, rec)
     assert back.joints == canon.joints
     assert np.abs(back.positions - canon.positions).max() < 1e-9
     norm = Normalizer(expert_reference(canon, canon.joints))
@@ -61,16 +91,16 @@ def test_expert_comes_back_exactly_whole_and_streamed(dj1):
     assert abs(np.degrees(np.arctan2(norm.calibration.rotation[0, 2], norm.calibration.rotation[0, 0])) + 37.0) < 1e-9
 
 
-def test_expert_against_itself_is_identity(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_expert_against_itself_is_identity(rec):
+    canon = normalize_motion(rec, rec)
     again = normalize_motion(canon, canon)
     assert np.abs(again.positions - canon.positions).max() < 1e-12
     cal = again.meta["normalized"]
     assert np.allclose(cal["rotation"], np.eye(3), atol=1e-12) and np.allclose(cal["translation"], 0, atol=1e-12)
 
 
-def test_per_frame_placement_matches_expert_treated_alike(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_per_frame_placement_matches_expert_treated_alike(rec):
+    canon = normalize_motion(rec, rec)
     learner, _ = _disguise(canon, np.random.default_rng(1), -1.1, [0.2, -0.1, 3.0])
     expert_pf = normalize_motion(canon, canon, placement="per_frame")
     learner_pf = normalize_motion(learner, canon, placement="per_frame")
@@ -79,9 +109,9 @@ def test_per_frame_placement_matches_expert_treated_alike(dj1):
     assert np.ptp(learner_pf.positions[:, root], axis=0).max() < 1e-12        # root pinned every frame
 
 
-def test_once_placement_keeps_whole_body_path(dj1):
-    """Fitted once, a learner who jumps 10 cm lower still shows it (per-frame centring hides it)."""
-    canon = normalize_motion(dj1, dj1)
+def test_once_placement_keeps_whole_body_path(rec):
+    """Fitted once, a learner who moves 10 cm lower (jumps lower, say) still shows it (per-frame centring hides it)."""
+    canon = normalize_motion(rec, rec)
     lower = canon.positions.copy()
     late = canon.times > canon.times[0] + 1.0
     lower[late] -= [0.0, 0.10, 0.0]
@@ -93,14 +123,14 @@ def test_once_placement_keeps_whole_body_path(dj1):
     assert np.abs(pf.positions - ref.positions).max() < 1e-9
 
 
-def test_dj1_onto_hamner_proportions_keeps_segment_directions(dj1):
-    hamner = _load("optical/hamner-subject04/run200.trc")
-    joints = Skeleton(dj1.joints).intersection(Skeleton(hamner.joints)).joints
+@BOTH
+def test_onto_other_proportions_keeps_segment_directions(rec, other):
+    joints = Skeleton(rec.joints).intersection(Skeleton(other.joints)).joints
     assert len(joints) >= 15
-    src = dj1.select(joints)
-    out = normalize_motion(src, hamner, placement="none")
+    src = rec.select(joints)
+    out = normalize_motion(src, other, placement="none")
     parents = Skeleton(joints).parent_indices()
-    ref = expert_reference(hamner, joints)
+    ref = expert_reference(other, joints)
     for b, (c, p) in enumerate((c, p) for c, p in enumerate(parents) if p >= 0):
         d_in = src.positions[:, c] - src.positions[:, p]
         d_out = out.positions[:, c] - out.positions[:, p]
@@ -109,7 +139,7 @@ def test_dj1_onto_hamner_proportions_keeps_segment_directions(dj1):
         assert np.abs(u_in - u_out).max() < 1e-9, joints[c]
         assert np.abs(np.linalg.norm(d_out, axis=1) - ref.lengths[b]).max() < 1e-9
     # with the placement fitted, directions are the same up to the one yaw rotation
-    placed = normalize_motion(src, hamner)
+    placed = normalize_motion(src, other)
     rot = np.array(placed.meta["normalized"]["rotation"])
     for c, p in ((c, p) for c, p in enumerate(parents) if p >= 0):
         d_in = (src.positions[:, c] - src.positions[:, p]) @ rot.T
@@ -118,20 +148,24 @@ def test_dj1_onto_hamner_proportions_keeps_segment_directions(dj1):
         assert np.abs(1.0 - cos).max() < 1e-12
 
 
-def test_calibration_window_buffers_then_one_to_one(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_calibration_window_buffers_then_one_to_one(rec):
+    canon = normalize_motion(rec, rec)
     norm = Normalizer(expert_reference(canon), calibration_s=0.3)
     counts = [len(norm.update(fr)) for fr in canon.frames()]
-    assert counts[:30] == [0] * 30 and counts[30] == 31 and set(counts[31:]) == {1}
+    n = int(np.argmax(canon.times - canon.times[0] >= 0.3))      # first frame 0.3 s in (30 at 100 Hz)
+    assert n == round(0.3 * canon.rate_hz)
+    assert counts[:n] == [0] * n and counts[n] == n + 1 and set(counts[n + 1:]) == {1}
     assert isinstance(norm.calibration, Calibration) and norm.calibration.lengths.shape == (len(canon.joints) - 1,)
     assert norm.finish() == []
     short = Normalizer(expert_reference(canon), calibration_s=10.0)
-    assert all(short.update(fr) == [] for fr in canon.slice_time(stop=canon.times[0] + 0.1).frames())
-    assert len(short.finish()) == 11
+    head = canon.slice_time(stop=canon.times[0] + 0.1)
+    assert head.n_frames == round(0.1 * canon.rate_hz) + 1                    # 0.1 s, ends included
+    assert all(short.update(fr) == [] for fr in head.frames())
+    assert len(short.finish()) == head.n_frames
 
 
-def test_invalid_joints_are_skipped_and_propagate(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_invalid_joints_are_skipped_and_propagate(rec):
+    canon = normalize_motion(rec, rec)
     learner, _ = _disguise(canon, np.random.default_rng(3), 0.5, [0.1, 0.0, 0.4])
     rng = np.random.default_rng(4)
     valid = learner.valid.copy()
@@ -152,7 +186,7 @@ def test_invalid_joints_are_skipped_and_propagate(dj1):
     # the placement is fitted around the gaps (means over what is valid): close, not exact
     assert np.abs(got[ok] - canon.positions[ok]).max() < 0.005
     # gaps only after the calibration window: exact again
-    late = broken.times >= broken.times[0] + 0.5
+    late = broken.times - broken.times[0] >= 0.5          # outside the window [t0, t0 + 0.5)
     pos2 = np.where(late[:, None, None], pos, learner.positions)
     valid2 = np.where(late[:, None], valid, True)
     frames = _stream(Normalizer(expert_reference(canon)), replace(learner, positions=pos2, valid=valid2))
@@ -161,8 +195,8 @@ def test_invalid_joints_are_skipped_and_propagate(dj1):
     assert np.abs(got[ok] - canon.positions[ok]).max() < 1e-9
 
 
-def test_frames_with_extra_and_reordered_joints(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_frames_with_extra_and_reordered_joints(rec):
+    canon = normalize_motion(rec, rec)
     ref = expert_reference(canon, [j for j in canon.joints if j != "l_toe"], calibration_s=0.0)
     fr = next(canon.frames())
     order = np.arange(len(canon.joints))[::-1]
@@ -173,21 +207,21 @@ def test_frames_with_extra_and_reordered_joints(dj1):
     assert np.abs(out[0].positions - canon.positions[0, :-1]).max() < 1e-9
 
 
-def test_reference_round_trips_as_arrays(dj1, tmp_path):
-    ref = expert_reference(dj1)
+def test_reference_round_trips_as_arrays(rec, tmp_path):
+    ref = expert_reference(rec)
     np.savez(tmp_path / "r.npz", **ref.as_arrays())
     back = ExpertReference.from_arrays(np.load(tmp_path / "r.npz"))
     assert back.joints == ref.joints and np.array_equal(back.lengths, ref.lengths)
     assert np.array_equal(back.torso_template, ref.torso_template, equal_nan=True)
 
 
-def test_unknown_placement_is_rejected(dj1):
+def test_unknown_placement_is_rejected(rec):
     with pytest.raises(ValueError, match="placement"):
-        Normalizer(expert_reference(dj1), placement="sideways")
+        Normalizer(expert_reference(rec), placement="sideways")
 
 
-def test_per_frame_without_root_marks_frame_invalid(dj1):
-    canon = normalize_motion(dj1, dj1)
+def test_per_frame_without_root_marks_frame_invalid(rec):
+    canon = normalize_motion(rec, rec)
     valid = canon.valid.copy()
     valid[10, canon.joints.index("chest")] = False
     pos = canon.positions.copy()
@@ -199,11 +233,10 @@ def test_per_frame_without_root_marks_frame_invalid(dj1):
         assert out.valid[11].all()
 
 
-def test_hamner_proportioned_copy_comes_back_to_the_expert(dj1):
-    hamner = _load("optical/hamner-subject04/run200.trc")
-    joints = Skeleton(dj1.joints).intersection(Skeleton(hamner.joints)).joints
-    expert = dj1.select(joints)
-    copy = normalize_motion(expert, hamner, placement="none")        # another person's proportions
+def test_other_proportioned_copy_comes_back_to_the_expert(rec, other):
+    joints = Skeleton(rec.joints).intersection(Skeleton(other.joints)).joints
+    expert = rec.select(joints)
+    copy = normalize_motion(expert, other, placement="none")        # another person's proportions
     canon = normalize_motion(expert, expert)
     assert np.abs(copy.positions - canon.positions).max() > 0.02
     back = normalize_motion(copy, expert)
@@ -211,29 +244,29 @@ def test_hamner_proportioned_copy_comes_back_to_the_expert(dj1):
 
 
 @pytest.mark.parametrize("placement", ["once", "per_frame", "none"])
-def test_held_and_blended_poses_raise_no_numpy_warnings(dj1, placement):
+def test_held_and_blended_poses_raise_no_numpy_warnings(rec, placement):
     """Still poses (zero-speed holds, a bone squeezed to zero length, joints missing) and cosine
     blends between poses go through the stream and the batch without a RuntimeWarning."""
     import warnings
 
-    p = dj1.positions
+    p = rec.positions
     held = np.repeat(p[:1], 60, axis=0)
     ramp = (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, 40)))[:, None, None]
     blended = p[:1] + ramp * (p[-1:] - p[:1])
     pos = np.concatenate([held, blended, held]).copy()
-    c = dj1.joints.index("r_wrist")
-    pos[:, c] = pos[:, Skeleton(dj1.joints).parent_indices()[c]]       # a zero-length bone throughout
+    c = rec.joints.index("r_wrist")
+    pos[:, c] = pos[:, Skeleton(rec.joints).parent_indices()[c]]       # a zero-length bone throughout
     valid = np.ones(pos.shape[:2], bool)
-    valid[70:90, dj1.joints.index("l_knee")] = False
+    valid[70:90, rec.joints.index("l_knee")] = False
     pos[~valid] = np.nan
-    learner = Motion(times=np.arange(len(pos)) / dj1.rate_hz, positions=pos, valid=valid, joints=dj1.joints,
-                     rate_hz=dj1.rate_hz)
+    learner = Motion(times=np.arange(len(pos)) / rec.rate_hz, positions=pos, valid=valid, joints=rec.joints,
+                     rate_hz=rec.rate_hz)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        whole = normalize_motion(learner, dj1, placement=placement)
-        norm = Normalizer(expert_reference(dj1), placement=placement)
+        whole = normalize_motion(learner, rec, placement=placement)
+        norm = Normalizer(expert_reference(rec), placement=placement)
         streamed = [f for fr in learner.frames() for f in norm.update(fr)] + norm.finish()
     assert len(streamed) == len(pos)
     np.testing.assert_array_equal(np.array([f.valid for f in streamed]), whole.valid)
     assert not whole.valid[:, c].any()                 # no direction for the squeezed bone
-    assert whole.valid[:, dj1.joints.index("r_elbow")].all()
+    assert whole.valid[:, rec.joints.index("r_elbow")].all()
