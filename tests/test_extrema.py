@@ -1,4 +1,6 @@
-"""Algorithm 2 (online extremum tracking), on synthetic and real signals."""
+"""Algorithm 2 (online extremum tracking), on synthetic and real signals: the bundled CMU
+recordings (dribble-and-shoot, the first 4 s of 02_05) and, for the README's squat minima, the
+shared OpenCap squats1."""
 
 from __future__ import annotations
 
@@ -51,8 +53,8 @@ def test_squat_valleys_match_readme(squat_pelvis_height):
 
 
 def test_online_equals_literal_loop_on_real_signals():
-    from coach_live.io import load_motion
-    m = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
+    from _bundled import dribble_shoot
+    m = dribble_shoot()
     x = m.positions.reshape(m.n_frames, -1).copy()
     x[np.random.default_rng(0).uniform(size=x.shape) < 0.02] = np.nan
     for threshold, min_delta in ((5, 0.0), (3, 0.0), (5, 0.005)):
@@ -78,8 +80,8 @@ def test_peaks_and_valleys_alternate():
 
 def test_masked_samples_and_the_every_finite_default():
     """Samples hidden by ``valid`` are skipped like NaN; ``valid`` None is "every finite value"."""
-    from coach_live.io import load_motion
-    m = load_motion(shared_file("optical/hamner-subject04/run200.trc"))
+    from _bundled import dribble_shoot
+    m = dribble_shoot()
     x = m.positions.reshape(m.n_frames, -1).copy()
     rng = np.random.default_rng(2)
     valid = rng.uniform(size=x.shape) > 0.05
@@ -107,8 +109,8 @@ def test_threshold_is_a_duration_converted_with_the_rate():
 
 def test_the_whole_recording_table_equals_the_literal_loop_per_signal():
     from coach_live.engine.extrema import extremum_table
-    from coach_live.io import load_motion
-    m = load_motion(shared_file("optical/hamner-subject04/run200.trc"))
+    from _bundled import cmu_02_05
+    m = cmu_02_05().slice_time(0.0, 4.0)
     x = m.positions.reshape(m.n_frames, -1).copy()
     x[np.random.default_rng(3).uniform(size=x.shape) < 0.02] = np.nan
     for threshold, min_delta in ((5, 0.0), (2, 0.0), (5, 0.005)):

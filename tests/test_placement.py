@@ -1,5 +1,6 @@
 """Feedback that stays true in ordinary use (issue 11, parts 0, 1 and 3), on real recordings:
-experts cut out of a recording, a differently sized athlete, and the moment between repetitions."""
+experts cut out of a recording, a differently sized athlete, and the moment between repetitions.
+The bundled CMU 02_05 runs on a fresh clone; the OpenCap squats and drop jumps come from ../shared."""
 
 from __future__ import annotations
 
@@ -57,13 +58,21 @@ def test_cut_expert_identical_frames_and_every_repetition(shared, name, cut):
     assert np.median(others) < 0.1
 
 
-@pytest.mark.parametrize("name", ["opencap-subject4/DJ1.trc", "opencap-subject4/squats1.trc", "cmu/cmu_02_05.c3d"])
-@pytest.mark.parametrize("scale,yaw,move", [(1.15, 0.7, (2.0, 0.0, -1.0)), (0.85, -2.0, (-0.5, 0.2, 3.0))])
+TALLER = (1.15, 0.7, (2.0, 0.0, -1.0))
+SHORTER = (0.85, -2.0, (-0.5, 0.2, 3.0))
+
+
+@pytest.mark.parametrize("name,scale,yaw,move", [("cmu_02_05", *TALLER), ("cmu_02_05", *SHORTER),
+                                                 ("opencap-subject4/DJ1.trc", *TALLER),
+                                                 ("opencap-subject4/squats1.trc", *SHORTER)])
 def test_scaled_turned_moved_copy_gives_no_arrows(shared, name, scale, yaw, move):
     """A taller or shorter athlete doing exactly the expert's motion (the recording scaled about
     a ground point, turned about +Y and moved, also up): every joint within 1 cm (which a yaw
-    off by a degree would break at the hands); the body-size ratio found is 1 / scale."""
-    motion = load_motion(shared(f"optical/{name}"))
+    off by a degree would break at the hands); the body-size ratio found is 1 / scale.  The
+    bundled CMU 02_05 both ways; the shared OpenCap trials one way each."""
+    from _bundled import cmu_02_05
+
+    motion = cmu_02_05() if name == "cmu_02_05" else load_motion(shared(f"optical/{name}"))
     expert = Expert.build(motion, "expert")
     ground = np.array([0.3, 0.0, -0.2])
     pos = ((motion.positions - ground) * scale + ground) @ yaw_matrix(yaw).T + np.array(move)
@@ -78,10 +87,13 @@ def test_scaled_turned_moved_copy_gives_no_arrows(shared, name, scale, yaw, move
     assert comp.placement.scale == pytest.approx(1.0 / scale, rel=2e-3)
 
 
-def test_the_same_copy_without_path_scaling_is_wrong(shared):
+def test_the_same_copy_without_path_scaling_is_wrong():
     """The control for the test above: with the placement fitted once (bone lengths retargeted,
-    the path not scaled) the same scaled copy shows arrows of several centimetres."""
-    motion = load_motion(shared(SQUATS.format("squats1")))
+    the path not scaled) the same scaled copy of the bundled CMU 02_05 shows arrows of several
+    centimetres."""
+    from _bundled import cmu_02_05
+
+    motion = cmu_02_05()
     expert = Expert.build(motion, "expert")
     pos = motion.positions * 1.15
     feedback, _ = run_compare(expert, replace(motion, positions=pos), EngineConfig(placement="once"))
@@ -138,12 +150,22 @@ def test_looped_drop_jumps_have_no_flare_and_a_start_cue(shared, learner):
     assert len(comp.repetitions) == 3
 
 
-def test_never_compared_against_a_frozen_expert(shared):
+@pytest.mark.parametrize("name", ["cmu_02_05", "squats1"])
+def test_never_compared_against_a_frozen_expert(shared, name):
     """Once the match reaches the expert's last frame, no frame inside a repetition is compared
-    with it for more than the few frames the lag holds: the learner moving on into the next squat
-    is between repetitions (a cue) or already aligned with the expert's start."""
-    motion = load_motion(shared(SQUATS.format("squats1")))
-    expert = Expert.build(motion, "rep", start=0.5, stop=2.3)
+    with it for more than the few frames the lag holds: the learner moving on into the next
+    repetition is between repetitions (a cue) or already aligned with the expert's start.  The
+    expert: the first strike of the bundled CMU 02_05 (cut as the demo cuts it), or the first
+    squat of the shared squats1."""
+    if name == "cmu_02_05":
+        from _bundled import cmu_02_05
+        from coach_live.cli.demo import first_strike
+
+        motion = cmu_02_05()
+        start, stop = first_strike(motion.times, motion.joint("r_hand"), motion.rate_hz)
+    else:
+        motion, (start, stop) = load_motion(shared(SQUATS.format(name))), (0.5, 2.3)
+    expert = Expert.build(motion, "rep", start=start, stop=stop)
     feedback, _ = run_compare(expert, motion)
     last = expert.n_frames - 1
     run = longest = 0

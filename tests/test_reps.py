@@ -1,5 +1,7 @@
 """Repetitions: SPRING against a brute-force subsequence search, the rest detector, and automatic
-cutting of a real stream rest + DJ1 + rest + DJ2 + rest + DJ3."""
+cutting of a real stream rest + trial + rest + trial + rest + trial.  The trials: the bundled
+CMU dribble-and-shoot played at 1, 0.9 and 1.1 times its speed (on a fresh clone), and OpenCap
+DJ1, DJ2 and DJ3 from ../shared; the bundled CMU 02_05 for continuous strikes."""
 
 from __future__ import annotations
 
@@ -81,15 +83,30 @@ def test_rest_detector_needs_stillness_for_rest_s():
     assert flags[-1] and not flags[75]
 
 
-def _rest_and_reps(shared):
+def _trials(source: str) -> list:
+    """Three real trials of one movement: the bundled dribble-and-shoot at 1, 0.9 and 1.1 times
+    its speed, or (``"DJ"``) the shared OpenCap drop jumps DJ1, DJ2 and DJ3."""
+    from _bundled import dribble_shoot
+    from _engine_util import time_warp
+    from conftest import shared_file
     from coach_live.io import load_motion
+
+    if source == "DJ":
+        return [load_motion(shared_file(f"optical/opencap-subject4/DJ{i}.trc")) for i in (1, 2, 3)]
+    m = dribble_shoot()
+    return [time_warp(m, np.arange(0.0, m.duration, speed / m.rate_hz)) for speed in (1.0, 0.9, 1.1)]
+
+
+def _rest_and_reps(source: str = "dribble"):
+    """The trials of :func:`_trials`, each after 100 still frames of its first pose, with a
+    60-frame blend back to the next one's start between them and 160 frames back to rest after."""
     from _engine_util import blend, concat, hold
 
-    ms = [load_motion(shared(f"optical/opencap-subject4/DJ{i}.trc")) for i in (1, 2, 3)]
+    ms = _trials(source)
     parts, bounds, n, prev = [], [], 0, None
     for m in ms:
         p = m.positions
-        if prev is not None:                      # walk back onto the box, then stand still
+        if prev is not None:                      # walk back to the start, then stand still
             parts.append(blend(prev, p[0], 60))
             n += 60
         parts.append(hold(p[0], 100))
@@ -111,13 +128,14 @@ def _leaves_rest(positions: np.ndarray, rate_hz: float, speed_mps: float) -> int
     return int(np.argmax(speed >= speed_mps)) + 1
 
 
-def test_three_drop_jumps_are_found_in_a_stream(shared):
+@pytest.mark.parametrize("source", ["dribble", "DJ"])
+def test_three_repetitions_are_found_in_a_stream(source):
     from coach_live.engine.config import EngineConfig
     from coach_live.engine.expert import Expert
     from coach_live.engine.offline import run_compare
 
-    ms, stream, bounds = _rest_and_reps(shared)
-    expert = Expert.build(ms[0], "dj1")
+    ms, stream, bounds = _rest_and_reps(source)
+    expert = Expert.build(ms[0], "first")
     cfg = EngineConfig()
     feedback, comp = run_compare(expert, stream, cfg)
     reps = comp.repetitions
@@ -142,18 +160,21 @@ def test_three_drop_jumps_are_found_in_a_stream(shared):
     ends = [-1] + [ge for _, ge in got]
     for (gs, _), prev_end in zip(got, ends):
         assert any(prev_end < s <= gs + 3 for s in starts), (starts, got)   # at the start pose, before it moves
+    # (plus the frames the learner is already into its trial, for a trial that moves from its
+    # first frame, without a still lead-in, as the dribble-and-shoot does)
     for seg in comp.segments:
-        assert feedback[seg.frame].expert_frame <= expert.lead_in + 2
+        into = max([seg.frame - ps for ps, pe in bounds if ps <= seg.frame <= pe] + [0])
+        assert feedback[seg.frame].expert_frame <= expert.lead_in + 2 + into, (seg.frame, bounds)
 
 
-def test_rest_only_stream_has_no_repetition(shared):
+def test_rest_only_stream_has_no_repetition():
     from coach_live.engine.config import EngineConfig
     from coach_live.engine.expert import Expert
     from coach_live.engine.offline import run_compare
     from _engine_util import concat, hold
 
-    ms, _, _ = _rest_and_reps(shared)
-    expert = Expert.build(ms[0], "dj1")
+    ms = _trials("dribble")
+    expert = Expert.build(ms[0], "first")
     _, comp = run_compare(expert, concat([hold(ms[1].positions[0], 400)], ms[1]), EngineConfig())
     assert comp.repetitions == []
 
@@ -320,15 +341,16 @@ def _with_gaps(positions: np.ndarray) -> np.ndarray:
     return p
 
 
-def test_rest_detector_speed_equals_numpy_on_real_data_with_gaps(shared):
+def test_rest_detector_speed_equals_numpy_on_real_data_with_gaps():
     """Per frame: the mean speed of the joints seen in both frames (numpy), and at rest once it
     has stayed below the threshold for rest_s."""
-    _, stream, _ = _rest_and_reps(shared)
+    _, stream, _ = _rest_and_reps()
+    rate = stream.rate_hz
     pos = _with_gaps(stream.positions)
     norms = np.linalg.norm(np.diff(pos, axis=0), axis=2)
     seen = np.isfinite(norms)
-    want = np.where(seen.any(axis=1), np.nansum(norms, axis=1) / np.maximum(seen.sum(axis=1), 1), 0.0) * 100.0
-    det = RestDetector(100.0, speed_mps=0.12, rest_s=0.2)
+    want = np.where(seen.any(axis=1), np.nansum(norms, axis=1) / np.maximum(seen.sum(axis=1), 1), 0.0) * rate
+    det = RestDetector(rate, speed_mps=0.12, rest_s=0.2)
     flags, speeds = [], []
     for x in pos:
         flags += det.update(x)
@@ -341,16 +363,16 @@ def test_rest_detector_speed_equals_numpy_on_real_data_with_gaps(shared):
     assert not flags[0] and any(flags) and not all(flags)
 
 
-def test_tracker_root_option_equals_removing_the_root_beforehand(shared):
+def test_tracker_root_option_equals_removing_the_root_beforehand():
     """``root`` removes the root's horizontal position inside the kernel: the same updates as
     feeding the tracker poses with it removed (template and stream), also across gaps."""
-    ms, stream, _ = _rest_and_reps(shared)
+    ms, stream, _ = _rest_and_reps()
     h = np.array([1.0, 0.0, 1.0])
     tpl = np.nan_to_num(ms[0].positions)
     pos = _with_gaps(stream.positions) + [0.7, 0.0, -1.2]          # somewhere else in the room
     feature = lambda p: p - p[..., :1, :] * h
-    raw = RepetitionTracker(tpl, 100.0, root=0)
-    pre = RepetitionTracker(feature(tpl), 100.0)
+    raw = RepetitionTracker(tpl, stream.rate_hz, root=0)
+    pre = RepetitionTracker(feature(tpl), stream.rate_hz)
     a = [raw.update((x, 0.5))[0] for x in pos] + raw.finish()
     b = [pre.update((x, 0.5))[0] for x in feature(pos)] + pre.finish()
     assert a == b
@@ -358,16 +380,16 @@ def test_tracker_root_option_equals_removing_the_root_beforehand(shared):
 
 
 @pytest.mark.parametrize("max_template", [300, 100])
-def test_tracker_on_real_data_with_gaps_equals_spring_and_the_rest_detector(shared, max_template):
-    """The tracker's one-kernel frame against its parts run on their own, on rest + DJ1 + rest +
-    DJ2 + rest + DJ3 with gaps (matched at stride 1 and 3): the same at-rest flags and speeds as
-    a RestDetector, and the three repetitions end where SPRING alone (fed every stride-th frame)
-    reports its matches, with the same distances."""
-    ms, stream, _ = _rest_and_reps(shared)
+def test_tracker_on_real_data_with_gaps_equals_spring_and_the_rest_detector(max_template):
+    """The tracker's one-kernel frame against its parts run on their own, on rest + trial + rest +
+    trial + rest + trial (the dribble-and-shoot) with gaps (matched at stride 1 and 3): the same
+    at-rest flags and speeds as a RestDetector, and the three repetitions end where SPRING alone
+    (fed every stride-th frame) reports its matches, with the same distances."""
+    ms, stream, _ = _rest_and_reps()
     tpl = np.nan_to_num(ms[0].positions)
     pos = _with_gaps(stream.positions)
-    tr = RepetitionTracker(tpl, 100.0, max_template=max_template)
-    det = RestDetector(100.0)
+    tr = RepetitionTracker(tpl, stream.rate_hz, max_template=max_template)
+    det = RestDetector(stream.rate_hz)
     ended = []
     for t, x in enumerate(pos):
         u = tr.update((x, (t % 400) / 400))[0]

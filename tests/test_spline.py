@@ -7,7 +7,6 @@ import pytest
 from scipy.signal import lfilter
 
 from coach_live.engine.spline import BASIS, BSplineResampler, canonical_form
-from conftest import shared_file
 
 
 def _stream(times, values, rate, valid=None):
@@ -89,8 +88,9 @@ def test_non_increasing_times_are_dropped_and_counted():
 
 
 def test_real_signal_stream_equals_batch_and_error_bound():
-    from coach_live.io import load_motion
-    m = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
+    """On the bundled CMU dribble-and-shoot (120 Hz, every joint coordinate)."""
+    from _bundled import dribble_shoot
+    m = dribble_shoot()
     x = m.positions.reshape(m.n_frames, -1)
     rng = np.random.default_rng(5)
     t = m.times - m.times[0] + rng.uniform(-0.002, 0.002, m.n_frames)
@@ -98,6 +98,6 @@ def test_real_signal_stream_equals_batch_and_error_bound():
     tk, y = canonical_form(t, x, 240.0)
     assert np.abs(np.array([o[2] for o in out]) - y).max() <= 1e-12
     # at the input rate the curve misses each sample by exactly (P[k-1] - 2P[k] + P[k+1]) / 6 (≈ h²a/6)
-    tk, y = canonical_form(m.times, x, 100.0)
+    tk, y = canonical_form(m.times, x, m.rate_hz)
     model = (x[:-2] - 2 * x[1:-1] + x[2:]) / 6.0
     assert np.abs((y - x)[1:-1] - model).max() <= 1e-12

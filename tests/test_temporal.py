@@ -2,6 +2,8 @@
 
 The experts are canonical (``Expert.build``), as the comparator gives them to the analyser; the
 learners are those poses played at another speed (every joint, so every part is off in time).
+The recordings: the bundled CMU dribble-and-shoot (120 Hz, on a fresh clone) for every test; for
+breadth the stretch tests also run OpenCap DJ1 and Hamner run200 (100 Hz) from ../shared.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from scipy.interpolate import CubicSpline
 from coach_live.engine.temporal import TemporalAnalyzer, expert_timing_profile
 from coach_live.engine.tempo import classify
 from coach_live.model import TIMING_FAST, TIMING_OK, TIMING_SLOW
+from _bundled import DRIBBLE_SHOOT
 from conftest import shared_file
 
-RATE = 100.0
+DJ1 = "optical/opencap-subject4/DJ1.trc"
+RUN200 = "optical/hamner-subject04/run200.trc"
 _EXPERTS: dict = {}
 
 
@@ -38,17 +42,23 @@ def _joints(rel: str) -> tuple[str, ...]:
     return _canonical(rel).joints
 
 
+def _rate(rel: str) -> float:
+    return _canonical(rel).rate_hz
+
+
 def _analyser(rel: str, **kw) -> TemporalAnalyzer:
-    return TemporalAnalyzer(_expert(rel), RATE, _joints(rel), **kw)
+    return TemporalAnalyzer(_expert(rel), _rate(rel), _joints(rel), **kw)
 
 
-def _warped(expert: np.ndarray, warp):
-    """Learner frames at RATE sampling ``expert`` at expert time ``warp(learner time)``; true index."""
-    te = np.arange(len(expert)) / RATE
-    tl = np.arange(0.0, te[-1] * 1.5, 1.0 / RATE)
+def _warped(rel: str, warp):
+    """Learner frames at the expert's rate sampling the expert at expert time ``warp(learner
+    time)``; true index."""
+    expert, rate = _expert(rel), _rate(rel)
+    te = np.arange(len(expert)) / rate
+    tl = np.arange(0.0, te[-1] * 1.5, 1.0 / rate)
     e = warp(tl)
     e = e[e <= te[-1]]
-    return CubicSpline(te, expert, axis=0)(e), e * RATE
+    return CubicSpline(te, expert, axis=0)(e), e * rate
 
 
 def _run(rel, learner, true_index, *, jitter=None, **kw):
@@ -69,11 +79,11 @@ def _half_warp(duration):
     return lambda t: np.where(t < h / 0.8, 0.8 * t, h + 1.25 * (t - h / 0.8))
 
 
-@pytest.mark.parametrize("rel", ["optical/opencap-subject4/DJ1.trc", "optical/hamner-subject04/run200.trc"])
-@pytest.mark.parametrize("speed,code", [(0.8, TIMING_SLOW), (1.25, TIMING_FAST)])
+@pytest.mark.parametrize("rel,speed,code", [(DRIBBLE_SHOOT, 0.8, TIMING_SLOW), (DRIBBLE_SHOOT, 1.25, TIMING_FAST),
+                                            (DJ1, 0.8, TIMING_SLOW), (RUN200, 1.25, TIMING_FAST)])
 def test_uniform_stretch(rel, speed, code):
     expert = _expert(rel)
-    learner, true_index = _warped(expert, lambda t: speed * t)
+    learner, true_index = _warped(rel, lambda t: speed * t)
     ta, tempo, timing, moving = _run(rel, learner, true_index)
     assert moving.sum() > 0.3 * moving.size
     assert ((timing == code) & moving).sum() >= 0.9 * moving.sum()
@@ -82,10 +92,10 @@ def test_uniform_stretch(rel, speed, code):
     assert ta.anchors > 0                         # event matches delimited segments
 
 
-@pytest.mark.parametrize("rel", ["optical/opencap-subject4/DJ1.trc", "optical/hamner-subject04/run200.trc"])
+@pytest.mark.parametrize("rel", [DRIBBLE_SHOOT, RUN200])
 def test_slow_first_half_fast_second(rel):
     expert = _expert(rel)
-    learner, true_index = _warped(expert, _half_warp((len(expert) - 1) / RATE))
+    learner, true_index = _warped(rel, _half_warp((len(expert) - 1) / _rate(rel)))
     _, tempo, timing, moving = _run(rel, learner, true_index)
     first = (true_index < (len(expert) - 1) / 2)[:, None] & moving
     second = ~(true_index < (len(expert) - 1) / 2)[:, None] & moving
@@ -97,12 +107,12 @@ def test_slow_first_half_fast_second(rel):
 
 
 def test_same_speed_is_ok_and_jittered_path_still_classifies():
-    rel = "optical/opencap-subject4/DJ1.trc"
+    rel = DRIBBLE_SHOOT
     expert = _expert(rel)
-    learner, true_index = _warped(expert, lambda t: t)
+    learner, true_index = _warped(rel, lambda t: t)
     _, tempo, timing, moving = _run(rel, learner, true_index)
     assert ((timing == TIMING_OK) & moving).sum() >= 0.95 * moving.sum()
-    slow, idx = _warped(expert, lambda t: 0.8 * t)
+    slow, idx = _warped(rel, lambda t: 0.8 * t)
     jitter = np.random.default_rng(0).integers(-1, 2, len(slow))
     for part_timing in (True, False):
         _, _, timing, moving = _run(rel, slow, idx, jitter=jitter, part_timing=part_timing)
@@ -110,9 +120,9 @@ def test_same_speed_is_ok_and_jittered_path_still_classifies():
 
 
 def test_tolerance_reset_and_shape_check():
-    rel = "optical/opencap-subject4/DJ1.trc"
+    rel = DRIBBLE_SHOOT
     expert = _expert(rel)
-    learner, true_index = _warped(expert, lambda t: 0.8 * t)
+    learner, true_index = _warped(rel, lambda t: 0.8 * t)
     ta = _analyser(rel)
     first = [ta.update((k, learner[k], int(round(true_index[k]))))[0] for k in range(120)]
     ta.reset()
@@ -123,36 +133,37 @@ def test_tolerance_reset_and_shape_check():
     tempo, timing = ta.update((1120, learner[120], int(round(true_index[120]))))[0]
     assert np.array_equal(timing, classify(tempo, 0.5)) and not np.any(timing == TIMING_SLOW)
     with pytest.raises(ValueError, match="expert poses must be"):
-        TemporalAnalyzer(expert[:, 1:], RATE, _joints(rel))
+        TemporalAnalyzer(expert[:, 1:], _rate(rel), _joints(rel))
     with pytest.raises(ValueError, match="canonical order"):
-        TemporalAnalyzer(expert[:, ::-1], RATE, _joints(rel)[::-1])
+        TemporalAnalyzer(expert[:, ::-1], _rate(rel), _joints(rel)[::-1])
 
 
 def test_profile_arrays_are_algorithm_2_per_signal():
     from coach_live.engine.extrema import END, START, find_extrema
-    expert = _expert("optical/opencap-subject4/DJ1.trc")
-    p = expert_timing_profile(expert, RATE)
+    rel, threshold = DRIBBLE_SHOOT, 6                                    # 0.05 s at 120 Hz
+    expert = _expert(rel)
+    p = expert_timing_profile(expert, _rate(rel))
     j = expert.shape[1]
     assert len(p["offsets"]) == 3 * j + 1 and p["offsets"][-1] == len(p["event_kind"])
-    assert (float(p["threshold_s"]), int(p["threshold"]), float(p["min_delta"])) == (0.05, 5, 0.005)
+    assert (float(p["threshold_s"]), int(p["threshold"]), float(p["min_delta"])) == (0.05, threshold, 0.005)
     o = p["offsets"]
     for s in range(3 * j):
         kinds = p["event_kind"][o[s]:o[s + 1]]
         assert kinds[0] == START and kinds[-1] == END
-        ref = sorted(find_extrema(expert.reshape(len(expert), -1)[:, s], 5, 0.005), key=lambda e: e[0])
+        ref = sorted(find_extrema(expert.reshape(len(expert), -1)[:, s], threshold, 0.005), key=lambda e: e[0])
         got = zip(p["event_index"][o[s]:o[s + 1]], kinds, p["event_value"][o[s]:o[s + 1]])
         assert [(i, k, v) for i, k, v, _ in ref] == [(int(i), int(k), float(v)) for i, k, v in got]
     assert all(isinstance(v, np.ndarray) for v in p.values())
 
 
 def test_event_matches_the_path_contradicts_are_not_segment_boundaries():
-    rel = "optical/opencap-subject4/DJ1.trc"
-    expert = _expert(rel)
-    learner, true_index = _warped(expert, lambda t: t)
+    rel = DRIBBLE_SHOOT
+    learner, true_index = _warped(rel, lambda t: t)
     for part_timing in (True, False):
         ta, _, _, _ = _run(rel, learner, true_index, part_timing=part_timing)
         assert ta.anchors > 3 * ta.rejected
-    shifted, _, _, _ = _run(rel, learner, true_index + 60, part_timing=False)     # a body path 0.6 s off
+    off = round(0.6 * _rate(rel))                                                  # a body path 0.6 s off
+    shifted, _, _, _ = _run(rel, learner, true_index + off, part_timing=False)
     assert shifted.rejected > 3 * shifted.anchors
 
 
@@ -254,7 +265,8 @@ def _composed(ta, items):
     signal, one PathTempo per joint and for the body, the numpy part alignment, numpy for the
     rules): the reference for its one-kernel frame.  Without part timing every joint counts as
     a root: its path is the body's; so does, with it, a joint whose bone never moves (a hip on
-    the pelvis)."""
+    the pelvis).  The durations are the analyser's defaults in seconds (a tempo window of
+    0.12–0.2 s, an anchor within 0.1 s), in frames at the recording's rate."""
     from coach_live.engine.events import OnlineEventDTW
     from coach_live.engine.extrema import START, ExtremumTracker
     from coach_live.engine.tempo import PathTempo
@@ -265,9 +277,11 @@ def _composed(ta, items):
     dtw = [OnlineEventDTW(kinds[o[s]:o[s + 1]], values[o[s]:o[s + 1]], index[o[s]:o[s + 1]] / rate)
            for s in range(3 * n_joints)]
     tracker = ExtremumTracker(3 * n_joints, ta.threshold, ta.min_delta)
-    hold = max(20, 4 * ta.threshold + 2)
-    body = PathTempo(12, hold)
-    paths = [PathTempo(12, hold) for _ in range(n_joints)]
+    shortest = max(2, round(0.12 * rate))
+    longest = max(shortest, round(0.2 * rate))
+    hold = max(longest, 4 * ta.threshold + 2)
+    body = PathTempo(shortest, hold)
+    paths = [PathTempo(shortest, hold) for _ in range(n_joints)]
     anchor = np.full(n_joints, -10 ** 9)
     anchors = rejected = 0
     out = []
@@ -287,12 +301,12 @@ def _composed(ta, items):
             jt = ev.signal // 3
             path = paths[jt] if aligned[jt] else body
             pe = path.expert_at(ev.index)
-            if kinds[o[ev.signal] + j] == ev.kind and pe is not None and abs(index[o[ev.signal] + j] - pe) <= 10.0:
+            if kinds[o[ev.signal] + j] == ev.kind and pe is not None and abs(index[o[ev.signal] + j] - pe) <= 0.1 * rate:
                 anchor[jt] = max(anchor[jt], ev.index)
                 anchors += 1
             else:
                 rejected += 1
-        starts = np.maximum(anchor, now - 19)
+        starts = np.maximum(anchor, now - (longest - 1))
         own = np.array([(paths[j] if aligned[j] else body).tempos(now, starts[j:j + 1])[0]
                         for j in range(n_joints)])
         at = min(max(bodies[now], 0), len(ta._moving) - 1)
@@ -306,17 +320,17 @@ def _composed(ta, items):
     return out, anchors, rejected
 
 
-@pytest.mark.parametrize("rel", ["optical/hamner-subject04/run200.trc", "optical/opencap-subject4/DJ1.trc"])
-@pytest.mark.parametrize("shift", [0, 60])
+@pytest.mark.parametrize("shift_s", [0.0, 0.6])
 @pytest.mark.parametrize("part_timing", [True, False])
-def test_frame_kernel_equals_the_composed_stages(rel, shift, part_timing):
+def test_frame_kernel_equals_the_composed_stages(shift_s, part_timing):
     from _engine_util import descendants
-    expert = _expert(rel)
-    learner, true_index = _warped(expert, _half_warp((len(expert) - 1) / RATE))
+    rel = DRIBBLE_SHOOT
+    expert, rate = _expert(rel), _rate(rel)
+    learner, true_index = _warped(rel, _half_warp((len(expert) - 1) / rate))
     joints = _joints(rel)
     arm = [joints.index(j) for j in descendants(joints, "r_shoulder")]
-    learner[:, arm] = np.roll(learner[:, arm], 8, axis=0)          # the right arm 80 ms late
-    idx = np.clip(np.rint(true_index).astype(int) + shift, 0, len(expert) - 1)
+    learner[:, arm] = np.roll(learner[:, arm], round(0.08 * rate), axis=0)      # the right arm 80 ms late
+    idx = np.clip(np.rint(true_index).astype(int) + round(shift_s * rate), 0, len(expert) - 1)
     idx[40:45] -= 3                                                 # a match that retreats a little
     items = [(50 + k, learner[k], int(idx[k])) for k in range(len(learner))]
     ta = _analyser(rel, part_timing=part_timing)
@@ -329,9 +343,9 @@ def test_frame_kernel_equals_the_composed_stages(rel, shift, part_timing):
 
 
 def test_inconsistent_profiles_are_refused():
-    rel = "optical/opencap-subject4/DJ1.trc"
+    rel = DRIBBLE_SHOOT
     expert = _expert(rel)
-    profile = expert_timing_profile(expert, RATE)
+    profile = expert_timing_profile(expert, _rate(rel))
     offsets = profile["offsets"].copy()
     offsets[-1] += 1
     with pytest.raises(ValueError, match="offsets"):
@@ -346,9 +360,8 @@ def test_inconsistent_profiles_are_refused():
 
 def test_a_deep_copy_mid_stream_carries_its_own_state():
     import copy
-    rel = "optical/opencap-subject4/DJ1.trc"
-    expert = _expert(rel)
-    learner, true_index = _warped(expert, lambda t: 0.8 * t)
+    rel = DRIBBLE_SHOOT
+    learner, true_index = _warped(rel, lambda t: 0.8 * t)
     items = [(k, learner[k], int(round(true_index[k]))) for k in range(len(learner))]
     ta = _analyser(rel)
     for it in items[:100]:
