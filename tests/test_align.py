@@ -1,5 +1,8 @@
 """Frame-level alignment: the online banded DTW against dtw-python (GPL, test-only oracle) and against
-our own offline path; robustness of the local cost to one limb that is far off."""
+our own offline path; robustness of the local cost to one limb that is far off.
+
+Real data: the bundled CMU 02_05 (two of its strikes as a pair); OpenCap DJ1/DJ2 from
+``../shared`` for breadth where present."""
 
 from __future__ import annotations
 
@@ -130,35 +133,61 @@ def test_invalid_joints_carry_no_weight():
     assert np.allclose(cost(x, 0, len(expert)), want, rtol=1e-9, atol=1e-15)
 
 
-def test_robust_cost_aligns_where_the_rest_of_the_body_matches(shared):
-    """OpenCap DJ1 with the right forearm rotated 40° about the elbow (12+ cm at the wrist) over
-    frames 100–180: the truncated per-joint cost keeps the exact alignment, the full norm does not."""
+def _cmu(start: float, stop: float):
+    from _bundled import cmu_02_05
+
+    return cmu_02_05().slice_time(start, stop)
+
+
+def _shared_motion(name: str):
+    from conftest import shared_file
     from coach_live.io import load_motion
+
+    return load_motion(shared_file(f"optical/opencap-subject4/{name}.trc"))
+
+
+#: a real recording and the learner frames whose right forearm is turned: the bundled CMU 02_05
+#: from 9.5 s to 12.0 s (three strikes; frames 40–119) and OpenCap DJ1 (``../shared``; 100–179)
+TURNED = {"cmu": (lambda: _cmu(9.5, 12.0), 40, 120), "DJ1": (lambda: _shared_motion("DJ1"), 100, 180)}
+
+
+@pytest.mark.parametrize("case", list(TURNED))
+def test_robust_cost_aligns_where_the_rest_of_the_body_matches(case):
+    """A real recording with the right forearm (and what hangs from it) rotated 40° about the
+    elbow (12+ cm at the wrist) over 80 frames: the truncated per-joint cost keeps the exact
+    alignment, the full norm does not."""
     from _engine_util import descendants, rotate_limb, rotation
 
-    m = load_motion(shared("optical/opencap-subject4/DJ1.trc"))
+    load, first, stop = TURNED[case]
+    m = load()
     el, wr = m.joints.index("r_elbow"), m.joints.index("r_wrist")
-    axis = np.cross(m.positions[100, wr] - m.positions[100, el], [0.0, 1.0, 0.0])
+    axis = np.cross(m.positions[first, wr] - m.positions[first, el], [0.0, 1.0, 0.0])
     moved = ["r_wrist"] + descendants(m.joints, "r_wrist")
-    learner = rotate_limb(m, "r_elbow", moved, rotation(axis, np.radians(40)), slice(100, 180))
-    assert np.linalg.norm(learner.positions[100:180, wr] - m.positions[100:180, wr], axis=1).min() > 0.10
+    learner = rotate_limb(m, "r_elbow", moved, rotation(axis, np.radians(40)), slice(first, stop))
+    assert np.linalg.norm(learner.positions[first:stop, wr] - m.positions[first:stop, wr], axis=1).min() > 0.10
 
     def aligned(loss: str, weights=(1.5, 1.0, 1.5)) -> np.ndarray:
         al = OnlineAligner(m.positions, band=200, loss=loss, truncation_m=0.08, step_weights=weights)
         return np.array([al.update(x)[0].expert_frame for x in learner.positions])
 
-    frames = np.arange(100, 180)
+    frames = np.arange(first, stop)
     assert np.array_equal(aligned("truncated")[frames], frames)
     assert not np.array_equal(aligned("euclidean", (1.0, 1.0, 1.0))[frames], frames)
 
 
-def _engine_case(shared):
-    """OpenCap DJ2 against DJ1 as the expert, with joints missing: every 5th frame one joint
-    flagged invalid, every 7th frame one joint NaN (as a dropped marker arrives)."""
-    from coach_live.io import load_motion
+#: real pairs, (expert, learner): OpenCap DJ2 against DJ1 (``../shared``); in the bundled CMU 02_05
+#: the strike from 2.5 s to 4.1 s against the one from 1.0 s to 2.6 s
+PAIRS = {"DJ2-DJ1": (lambda: _shared_motion("DJ1"), lambda: _shared_motion("DJ2")),
+         "cmu-strikes": (lambda: _cmu(1.0, 2.6), lambda: _cmu(2.5, 4.1))}
 
-    expert = np.nan_to_num(load_motion(shared("optical/opencap-subject4/DJ1.trc")).positions)
-    learner = load_motion(shared("optical/opencap-subject4/DJ2.trc")).positions.copy()
+
+@pytest.fixture(params=list(PAIRS))
+def engine_case(request):
+    """A real pair, the learner with joints missing: every 5th frame one joint flagged invalid,
+    every 7th frame one joint NaN (as a dropped marker arrives)."""
+    expert_of, learner_of = PAIRS[request.param]
+    expert = np.nan_to_num(expert_of().positions)
+    learner = learner_of().positions.copy()
     t_len, j = learner.shape[:2]
     valid = np.ones((t_len, j), dtype=bool)
     valid[::5, 3] = False
@@ -170,11 +199,11 @@ def _engine_case(shared):
     return expert, learner, valid, cost
 
 
-def test_engine_config_on_real_data_equals_the_offline_path(shared):
+def test_engine_config_on_real_data_equals_the_offline_path(engine_case):
     """The engine's default step weights and lag, full band (exact): the live match of every
     frame is the argmin of the offline open-end column, the final distance the offline one, and
     the lagged path ends on the offline path."""
-    expert, learner, valid, cost = _engine_case(shared)
+    expert, learner, valid, cost = engine_case
     w, lag = (1.5, 1.0, 1.5), 3
     live = OnlineAligner(expert, band=len(expert), step_weights=w)
     lagged = OnlineAligner(expert, band=len(expert), step_weights=w, lag=lag)
@@ -193,10 +222,10 @@ def test_engine_config_on_real_data_equals_the_offline_path(shared):
         assert got_live[t].distance == pytest.approx(d, rel=1e-12)
 
 
-def test_band_and_lag_on_real_data_keep_the_full_band_path(shared):
+def test_band_and_lag_on_real_data_keep_the_full_band_path(engine_case):
     """The default band (a quarter behind, three quarters ahead) with a lag gives the same
     frames as the full band while the path stays inside it."""
-    expert, learner, valid, _ = _engine_case(shared)
+    expert, learner, valid, _ = engine_case
     kw = dict(step_weights=(1.5, 1.0, 1.5), lag=3)
     full = _stream(OnlineAligner(expert, band=len(expert), **kw), list(zip(learner, valid)))
     banded = _stream(OnlineAligner(expert, band=120, **kw), list(zip(learner, valid)))

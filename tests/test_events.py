@@ -1,4 +1,7 @@
-"""Event-level typed DTW (Table 4.1, Algorithm 3): offline vs a brute-force cell loop, online vs offline."""
+"""Event-level typed DTW (Table 4.1, Algorithm 3): offline vs a brute-force cell loop, online vs offline.
+
+Real pairs: two strikes of the bundled CMU 02_05; OpenCap DJ1/DJ2 from ``../shared`` for
+breadth (and the pinned match counts) where present."""
 
 from __future__ import annotations
 
@@ -48,13 +51,30 @@ def test_offline_equals_brute_force_random():
         assert abs(cost - d[-1, -1]) <= 1e-12 * max(1.0, cost)
 
 
-def test_real_pair_online_equals_offline_columns():
+def _dj(name: str):
     from coach_live.io import load_motion
-    dj1 = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    dj2 = load_motion(shared_file("optical/opencap-subject4/DJ2.trc"))
-    j = dj1.joints.index("pelvis")
-    exp = _events(dj1.positions[:, j, 1])
-    lea = _events(dj2.positions[:, j, 1])
+    return load_motion(shared_file(f"optical/opencap-subject4/{name}.trc"))
+
+
+def _cmu_strike(start: float, stop: float):
+    from _bundled import cmu_02_05
+    return cmu_02_05().slice_time(start, stop)
+
+
+#: real pairs (expert, learner) and the signal (joint, axis) followed: OpenCap DJ1 and DJ2
+#: (``../shared``), the pelvis height; two strikes of the bundled CMU 02_05 (1.0–2.6 s as the
+#: expert, 2.5–4.1 s as the learner), the right hand's height
+PAIRS = {"DJ2-DJ1": (lambda: (_dj("DJ1"), _dj("DJ2")), ("pelvis", 1)),
+         "cmu-strikes": (lambda: (_cmu_strike(1.0, 2.6), _cmu_strike(2.5, 4.1)), ("r_hand", 1))}
+
+
+@pytest.mark.parametrize("pair", list(PAIRS))
+def test_real_pair_online_equals_offline_columns(pair):
+    load, (joint, axis) = PAIRS[pair]
+    expert, learner = load()
+    j = expert.joints.index(joint)
+    exp = _events(expert.positions[:, j, axis], expert.rate_hz)
+    lea = _events(learner.positions[:, j, axis], learner.rate_hz)
     assert exp[0][0] == START and exp[0][-1] == END and len(exp[0]) >= 4
     d, path = event_dtw(lea, exp)
     np.testing.assert_allclose(d, _brute(*lea, *exp), rtol=1e-12, atol=1e-12)
@@ -63,7 +83,7 @@ def test_real_pair_online_equals_offline_columns():
         (match, col), = online.update((lea[0][i], lea[1][i], lea[2][i]))
         assert np.abs(col - d[i]).max() <= 1e-12
         assert match == int(np.argmin(d[i]))
-    # the two drop jumps have the same structure: the optimal path pairs like types throughout
+    # the two drop jumps (strikes) have the same structure: the optimal path pairs like types throughout
     assert all(lea[0][a] == exp[0][b] for a, b in path)
 
 
@@ -130,27 +150,52 @@ def test_event_weights_are_checked_in_one_line():
         assert "\n" not in str(err.value)
 
 
+def _like_type_matches(expert, learner, weights, rate_hz):
+    """(live matches of the same type, live matches, each signal's matched kinds) over every
+    coordinate signal of a real pair."""
+    same = total = 0
+    kinds = {}
+    for j, name in enumerate(expert.joints):
+        for c in range(3):
+            exp = _events(np.nan_to_num(expert.positions[:, j, c]), rate_hz)
+            lea = _events(np.nan_to_num(learner.positions[:, j, c]), rate_hz)
+            online = OnlineEventDTW(*exp, weights=weights)
+            kinds[name, c] = (lea[0], np.array([exp[0][online.match(int(k), float(v), float(t))] for k, v, t in zip(*lea)]))
+            same += int(np.sum(kinds[name, c][1] == lea[0]))
+            total += len(lea[0])
+    return same, total, kinds
+
+
+def _swapped_rows():
+    swapped = TABLE_4_1.copy()
+    swapped[[VALLEY, PEAK]] = swapped[[PEAK, VALLEY]]
+    return swapped
+
+
 def test_the_weights_decide_which_real_events_are_matched():
     """DJ2 against DJ1, every coordinate signal: with Table 4.1, 270 of the 291 live matches pair
     events of the same type; with the valley and peak rows swapped (a valley costs least against
     a peak) only 189 do.  On the pelvis height the learner's first peak then matches a valley."""
-    from coach_live.io import load_motion
-    dj1 = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    dj2 = load_motion(shared_file("optical/opencap-subject4/DJ2.trc"))
-    swapped = TABLE_4_1.copy()
-    swapped[[VALLEY, PEAK]] = swapped[[PEAK, VALLEY]]
+    dj1, dj2 = _dj("DJ1"), _dj("DJ2")
     like = {}
-    for name, weights in (("table", TABLE_4_1), ("swapped", swapped)):
-        same = total = 0
-        for j in range(len(dj1.joints)):
-            for c in range(3):
-                exp = _events(np.nan_to_num(dj1.positions[:, j, c]))
-                lea = _events(np.nan_to_num(dj2.positions[:, j, c]))
-                online = OnlineEventDTW(*exp, weights=weights)
-                kinds = [exp[0][online.match(int(k), float(v), float(t))] for k, v, t in zip(*lea)]
-                same += int(np.sum(np.array(kinds) == lea[0]))
-                total += len(kinds)
-                if dj1.joints[j] == "pelvis" and c == 1:
-                    assert lea[0][2] == PEAK and kinds[2] == (PEAK if name == "table" else VALLEY)
+    for name, weights in (("table", TABLE_4_1), ("swapped", _swapped_rows())):
+        same, total, kinds = _like_type_matches(dj1, dj2, weights, 100.0)
+        lea, matched = kinds["pelvis", 1]
+        assert lea[2] == PEAK and matched[2] == (PEAK if name == "table" else VALLEY)
         like[name] = (same, total)
     assert like == {"table": (270, 291), "swapped": (189, 291)}
+
+
+def test_the_weights_decide_which_events_of_two_real_strikes_are_matched():
+    """Two strikes of the bundled CMU 02_05 (1.0–2.6 s as the expert, 2.5–4.1 s as the learner),
+    every coordinate signal: with Table 4.1 most live matches (85 %+) pair events of the same
+    type; with the valley and peak rows swapped far fewer do (10 points of the matches fewer).
+    On the right hand's X (start, peak, valley, peak, valley, end in both strikes) every event
+    matches its own type with Table 4.1; swapped, the learner's first valley matches a peak."""
+    expert, learner = _cmu_strike(1.0, 2.6), _cmu_strike(2.5, 4.1)
+    table, total, kinds = _like_type_matches(expert, learner, TABLE_4_1, 120.0)
+    lea, matched = kinds["r_hand", 0]
+    assert lea.tolist() == [START, PEAK, VALLEY, PEAK, VALLEY, END] and np.array_equal(matched, lea)
+    swapped, total_swapped, kinds = _like_type_matches(expert, learner, _swapped_rows(), 120.0)
+    assert total_swapped == total and kinds["r_hand", 0][1][2] == PEAK
+    assert table >= 0.85 * total and swapped <= table - 0.1 * total, (table, swapped, total)

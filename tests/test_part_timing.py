@@ -7,6 +7,10 @@ slow then fast, every other moving joint ok.  Truth per learner frame comes from
 ``slow`` where the limb's clock runs at 0.7, ``fast`` where it runs at 1.5, counted on the
 joint-frames where the expert's joint moves and the limb's bone moves relative to its parent
 (where it does not, no clock can be seen).
+
+Recordings: the bundled CMU 02_05 (right-arm strikes) and CMU dribble-and-shoot (walking legs)
+run on a fresh clone; OpenCap DJ1, squats1/squatsAsym1 and a 360 Hz golf swing from
+``../shared`` add breadth where present.
 """
 
 from __future__ import annotations
@@ -22,8 +26,8 @@ from coach_live.engine.expert import Expert
 from coach_live.errors import ConfigError
 from coach_live.io import load_motion
 from coach_live.model import TIMING_FAST, TIMING_OK, TIMING_SLOW, Motion
-from coach_live.paths import bundled_data_dir
 from conftest import shared_file
+from _bundled import cmu_02_05, dribble_shoot
 
 SLOW, FAST = 0.7, 1.5          # the limb's clock: 1 s at 0.7x loses 0.3 s, 0.6 s at 1.5x wins it back
 SUBJECT4 = "optical/opencap-subject4/{}.trc"
@@ -31,17 +35,20 @@ ARM = ("r_shoulder", ("r_elbow", "r_wrist", "r_hand"))
 LEG = ("l_hip", ("l_knee", "l_ankle", "l_heel", "l_toe"))
 FOREARM = ("r_elbow", ("r_wrist", "r_hand"))
 #: recording, warp starts (s), limb: DJ1 (a drop jump's arm swing and landing), squats1 (five
-#: squats) and the bundled CMU 02_05 (right-arm strikes)
+#: squats) and the bundled CMU 02_05 (right-arm strikes) and dribble-and-shoot (its legs walk)
 CASES = {"DJ1-arm": ("DJ1", (0.6,), ARM), "DJ1-leg": ("DJ1", (0.6,), LEG),
          "squats1-arm": ("squats1", (1.0, 4.0, 7.0, 10.0), ARM),
          "cmu-arm": ("cmu", (1.0, 4.0, 7.0, 10.0, 13.0), ARM),
-         "cmu-forearm": ("cmu", (1.0, 4.0, 7.0, 10.0, 13.0), FOREARM)}
+         "cmu-forearm": ("cmu", (1.0, 4.0, 7.0, 10.0, 13.0), FOREARM),
+         "dribble-leg": ("dribble", (0.5, 2.3), LEG)}
 _BUILT: dict = {}
 
 
 def _recording(name: str) -> Motion:
     if name == "cmu":
-        return load_motion(bundled_data_dir() / "cmu_02_05.c3d")
+        return cmu_02_05()
+    if name == "dribble":
+        return dribble_shoot()
     return load_motion(shared_file(SUBJECT4.format(name)))
 
 
@@ -117,7 +124,7 @@ def test_the_warped_limb_reads_slow_then_fast_and_the_rest_ok(case):
     assert rest >= 0.98, rest
 
 
-@pytest.mark.parametrize("case", ["DJ1-arm", "cmu-arm"])
+@pytest.mark.parametrize("case", ["DJ1-arm", "cmu-arm", "dribble-leg"])
 def test_one_whole_body_path_does_not_single_the_limb_out(case):
     warped, _, _, _ = _analyse(case, part_timing=False)
     assert warped <= 0.05
@@ -154,46 +161,66 @@ def test_through_the_comparator(case):
     assert np.isfinite(tempo).all() and (tempo > 0).all()
 
 
-@pytest.mark.parametrize("cut", [None, (0.0, 2.6)])
-def test_every_tempo_of_a_real_pair_is_a_positive_ratio(shared, cut):
-    """squatsAsym1 against squats1 (whole, and its first squat): live matches that go back used
-    to give negative tempos (the slope of a retreating path)."""
+#: expert (recording, cut in s) and learner of a real pair: squatsAsym1 against squats1 (whole,
+#: and its first squat); CMU 02_05's first two strikes (1.0–4.0 s) against the whole recording
+PAIRS = {"squats1": (("squats1", None), "squatsAsym1"), "squats1-first": (("squats1", (0.0, 2.6)), "squatsAsym1"),
+         "cmu-two-strikes": (("cmu", (1.0, 4.0)), "cmu")}
+
+
+@pytest.mark.parametrize("pair", list(PAIRS))
+def test_every_tempo_of_a_real_pair_is_a_positive_ratio(pair):
+    """Another performance against the expert: live matches that go back used to give negative
+    tempos (the slope of a retreating path)."""
     from coach_live.engine.offline import run_compare
+    (name, cut), learner = PAIRS[pair]
     start, stop = cut or (None, None)
-    expert = Expert.build(load_motion(shared(SUBJECT4.format("squats1"))), "squats1", start=start, stop=stop)
-    feedback, _ = run_compare(expert, load_motion(shared(SUBJECT4.format("squatsAsym1"))))
+    expert = Expert.build(_recording(name), name, start=start, stop=stop)
+    feedback, _ = run_compare(expert, _recording(learner))
     tempo = np.array([f.tempo for f in feedback])
     assert len(feedback) > 1000 and np.isfinite(tempo).all() and tempo.min() > 0
 
 
-def test_an_old_expert_file_with_a_threshold_in_samples(shared, tmp_path):
+def _at_100_hz(motion: Motion) -> Motion:
+    """The same samples labelled 100 Hz (a capture rate where 5 samples are 0.05 s)."""
+    return replace(motion, times=np.arange(motion.n_frames) / 100.0, rate_hz=100.0)
+
+
+#: recording (bundled CMU 02_05, also relabelled 100 Hz; a shared 360 Hz golf swing),
+#: its rate, the run length 0.05 s is there, and whether the stored 5-sample events are reused
+OLD_FILES = {"cmu-at-100hz": (lambda: _at_100_hz(_recording("cmu")), 100.0, 5, True),
+             "cmu": (lambda: _recording("cmu"), 120.0, 6, False),
+             "golf-360hz": (lambda: load_motion(shared_file("optical/golf-gears/C3D_TA_Driver.c3d")), 360.0, 18, False)}
+
+
+@pytest.mark.parametrize("case", list(OLD_FILES))
+def test_an_old_expert_file_with_a_threshold_in_samples(case, tmp_path):
     """Files written before the threshold was a duration store it in samples (5) and no
     ``threshold_s``.  At 100 Hz 5 samples are the default 0.05 s, so the stored events are used
-    as they are; at 360 Hz they are 14 ms, so the events are found again at 18 samples."""
+    as they are; at 120 Hz (360 Hz) they are 42 ms (14 ms), so the events are found again at 6
+    (18) samples."""
     from coach_live.engine.comparator import Comparator
     from coach_live.engine.temporal import expert_timing_profile
-    for rel, rate, threshold, reused in (("optical/opencap-subject4/DJ1.trc", 100.0, 5, True),
-                                         ("optical/golf-gears/C3D_TA_Driver.c3d", 360.0, 18, False)):
-        ex = Expert.build(load_motion(shared(rel)), "old")
-        path = ex.save(tmp_path / "old.npz")
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files if k != "profile_threshold_s"}
-        data["profile_threshold"] = np.array(5)
-        data["profile_event_value"] = data["profile_event_value"] + 1.0       # marks the stored events
-        data["profile_activity"] = np.zeros((ex.n_frames, len(ex.joints)))    # an old key, unused now
-        settings = json.loads(str(data["settings_json"]))
-        settings.pop("extremum_threshold_s")
-        data["settings_json"] = np.array(json.dumps({**settings, "extremum_threshold": 5}))
-        np.savez(path, **data)
-        old = Expert.load(path)
-        ta = Comparator(old).temporal
-        assert ta.rate_hz == rate and ta.threshold == threshold
-        if reused:
-            assert np.array_equal(ta._values, data["profile_event_value"])
-        else:
-            fresh = expert_timing_profile(np.nan_to_num(old.positions), rate, threshold_s=0.05)
-            assert int(fresh["threshold"]) == 18
-            assert np.array_equal(ta._index, fresh["event_index"]) and np.array_equal(ta._values, fresh["event_value"])
+    load, rate, threshold, reused = OLD_FILES[case]
+    ex = Expert.build(load(), "old")
+    path = ex.save(tmp_path / "old.npz")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files if k != "profile_threshold_s"}
+    data["profile_threshold"] = np.array(5)
+    data["profile_event_value"] = data["profile_event_value"] + 1.0       # marks the stored events
+    data["profile_activity"] = np.zeros((ex.n_frames, len(ex.joints)))    # an old key, unused now
+    settings = json.loads(str(data["settings_json"]))
+    settings.pop("extremum_threshold_s")
+    data["settings_json"] = np.array(json.dumps({**settings, "extremum_threshold": 5}))
+    np.savez(path, **data)
+    old = Expert.load(path)
+    ta = Comparator(old).temporal
+    assert ta.rate_hz == rate and ta.threshold == threshold
+    if reused:
+        assert np.array_equal(ta._values, data["profile_event_value"])
+    else:
+        fresh = expert_timing_profile(np.nan_to_num(old.positions), rate, threshold_s=0.05)
+        assert int(fresh["threshold"]) == threshold
+        assert np.array_equal(ta._index, fresh["event_index"]) and np.array_equal(ta._values, fresh["event_value"])
 
 
 def test_config_fields_are_checked_in_one_line():
@@ -213,9 +240,11 @@ def test_config_fields_are_checked_in_one_line():
         assert "\n" not in str(err.value)
 
 
-def _dj1_learner():
-    rec = _recording("DJ1")
-    source, _ = limb_clock(rec.n_frames, rec.rate_hz, (0.6,))
+def _cmu_learner():
+    """CMU 02_05 with the right arm on the ``cmu-arm`` clock."""
+    name, starts, _ = CASES["cmu-arm"]
+    rec = _recording(name)
+    source, _ = limb_clock(rec.n_frames, rec.rate_hz, starts)
     pos = limb_warp(rec.positions, rec.joints, *ARM[:1], [j for j in ARM[1] if j in rec.joints], source)
     return replace(rec, positions=pos, valid=rec.valid & np.isfinite(pos).all(axis=2))
 
@@ -229,20 +258,20 @@ def test_comparator_controls_weights_and_threshold():
     from coach_live.engine.extrema import PEAK, VALLEY
     swapped = TABLE_4_1.copy()
     swapped[[VALLEY, PEAK]] = swapped[[PEAK, VALLEY]]
-    frames = list(_dj1_learner().frames())
+    frames = list(_cmu_learner().frames())
     counts = {}
     for name, table in (("table 4.1", TABLE_4_1), ("swapped", swapped)):
-        comp = Comparator(_expert("DJ1"))
+        comp = Comparator(_expert("cmu"))
         comp.set_event_weights(table.tolist())
         for f in frames:
             comp.update(f)
         counts[name] = (comp.temporal.anchors, comp.temporal.rejected)
         assert np.array_equal(comp.temporal.weights, table)
     assert counts["swapped"][0] < counts["table 4.1"][0] and counts["swapped"][1] > counts["table 4.1"][1], counts
-    comp = Comparator(_expert("DJ1"))
+    comp = Comparator(_expert("cmu"))
     events = len(comp.temporal._kinds)
     comp.set_extremum_threshold(0.2)
-    assert comp.temporal.threshold == 20 and len(comp.temporal._kinds) < events
+    assert comp.temporal.threshold == 24 and len(comp.temporal._kinds) < events
     out = [fb for f in frames for fb in comp.update(f)]
     assert out and all((fb.tempo > 0).all() for fb in out)
     for bad in (0.0, -1.0, float("nan"), "fast"):
@@ -256,11 +285,11 @@ def test_engine_control_commands(tmp_path):
     from coach_live import wire
     from coach_live.runtime.engine_proc import EngineProcess
     from _runtime_util import ipc
-    path = _expert("DJ1").save(tmp_path / "dj1.npz")
+    path = _expert("cmu").save(tmp_path / "cmu.npz")
     engine = EngineProcess(str(path), frames=ipc(tmp_path, "frames"), feedback=ipc(tmp_path, "feedback"),
                            control=ipc(tmp_path, "control"))
     try:
-        frames = list(_dj1_learner().frames("p1"))
+        frames = list(_cmu_learner().frames("p1"))
         for f in frames[:80]:
             engine.handle(wire.encode_frame(f))
         table = [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 8], [1, 1, 8, 0]]
@@ -268,7 +297,7 @@ def test_engine_control_commands(tmp_path):
         assert engine.control({"cmd": "set_extremum_threshold", "value": 0.08}) == \
             {"ok": True, "extremum_threshold_s": 0.08}
         ta = engine.performers["p1"].comparator.temporal
-        assert ta.threshold == 8 and np.array_equal(ta.weights, table)
+        assert ta.threshold == 10 and np.array_equal(ta.weights, table)
         for req, why in (({"cmd": "set_event_weights", "value": [[1, 2]]}, "4x4"),
                          ({"cmd": "set_event_weights", "value": "heavy"}, "4x4"),
                          ({"cmd": "set_extremum_threshold", "value": 0}, "positive number of seconds"),

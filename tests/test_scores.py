@@ -14,6 +14,7 @@ import pytest
 
 from coach_live.engine.reps import RepetitionTracker, rep_score
 from conftest import shared_file
+from _bundled import cmu_02_05
 from _raised_util import raise_wrist
 
 
@@ -51,30 +52,46 @@ def test_a_repetition_held_5_cm_off_scores_80():
     assert score == pytest.approx(80.0, abs=1e-9)
 
 
-def test_the_running_score_is_the_rms_of_the_repetition_so_far():
-    """The comparator on real data (OpenCap DJ1 as expert, DJ1 with the right wrist raised 10 cm
-    over frames 100–179 as learner): each frame's score is 100 × (1 − √(mean over the frames of
-    the repetition so far and all joints of the squared joint distance) / 0.25), from the
-    feedback's own distances; 100 until the wrist is raised.  Up to the expert's last frame: the
-    repetition is over there."""
-    from coach_live.engine.expert import Expert
-    from coach_live.engine.offline import run_compare
+#: recording, raised learner frames, joints carried with the wrist: the bundled CMU 02_05 from
+#: 9.5 s to 12.0 s (its hand carried along), and OpenCap DJ1 from ``../shared``
+RAISED = {"cmu": (lambda: cmu_02_05().slice_time(9.5, 12.0), 60, 140, ("r_hand",)),
+          "dj1": (lambda: _load_shared("optical/opencap-subject4/DJ1.trc"), 100, 180, ())}
+
+
+def _load_shared(relative: str):
     from coach_live.io import load_motion
 
-    motion = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    expert = Expert.build(motion, "dj1")
-    learner, _ = raise_wrist(motion, expert, slice(100, 180), 0.10)
+    return load_motion(shared_file(relative))
+
+
+@pytest.mark.parametrize("case", list(RAISED))
+def test_the_running_score_is_the_rms_of_the_repetition_so_far(case):
+    """The comparator on real data (the recording as expert, the recording with the right wrist
+    raised 10 cm over a run of frames as learner): each frame's score is 100 × (1 − √(mean over
+    the frames of the repetition so far and all joints of the squared joint distance) / 0.25),
+    from the feedback's own distances; 100 until the wrist is raised.  Up to the expert's last
+    frame: the repetition is over there."""
+    from coach_live.engine.expert import Expert
+    from coach_live.engine.offline import run_compare
+
+    load, raise_from, raise_to, carried = RAISED[case]
+    motion = load()
+    expert = Expert.build(motion, case)
+    learner, _ = raise_wrist(motion, expert, slice(raise_from, raise_to), 0.10)
+    wr = motion.joints.index("r_wrist")
+    for name in carried:
+        learner.positions[:, motion.joints.index(name)] += learner.positions[:, wr] - motion.positions[:, wr]
     fbs, comp = run_compare(expert, learner)
     assert comp.reps.truncation_m == 0.25
     starts = [seg[0] for seg in comp.segments]                  # output frames where alignments restart
-    first = max([s for s in starts if s <= 99], default=0)      # the repetition holding the raise
-    last = min([s for s in starts if s > 99] + [len(fbs)])
+    first = max([s for s in starts if s < raise_from], default=0)   # the repetition holding the raise
+    last = min([s for s in starts if s >= raise_from] + [len(fbs)])
     last = min([k for k in range(first, last) if fbs[k].expert_frame == expert.n_frames - 1] + [last])
-    assert last > 180
+    assert last > raise_to
     sq = np.array([np.sum(np.asarray(f.distance) ** 2) for f in fbs[first:last]])
     rms = np.sqrt(np.cumsum(sq) / (len(motion.joints) * np.arange(1, len(sq) + 1)))
     want = np.clip(100.0 * (1.0 - rms / 0.25), 0.0, 100.0)
     got = np.array([f.score for f in fbs[first:last]])
     assert np.allclose(got, want, atol=1e-9)
-    assert np.allclose(got[:99 - first], 100.0, atol=1e-9)
-    assert 85.0 < got[180 - first] < 99.0                         # the raise costs points, for good
+    assert np.allclose(got[:raise_from - 1 - first], 100.0, atol=1e-9)
+    assert 85.0 < got[raise_to - first] < 99.0                    # the raise costs points, for good
