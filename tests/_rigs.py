@@ -75,12 +75,13 @@ def _hid_rig(make_device: "Callable[[], SimulatedHidDevice]",
 
 
 def natnet_rig(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
-    """The NatNet simulator looping a drop jump on loopback UDP."""
+    """The NatNet simulator looping the bundled CMU dribble-and-shoot (41 markers, ``cmu41``) on
+    loopback UDP."""
     from drivers.natnet.driver import NatNetDriver
     from simulators.natnet.recording import load_recording
     from simulators.natnet.server import NatNetServer
 
-    recording = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    recording = load_recording(shared_file("optical/cmu/cmu_dribble_shoot_basketball.c3d"))
     server = NatNetServer(recording, command_port=0, data_port=0, loop=True).start()
     driver = NatNetDriver("127.0.0.1", command_port=server.command_port, performer_id="conformance")
 

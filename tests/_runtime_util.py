@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import zmq
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,3 +105,98 @@ def wait_for(pred: Callable[[], object], timeout_s: float = 20.0, every_s: float
             return value
         time.sleep(every_s)
     raise AssertionError(f"condition not met within {timeout_s} s")
+
+
+def drain_probes(pub, subs, probe_pid: str = "probe", kind: str = "hello", timeout_s: float = 10.0) -> None:
+    """Wait until every subscriber in ``subs`` receives from ``pub`` (ZeroMQ's slow joiner: a
+    subscription reaches a publisher, or a broker, some time after ``connect``), then drop
+    whatever they received meanwhile.
+
+    ``pub`` sends probes (a ``kind`` message, ``hello`` or ``frame``, of the performer
+    ``probe_pid``, which the test must not otherwise use) until each subscriber has received one;
+    the subscribers must subscribe to the probe's topic."""
+    from coach_live.model import JOINTS, Frame
+
+    pending = list(subs)
+    deadline = time.monotonic() + timeout_s
+    seq = 0
+    while pending:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{len(pending)} subscriber(s) never received from {pub.endpoint}")
+        if kind == "hello":
+            pub.send_hello(probe_pid, JOINTS)
+        else:
+            pub.send_frame(Frame(probe_pid, seq, seq / 100, time.monotonic_ns(), JOINTS,
+                                 np.zeros((len(JOINTS), 3)), np.ones(len(JOINTS), bool)))
+            seq += 1
+        for sub in list(pending):
+            while (m := sub.recv(0.01)) is not None:
+                if m.kind == kind and m.name == probe_pid:
+                    pending.remove(sub)
+                    break
+    for sub in subs:                   # the probes sent after a subscriber's first one
+        while sub.recv(0.05) is not None:
+            pass
+
+
+def wait_status(sub, timeout_s: float = 20.0):
+    """Wait until ``sub`` receives a ``status/`` message (an engine publishes one every status
+    period) and return it.  A socket sends its subscriptions in the order of its topics, so
+    when ``status/`` is its last topic, the status proves the publisher has all of them."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = sub.recv(0.2)
+        if m is not None and m.kind == "status":
+            return m
+    raise AssertionError(f"no status message within {timeout_s} s")
+
+
+# --- bundled real data: CMU 02_05 (package data), so that these tests run on a fresh clone ----
+#
+# CMU subject 02 trial 05 (41-marker CMU set, 120 Hz, 1854 frames): the subject stands in place
+# and repeats one right-arm movement, a cycle about every 1.5 s (README of the shared corpus: 5
+# fast right-hand movements).  Experts are three successive 1.5 s cycles from the start (the
+# first one starts where the demo's first strike does); learners are 2.5 s windows (300 frames)
+# from later in the trial, so each learner repeats the expert's movement.
+EXPERT_WINDOWS_S = ((0.75, 2.25), (2.25, 3.75), (3.75, 5.25))
+LEARNER_FRAMES = ((1080, 1380), (1380, 1680), (780, 1080))
+
+
+def cmu_path() -> Path:
+    from coach_live.paths import bundled_data_dir
+
+    return bundled_data_dir() / "cmu_02_05.c3d"
+
+
+def cmu_expert(k: int, path: Path):
+    """Expert ``cmu{k}`` (k = 1, 2, 3) built from CMU 02_05 and saved at ``path``; its path."""
+    from _bundled import cmu_02_05
+    from coach_live.engine.expert import Expert
+
+    start_s, stop_s = EXPERT_WINDOWS_S[k - 1]
+    return Expert.build(cmu_02_05(), f"cmu{k}", start=start_s, stop=stop_s).save(path)
+
+
+def cmu_learner(k: int):
+    """Learner ``k`` (k = 1, 2, 3): a 300-frame window of CMU 02_05, as a clip of its own (times
+    from 0, as a recording of just that window would have)."""
+    from dataclasses import replace
+
+    from _bundled import cmu_02_05
+
+    a, b = LEARNER_FRAMES[k - 1]
+    m = cmu_02_05()
+    return replace(m, times=m.times[a:b] - m.times[a], positions=m.positions[a:b], valid=m.valid[a:b])
+
+
+def cmu_recording(k: int):
+    """The NatNet simulator's recording of learner ``k``'s window: CMU 02_05's 41 labelled
+    markers (and its joint centres, for ``--skeleton``)."""
+    from dataclasses import replace
+
+    from simulators.natnet.recording import load_recording
+
+    a, b = LEARNER_FRAMES[k - 1]
+    rec = load_recording(cmu_path())
+    return replace(rec, times=rec.times[a:b] - rec.times[a], points=rec.points[a:b], valid=rec.valid[a:b],
+                   joints_pos=rec.joints_pos[a:b], joints_valid=rec.joints_valid[a:b])

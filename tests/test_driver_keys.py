@@ -113,7 +113,7 @@ def test_natnet_driver_publishes_with_the_session_keys(tmp_path):
     """A keyed driver's frames reach a CURVE-server subscriber (the engine's role); an unkeyed
     driver connected to the same socket delivers nothing."""
     frames, cfg, sub = _keyed_session(tmp_path, "driver")
-    rec = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    rec = load_recording(shared_file("optical/cmu/cmu_dribble_shoot_basketball.c3d"))
     server = NatNetServer(rec, command_port=0, data_port=0, loop=True).start()
     common = ("drive", "natnet", "--server", "127.0.0.1", "--command-port", str(server.command_port))
     keyed = start(*common, "--config", str(cfg), "--performer", "keyed")

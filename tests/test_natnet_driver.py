@@ -1,4 +1,9 @@
-"""NatNet driver ↔ simulator on real UDP sockets (127.0.0.1, free ports, unicast only)."""
+"""NatNet driver ↔ simulator on real UDP sockets (127.0.0.1, free ports, unicast only).
+
+The simulator streams the bundled CMU dribble-and-shoot recording (41 labelled markers of the
+CMU set ``cmu41``, 120 Hz, 494 frames, its times starting at 1.55 s), and for the marker-set
+round trip also the bundled wheelchair racing (``ktk_racing``, with real missing markers); the
+joint centres the driver computes are checked against ``load_motion`` of the same file."""
 
 from __future__ import annotations
 
@@ -10,18 +15,19 @@ import pytest
 
 from _natnet_util import V3
 from coach_live.io import load_motion
+from _bundled import dribble_shoot_path
 from conftest import shared_file
 from drivers.natnet import protocol as P
 from drivers.natnet.driver import ClockMap, NatNetDriver
 from simulators.natnet.recording import Recording, load_recording
 from simulators.natnet.server import Faults, NatNetServer
 
-DJASYM1 = "optical/opencap-subject4/DJAsym1.trc"
+RACING = "optical/kineticstoolkit/racing_full.c3d"
 
 
 @pytest.fixture(scope="module")
-def djasym1():
-    path = shared_file(DJASYM1)
+def recording():
+    path = dribble_shoot_path()
     return load_recording(path), load_motion(path)
 
 
@@ -35,17 +41,36 @@ def _collect(driver: NatNetDriver, n: int, timeout_s: float = 20.0, until=None) 
     return frames
 
 
+def _driver(**kw) -> NatNetDriver:
+    """A driver on 127.0.0.1 whose socket buffers 4 MiB (the kernel's default, about 200 KiB, is
+    0.2 s of this stream at 4x): on a loaded test machine a stalled test process would otherwise
+    lose datagrams in the kernel, which these tests would count as the simulator's faults."""
+    driver = NatNetDriver("127.0.0.1", **kw)
+    driver.client._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    return driver
+
+
 def _server(rec: Recording, **kw) -> NatNetServer:
     kw.setdefault("speed", 4.0)
     return NatNetServer(rec, command_port=0, data_port=0, wait_for_client=True, **kw).start()
 
 
-@pytest.mark.parametrize("bitstream", [(3, 1), (4, 1)], ids=lambda v: f"{v[0]}.{v[1]}")
-def test_round_trip_markers_to_joint_centres(djasym1, bitstream):
+@pytest.fixture(scope="module")
+def racing():
+    """Wheelchair racing (marker set ``ktk_racing``, about 70 Hz, 700 frames): 20 % of its marker
+    samples are missing (NaN), so some joint centres are too."""
+    path = shared_file(RACING)
+    return load_recording(path), load_motion(path)
+
+
+@pytest.mark.parametrize("which,bitstream", [("recording", (3, 1)), ("recording", (4, 1)), ("racing", (4, 1))],
+                         ids=["cmu41-3.1", "cmu41-4.1", "ktk_racing-4.1"])
+def test_round_trip_markers_to_joint_centres(request, which, bitstream):
     """Simulated labelled markers → marker set → joint centres equal load_motion's to float32 precision."""
-    rec, motion = djasym1
-    with _server(rec, bitstream=bitstream) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+    rec, motion = request.getfixturevalue(which)
+    # 700 racing frames at 8x: 560 datagrams a second, as many as the CMU file's 120 Hz at 4x
+    with _server(rec, bitstream=bitstream, speed=8.0 if which == "racing" else 4.0) as server, \
+            _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, len(motion.times))
         assert driver.client.version == bitstream
         assert driver.stats.lost == driver.stats.late == driver.stats.malformed == 0
@@ -63,21 +88,21 @@ def test_round_trip_markers_to_joint_centres(djasym1, bitstream):
     assert all(f.source == "optical" and f.performer_id == "p1" for f in frames)
 
 
-def test_joint_centres_round_trip_exactly_in_float32(djasym1):
+def test_joint_centres_round_trip_exactly_in_float32(recording):
     """A load_motion recording streams as the 'coach_live' marker set and comes back unchanged."""
-    _, motion = djasym1
+    _, motion = recording
     rec = Recording.from_motion(motion)
-    with _server(rec) as server, NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+    with _server(rec) as server, _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, len(motion.times))
     assert len(frames) == len(motion.times) and frames[0].joints == motion.joints
     pos = np.array([f.positions for f in frames])
     np.testing.assert_array_equal(pos, motion.positions.astype(np.float32).astype(np.float64))
 
 
-def test_skeleton_source_round_trip(djasym1):
-    rec, motion = djasym1
+def test_skeleton_source_round_trip(recording):
+    rec, motion = recording
     with _server(rec, skeleton=True) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port, source="skeleton") as driver:
+            _driver(command_port=server.command_port, source="skeleton") as driver:
         frames = _collect(driver, len(motion.times))
     assert len(frames) == len(motion.times)
     assert frames[0].joints == motion.joints
@@ -85,14 +110,14 @@ def test_skeleton_source_round_trip(djasym1):
     np.testing.assert_array_equal(pos, motion.positions.astype(np.float32).astype(np.float64))
 
 
-def test_occluded_markers_are_invalid(djasym1):
+def test_occluded_markers_are_invalid(recording):
     """Samples missing in the recording go out flagged occluded and come back invalid (NaN)."""
-    _, motion = djasym1
+    _, motion = recording
     rec = Recording.from_motion(motion)
     rec.valid = rec.valid.copy()
     rec.valid[5, :3] = False
     rec.valid[7, -1] = False
-    with _server(rec) as server, NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+    with _server(rec) as server, _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, 10)
     ok = np.array([f.valid for f in frames])
     np.testing.assert_array_equal(ok, rec.valid[:10])
@@ -100,13 +125,13 @@ def test_occluded_markers_are_invalid(djasym1):
     assert np.isfinite(frames[5].positions[3:]).all()
 
 
-def test_garbage_and_truncated_packets_are_counted(djasym1):
-    rec, motion = djasym1
+def test_garbage_and_truncated_packets_are_counted(recording):
+    rec, motion = recording
     good = (V3 / "mocapframe_packet_v3.bin").read_bytes()
     garbage = [b"", b"\x07", b"\x07\x00\xff\xff", good[:100], good[:4] + b"\xff" * 50,
                b"\xc8\x00\x00\x00", b"\x07\x00\x08\x00" + b"\xff" * 8]
     with _server(rec, speed=1.0) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+            _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, 10)
         me = driver.client._sock.getsockname()
         evil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -121,10 +146,10 @@ def test_garbage_and_truncated_packets_are_counted(djasym1):
     assert numbers == sorted(numbers)
 
 
-def test_corrupted_stream_keeps_flowing(djasym1):
-    rec, _ = djasym1
+def test_corrupted_stream_keeps_flowing(recording):
+    rec, _ = recording
     with _server(rec, faults=Faults(corrupt=0.2, seed=3)) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+            _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, len(rec.times), until=lambda: server.finished.is_set())
         frames += _collect(driver, len(rec.times), timeout_s=0.3)
         corrupted = server.stats.corrupted
@@ -135,10 +160,10 @@ def test_corrupted_stream_keeps_flowing(djasym1):
 
 
 @pytest.mark.parametrize("fault", ["drop", "duplicate", "reorder"])
-def test_loss_and_late_counting(djasym1, fault):
-    rec, _ = djasym1
+def test_loss_and_late_counting(recording, fault):
+    rec, _ = recording
     with _server(rec, faults=Faults(**{fault: 0.1}, seed=11)) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+            _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, 10 * len(rec.times), until=lambda: server.finished.is_set())
         frames += _collect(driver, 10 * len(rec.times), timeout_s=0.3)
         st = server.stats
@@ -156,11 +181,11 @@ def test_loss_and_late_counting(djasym1, fault):
         assert len(frames) == len(rec.times) - st.reordered
 
 
-def test_server_restart_reconnects(djasym1):
-    rec, _ = djasym1
+def test_server_restart_reconnects(recording):
+    rec, _ = recording
     server = NatNetServer(rec, command_port=0, data_port=0, speed=1.0, loop=True).start()
     port, dport = server.command_port, server.data_port
-    driver = NatNetDriver("127.0.0.1", command_port=port)
+    driver = _driver(command_port=port)
     try:
         before = _collect(driver, 20)
         server.close()                                     # Motive goes away ...
@@ -176,10 +201,10 @@ def test_server_restart_reconnects(djasym1):
         server.close()
 
 
-def test_network_pause_resumes_and_counts_loss(djasym1):
-    rec, _ = djasym1
+def test_network_pause_resumes_and_counts_loss(recording):
+    rec, _ = recording
     with NatNetServer(rec, command_port=0, data_port=0, speed=1.0, loop=True).start() as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+            _driver(command_port=server.command_port) as driver:
         before = _collect(driver, 20)
         server.faults.drop = 1.0                           # the network drops every frame ...
         assert _collect(driver, 1000, timeout_s=1.5) == []
@@ -191,11 +216,11 @@ def test_network_pause_resumes_and_counts_loss(djasym1):
     assert after[0].time_s > before[-1].time_s
 
 
-def test_models_changed_triggers_new_modeldef(djasym1):
+def test_models_changed_triggers_new_modeldef(recording):
     """Frames flagged "models changed" make the driver fetch MODELDEF again and relabel."""
-    _, motion = djasym1
+    _, motion = recording
     rec = Recording.from_motion(motion)
-    with _server(rec, speed=1.0) as server, NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+    with _server(rec, speed=1.0) as server, _driver(command_port=server.command_port) as driver:
         first = _collect(driver, 10)
         swapped = [P.MarkerSetDescription("coach_live", [lab.replace("r_", "x_").replace("l_", "r_")
                                                          .replace("x_", "l_") for lab in rec.labels])]
@@ -206,7 +231,7 @@ def test_models_changed_triggers_new_modeldef(djasym1):
     assert driver.client.modeldef.descriptions[0].markers == swapped[0].markers
     j = motion.joints
     f = later[-1]
-    k = int(round(f.time_s * motion.rate_hz))
+    k = int(round((f.time_s - motion.times[0]) * motion.rate_hz))      # times start at 1.55 s
     # the marker streamed as r_knee is now called l_knee
     np.testing.assert_array_equal(f.positions[j.index("l_knee")],
                                   motion.positions[k, j.index("r_knee")].astype(np.float32))
@@ -225,10 +250,10 @@ def test_clock_map_uses_the_least_delayed_packet():
     assert cm.local(2000) == 2_000_000 + base + 120_000
 
 
-def test_capture_time_is_mid_exposure_on_our_clock(djasym1):
-    rec, _ = djasym1
+def test_capture_time_is_mid_exposure_on_our_clock(recording):
+    rec, _ = recording
     with _server(rec, speed=1.0, pipeline_latency_s=0.050) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+            _driver(command_port=server.command_port) as driver:
         received = []
         orig = driver.client.poll
 
@@ -246,14 +271,14 @@ def test_capture_time_is_mid_exposure_on_our_clock(djasym1):
     assert len(recv) == len(frames)
 
 
-def test_bitstream_command_switches_the_stream(djasym1):
+def test_bitstream_command_switches_the_stream(recording):
     """Against a NatNet 4.1 server the driver can ask for 3.1 (``Bitstream,3.1``) and decode it."""
-    rec, motion = djasym1
+    rec, motion = recording
     with _server(rec, bitstream=(4, 1), speed=1.0) as server, \
-            NatNetDriver("127.0.0.1", command_port=server.command_port, bitstream=(3, 1)) as driver:
+            _driver(command_port=server.command_port, bitstream=(3, 1)) as driver:
         frames = _collect(driver, 60)
         assert server.version == (3, 1) and driver.client.version == (3, 1)
         assert "Bitstream,3.1" in server.stats.commands
     assert len(frames) == 60
-    k = int(round(frames[-1].time_s * motion.rate_hz))
+    k = int(round((frames[-1].time_s - motion.times[0]) * motion.rate_hz))
     np.testing.assert_allclose(frames[-1].positions, motion.positions[k], atol=4e-7)

@@ -1,4 +1,8 @@
-"""End to end: NatNet simulator replaying OpenCap DJAsym1 → NatNet driver → engine (expert DJ1).
+"""End to end: NatNet simulator replaying a learner → NatNet driver → engine.
+
+Expert and learner come from the bundled CMU 02_05 trial (``_runtime_util``): the expert is one
+1.5 s cycle of its repeated arm movement, the learner a 300-frame window from later in the trial
+(the 41 markers of the ``cmu41`` set, or their joint centres).
 
 The live feedback is compared with the offline ``compare_motion`` of the same learner:
 
@@ -6,8 +10,8 @@ The live feedback is compared with the offline ``compare_motion`` of the same le
   (NatNet carries float32), so the live feedback equals, **exactly** (every field, every frame),
   the offline compare of DJAsym1 with its positions rounded to float32; and agrees with the
   offline compare of the float64 recording to well under a millimetre;
-- the raw 51 markers streamed and turned into joint centres by the driver's marker set give the
-  same frames, expert frames and timing states as offline ``coach-live compare DJ1 DJAsym1``,
+- the raw 41 markers streamed and turned into joint centres by the driver's marker set give the
+  same frames, expert frames and timing states as offline ``coach-live compare`` of the pair,
   with differences within float32 rounding of the markers;
 - through ZeroMQ and the runtime's ``EngineProcess`` the feedback stream equals the offline
   compare of the float32-rounded learner exactly, frame for frame;
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -31,20 +36,23 @@ import coach_live.engine.offline as engine
 from _natnet_util import free_udp_ports
 from coach_live.engine.comparator import Comparator
 from coach_live.engine.expert import Expert
-from coach_live.io import load_motion
-from conftest import REPO, shared_file
+from coach_live.io import save_motion
+from _runtime_util import cmu_expert, cmu_learner, cmu_recording, wait_status
+from conftest import REPO
 from drivers.natnet.driver import NatNetDriver
-from simulators.natnet.recording import Recording, load_recording
+from simulators.natnet.recording import Recording
 from simulators.natnet.server import NatNetServer
 
 FIELDS = ("frame", "expert_frame", "time_s", "diff", "distance", "tempo", "timing", "learner", "expert")
 
 
 @pytest.fixture(scope="module")
-def data():
-    dj1 = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    path = shared_file("optical/opencap-subject4/DJAsym1.trc")
-    return Expert.build(dj1, "DJ1"), path, load_motion(path)
+def data(tmp_path_factory):
+    """(expert, the learner as a session file for the simulator's CLI, the learner's motion)."""
+    d = tmp_path_factory.mktemp("natnet_e2e")
+    motion = cmu_learner(1)
+    save_motion(motion, d / "learner.session")
+    return Expert.load(cmu_expert(1, d / "cmu1.npz")), d / "learner.session", motion
 
 
 def _live(expert: Expert, rec: Recording, n: int) -> tuple[list, NatNetDriver]:
@@ -52,6 +60,8 @@ def _live(expert: Expert, rec: Recording, n: int) -> tuple[list, NatNetDriver]:
     out: list = []
     with NatNetServer(rec, command_port=0, data_port=0, speed=4.0, wait_for_client=True).start() as server, \
             NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
+        # a 4 MiB socket buffer (as in test_natnet_driver): a stall of this test process loses nothing
+        driver.client._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         got, deadline = 0, time.monotonic() + 30
         while got < n and time.monotonic() < deadline:
             for frame in driver.read(0.05):
@@ -83,8 +93,8 @@ def test_live_equals_offline_compare_exactly_for_float32_input(data):
 
 
 def test_live_markers_match_offline_compare(data):
-    expert, path, motion = data
-    live, _ = _live(expert, load_recording(path), motion.n_frames)
+    expert, _, motion = data
+    live, _ = _live(expert, cmu_recording(1), motion.n_frames)
     _same(live, engine.compare_motion(expert, motion), exact=False, atol=1e-5)
 
 
@@ -185,11 +195,12 @@ def test_through_the_engine_process_equals_offline_compare(data, tmp_path):
     stop = threading.Event()
     thread = threading.Thread(target=eng.run, args=(stop,), daemon=True)
     thread.start()
-    sub = Subscriber(feedback_ep, topics=("feedback/",))
+    sub = Subscriber(feedback_ep, topics=("feedback/", "status/"))
     pub = Publisher(frames_ep)
     got: list = []
     try:
         assert pub.wait_subscribed("frame/", 5.0)
+        wait_status(sub)                    # the engine has the subscription: no output is missed
         pub.send_hello("p1", motion.joints, source="optical")
         with NatNetServer(Recording.from_motion(motion), command_port=0, data_port=0, speed=2.0,
                           wait_for_client=True).start() as server, \
@@ -200,14 +211,15 @@ def test_through_the_engine_process_equals_offline_compare(data, tmp_path):
                     pub.send_frame(f)
                     sent += 1
                 while (m := sub.recv(0)) is not None:
-                    got.append(m.body)
+                    if m.kind == "feedback":
+                        got.append(m.body)
         pub.send_end("p1")
         reference = engine.compare_motion(expert, replace(
             motion, positions=motion.positions.astype(np.float32).astype(np.float64)))
         deadline = time.monotonic() + 10
         while len(got) < len(reference) and time.monotonic() < deadline:
             m = sub.recv(0.1)
-            if m is not None:
+            if m is not None and m.kind == "feedback":
                 got.append(m.body)
     finally:
         stop.set()

@@ -9,6 +9,7 @@ it, and ``defer_io_threads`` really puts the ZeroMQ I/O thread on ``SCHED_BATCH`
 from __future__ import annotations
 
 import os
+import select
 import socket
 import subprocess
 import sys
@@ -28,10 +29,14 @@ from simulators.natnet.server import NatNetServer
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def stream():
-    """The simulator's MODELDEF and decoded 3.1 frames of OpenCap DJAsym1 (51 labelled markers)."""
-    rec = load_recording(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+@pytest.fixture(scope="module", params=["optical/kineticstoolkit/racing_full.c3d",
+                                        "optical/opencap-subject4/DJAsym1.trc"], ids=["ktk_racing", "opencap"])
+def stream(request):
+    """The simulator's MODELDEF and decoded 3.1 frames of the bundled wheelchair racing (46
+    labelled markers of the ``ktk_racing`` set, real gaps) and of OpenCap DJAsym1 (51 markers,
+    shared data only): sets whose joints are linear in the markers, so the fast path applies
+    (``cmu41`` has non-linear virtual markers)."""
+    rec = load_recording(shared_file(request.param))
     server = NatNetServer(rec, command_port=0, data_port=0)
     try:
         frames = [P.decode(P.encode_frame(server.frame(k, 0, time.monotonic_ns()), (3, 1)), (3, 1)).body
@@ -60,7 +65,7 @@ def test_linear_joints_equal_the_marker_set(stream):
         if k % 3 == 1:
             lab = lab[rng.permutation(len(lab))]               # another layout: compiled anew
         elif k % 3 == 2:
-            lab = lab[np.sort(rng.choice(len(lab), 40, replace=False))]   # markers not streamed
+            lab = lab[np.sort(rng.choice(len(lab), 35, replace=False))]   # 11 markers not streamed
         pos, valid = mapper.linear.apply(lab)
         want_pos, want_valid = _general(mapper, lab)
         np.testing.assert_array_equal(valid, want_valid)
@@ -100,6 +105,8 @@ def test_poll_returns_a_frame_before_reading_those_queued_behind_it(stream):
     server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     server.bind(("127.0.0.1", 0))
     server.settimeout(5.0)
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
     client = NatNetClient("127.0.0.1", command_port=server.getsockname()[1])
     try:
         client.poll(0)                                         # sends CONNECT
@@ -107,7 +114,10 @@ def test_poll_returns_a_frame_before_reading_those_queued_behind_it(stream):
         server.sendto(P.encode_serverinfo(P.ServerInfo(natnet_version=(3, 1, 0, 0))), addr)
         for f in frames[:3]:
             server.sendto(P.encode_frame(f, (3, 1)), addr)
-        time.sleep(0.05)                                       # all three are queued now
+        # a fourth datagram from the same socket to another loopback socket: loopback delivers
+        # one sender's datagrams in order, so once it has arrived all three are queued
+        server.sendto(b"after", probe.getsockname())
+        assert select.select([probe], [], [], 5.0)[0], "loopback delivered nothing within 5 s"
         got = []
         for _ in range(3):
             batch = client.poll(1.0)
@@ -119,6 +129,7 @@ def test_poll_returns_a_frame_before_reading_those_queued_behind_it(stream):
     finally:
         client.close()
         server.close()
+        probe.close()
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux-only")

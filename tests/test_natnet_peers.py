@@ -5,10 +5,14 @@
 because its ``shutdown`` can hang.  Both accept a command port, so every test uses free ports
 and none needs 1510/1511.  natnetsdk joins the multicast group on its unicast data socket unless
 its multicast address is the broadcast placeholder; the child sets that so no group is joined.
+
+The recording is the first 190 frames (2.7 s) of the bundled wheelchair racing, whose missing
+marker samples (NaN coordinates in the file) must arrive as occluded markers.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -31,8 +35,13 @@ BITSTREAMS = [(3, 1), (4, 1)]
 
 @pytest.fixture(scope="module")
 def recording():
-    # DJ1 has real missing samples (r_5meta x3, r_toe x1): they must arrive as occluded markers
-    return load_recording(shared_file("optical/opencap-subject4/DJ1.trc"))
+    # real missing samples (Probe1-6 never seen, scapula, sternum and wheel markers at times):
+    # they must arrive as occluded markers; 190 frames keep each real-time stream short
+    rec = load_recording(shared_file("optical/kineticstoolkit/racing_full.c3d"))
+    rec = dataclasses.replace(rec, times=rec.times[:190], points=rec.points[:190], valid=rec.valid[:190],
+                              joints_pos=rec.joints_pos[:190], joints_valid=rec.joints_valid[:190])
+    assert (~rec.valid).sum() > 190 * 6                 # more than the never-seen probes
+    return rec
 
 
 def _expect(rec, number: int) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +90,7 @@ def test_natnet_030_receives_the_recording(recording, bitstream):
             deadline = time.monotonic() + 20
             while len(frames) < len(recording.times) and time.monotonic() < deadline:
                 client.update_sync()
-                time.sleep(0.002)
+                time.sleep(0.002)     # update_sync does not block: poll, until all frames or the deadline
             while not models and time.monotonic() < deadline:
                 client.update_sync()
         assert models, "no MODELDEF reached natnet 0.3.0"

@@ -1,4 +1,7 @@
-"""The simulator's server contract, spoken to over a raw UDP socket on 127.0.0.1."""
+"""The simulator's server contract, spoken to over a raw UDP socket on 127.0.0.1.
+
+It streams the joint centres of the bundled CMU dribble-and-shoot recording (as the
+``coach_live`` marker set), or Motive's own capture ``traffic.pcapng``."""
 
 from __future__ import annotations
 
@@ -10,8 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from coach_live.io import load_motion
-from conftest import shared_file
+from _bundled import dribble_shoot, dribble_shoot_path
 from drivers.natnet import protocol as P
 from drivers.natnet.driver import NatNetDriver
 from simulators.natnet.recording import Recording
@@ -20,7 +22,7 @@ from simulators.natnet.server import Faults, NatNetServer, check_loopback
 
 @pytest.fixture(scope="module")
 def rec():
-    return Recording.from_motion(load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc")))
+    return Recording.from_motion(dribble_shoot())
 
 
 class Peer:
@@ -181,7 +183,7 @@ def test_loopback_binds_need_no_opt_in_and_the_opt_in_lifts_the_check():
 
 
 def test_cli_refuses_host_0000_with_one_line_naming_the_flag():
-    path = shared_file("optical/opencap-subject4/DJAsym1.trc")
+    path = dribble_shoot_path()
     out = subprocess.run([sys.executable, "-m", "coach_live", "simulate", "natnet", str(path), "--host", "0.0.0.0"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode != 0 and out.stdout == ""

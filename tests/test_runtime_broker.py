@@ -10,7 +10,7 @@ import numpy as np
 from coach_live.model import JOINTS, Frame
 from coach_live.runtime.broker import Broker
 from coach_live.runtime.bus import Publisher, Subscriber
-from _runtime_util import finish, ipc, start
+from _runtime_util import drain_probes, ipc, start, stop, wait_for, wait_status
 
 
 def _frame(pid: str, seq: int) -> Frame:
@@ -28,7 +28,10 @@ def test_broker_joins_many_publishers_and_subscribers(tmp_path):
     try:
         for d in drivers:
             assert d.wait_subscribed("frame/", 10)  # subscriptions travel through the broker
-        time.sleep(0.2)
+        # the broker passes on a topic's first subscription only: probe until both viewers
+        # receive, and see the broker pass on only_p2's own topic
+        drain_probes(drivers[0], viewers, kind="frame")
+        assert drivers[1].wait_subscribed("frame/p2\x00", 10)
         for k in range(30):
             drivers[0].send_frame(_frame("p1", k))
             drivers[1].send_frame(_frame("p2", k))
@@ -48,13 +51,11 @@ def test_broker_joins_many_publishers_and_subscribers(tmp_path):
 
 def test_engine_behind_a_broker(tmp_path):
     """Driver, engine and viewer all connect to the broker; the engine does not loop its own output."""
-    from coach_live.engine.expert import Expert
-    from coach_live.io import load_motion
+    from _runtime_util import cmu_expert, cmu_learner
     from coach_live.runtime.engine_proc import EngineProcess
-    from conftest import shared_file
 
-    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
-    Expert.build(load_motion(shared_file("optical/opencap-subject4/DJ1.trc")), "DJ1").save(tmp_path / "dj1.npz")
+    motion = cmu_learner(1)                       # bundled CMU 02_05: a window and a cycle of it
+    cmu_expert(1, tmp_path / "dj1.npz")
     front, back = ipc(tmp_path, "front"), ipc(tmp_path, "back")
     broker = Broker(front, back)
     engine = EngineProcess(str(tmp_path / "dj1.npz"), frames=back, feedback=front, control=ipc(tmp_path, "c"),
@@ -63,21 +64,22 @@ def test_engine_behind_a_broker(tmp_path):
     threads = [threading.Thread(target=broker.run, args=(halt,)), threading.Thread(target=engine.run, args=(halt,))]
     for t in threads:
         t.start()
-    viewer = Subscriber(back, ("feedback/",))
+    viewer = Subscriber(back, ("feedback/", "status/"))
     driver = Publisher(front)
     try:
         assert driver.wait_subscribed("frame/", 10)
-        time.sleep(0.3)
+        wait_status(viewer)                 # the engine's output reaches the viewer
         for f in motion.frames("p1"):
             driver.send_frame(f)
-            time.sleep(0.0005)
+            time.sleep(0.0005)  # paced like a driver (not a wait): the HWM is not exceeded
         driver.send_end("p1")
         got = []
         while (m := viewer.recv(30.0)) is not None and m.kind != "end":
-            got.append(m)
-        assert m is not None and len(got) == 250
+            if m.kind == "feedback":                # the engine's status comes once a second
+                got.append(m)
+        assert m is not None and len(got) == motion.n_frames
         st = engine.stats()
-        assert st["frames"] == 250 and st["late"] == 0 and st["malformed"] == 0
+        assert st["frames"] == motion.n_frames and st["late"] == 0 and st["malformed"] == 0
     finally:
         viewer.close()
         driver.close()
@@ -89,21 +91,33 @@ def test_engine_behind_a_broker(tmp_path):
 def test_tap_prints_messages_and_rates(tmp_path):
     pub = Publisher(ipc(tmp_path, "out"), bind=True)
     tap = start("tap", "--connect", ipc(tmp_path, "out"), "--count", "25")
+    lines: list[str] = []
+
+    def read_lines() -> None:                   # the tap flushes every line
+        for line in tap.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=read_lines, daemon=True)
+    reader.start()
     try:
-        assert pub.wait_subscribed("frame/", 30)
-        time.sleep(0.2)
+        assert pub.wait_subscribed("frame/", 30)   # the tap's subscription is in: nothing is lost
         for k in range(20):
             pub.send_frame(_frame("p1", k))
         pub.send_status("engine", {"fps": 240.0, "lost": 0})
         pub.send_hello("p1", JOINTS, rate_hz=100.0)
         pub.send_raw(b"frame/p1\x00garbage")
         pub.send_end("p1")
-        time.sleep(1.2)  # a rate line comes once a second
+        # a rate line comes once a second, while the tap waits for its 25th message
+        wait_for(lambda: tap.poll() is not None or any(l.startswith("-- rates: ") for l in lines), 10)
         pub.send_frame(_frame("p1", 20))
-        out, err = finish(tap, 30)
+        tap.wait(30)
+        reader.join(10)
+        err = tap.stderr.read()
     finally:
         pub.close()
-    lines = out.splitlines()
+        if tap.poll() is None:
+            stop(tap)
+    lines = [l.rstrip("\n") for l in lines]
     assert tap.returncode == 0, err
     assert sum("frame/p1" in l and " frame " in l for l in lines) == 21
     assert any("status/engine" in l and "fps=240.0" in l for l in lines)

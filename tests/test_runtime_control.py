@@ -11,22 +11,20 @@ import threading
 import pytest
 import zmq
 
-from coach_live.engine.expert import Expert
-from coach_live.io import load_motion
 from coach_live.runtime.control import ControlClient, ControlError
 from coach_live.runtime.engine_proc import EngineProcess
 from coach_live.runtime.security import CurveKeys, SecurityError, generate_keys, load_keys
-from conftest import shared_file
-from _runtime_util import free_tcp, ipc, wait_for
+from _runtime_util import cmu_expert, free_tcp, ipc, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 
 @pytest.fixture(scope="module")
 def engine(tmp_path_factory):
-    """An engine (expert DJ1) with CurveZMQ keys on all sockets, serving in a thread."""
+    """An engine (expert cmu1, from the bundled CMU 02_05) with CurveZMQ keys on all sockets,
+    serving in a thread."""
     d = tmp_path_factory.mktemp("control")
-    Expert.build(load_motion(shared_file("optical/opencap-subject4/DJ1.trc")), "DJ1").save(d / "dj1.npz")
+    cmu_expert(1, d / "dj1.npz")
     generate_keys(d / "lab", ("coach",))
     generate_keys(d / "elsewhere", ("coach",))  # a valid key pair the engine does not know
     control = free_tcp()

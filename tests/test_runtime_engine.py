@@ -1,7 +1,9 @@
 """The engine process end to end on real data: live output equals offline output, row for row.
 
-Chain: a session file made from OpenCap DJAsym1 → ``coach-live replay`` → ``coach-live engine``
-(expert DJ1) → a subscriber; compared with offline ``compare_motion`` of the same pair.
+Chain: a session file of a learner → ``coach-live replay`` → ``coach-live engine`` → a
+subscriber; compared with offline ``compare_motion`` of the same pair.  Experts and learners are
+cut from the bundled CMU 02_05 trial (``_runtime_util``: three 1.5 s cycles of its repeated arm
+movement as experts, three 300-frame windows from later in the trial as learners).
 """
 
 from __future__ import annotations
@@ -19,15 +21,12 @@ import zmq
 from coach_live import wire
 from coach_live.engine.expert import Expert
 from coach_live.engine.offline import compare_motion, write_diff
-from coach_live.io import load_motion, save_motion
+from coach_live.io import save_motion
 from coach_live.io.session import SessionReader
 from coach_live.model import Feedback, Motion
 from coach_live.runtime.bus import Publisher, Subscriber
 from coach_live.runtime.engine_proc import EngineProcess
-from conftest import shared_file
-from _runtime_util import control, ipc, join, start, stop, wait_for
-
-DATA = "optical/opencap-subject4/"
+from _runtime_util import cmu_expert, cmu_learner, control, ipc, join, start, stop, wait_for, wait_status
 FIELDS = ("learner", "expert", "expert_velocity", "diff", "distance", "tempo", "timing", "enabled")
 SCALARS = ("performer_id", "seq", "frame", "time_s", "expert_frame", "joints", "rep_id", "progress",
            "level", "sensitivity", "directive")
@@ -37,15 +36,14 @@ pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
-    """Expert files DJ1/DJ2/DJ3 and learner motions DJAsym1/2/3 (real OpenCap data)."""
+    """Expert files cmu1/2/3 and learner motions 1/2/3 (real CMU data bundled with the package)."""
     d = tmp_path_factory.mktemp("lab")
     out = {"dir": d}
     for k in (1, 2, 3):
-        Expert.build(load_motion(shared_file(f"{DATA}DJ{k}.trc")), f"DJ{k}").save(d / f"dj{k}.npz")
-        out[f"expert{k}"] = d / f"dj{k}.npz"
-        out[f"learner{k}"] = load_motion(shared_file(f"{DATA}DJAsym{k}.trc"))
-    save_motion(out["learner1"], d / "djasym1.session")
-    out["session"] = d / "djasym1.session"
+        out[f"expert{k}"] = cmu_expert(k, d / f"cmu{k}.npz")
+        out[f"learner{k}"] = cmu_learner(k)
+    save_motion(out["learner1"], d / "learner1.session")
+    out["session"] = d / "learner1.session"
     return out
 
 
@@ -109,17 +107,18 @@ def _alive(endpoint: str) -> bool:
 def test_replay_through_engine_equals_offline_compare(lab, tmp_path):
     offline = _offline(lab["expert1"], lab["learner1"])
     engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
-    viewer = Subscriber(eps["feedback"], ("feedback/",))
-    stalled = Subscriber(eps["feedback"], ("",), hwm=1)  # a consumer that never reads
+    viewer = Subscriber(eps["feedback"], ("feedback/", "status/"))
+    stalled = Subscriber(eps["feedback"], ("",), hwm=1)  # a consumer that stops reading
     replay = None
     try:
-        time.sleep(0.3)  # let both subscriptions reach the engine before the replay starts
+        wait_status(viewer)   # both subscriptions have reached the engine before the replay starts
+        wait_status(stalled)  # (its one message read; it reads nothing more)
         replay = start("replay", str(lab["session"]), "--speed", "4", "--frames", eps["frames"])
         live = _collect(viewer, {"p1"})["p1"]
         _same_rows(live, offline, tmp_path)
         assert viewer.counters.streams["feedback/p1"].lost == 0
         stats = control(eps["control"], {"cmd": "stats"})["stats"]
-        assert stats["frames"] == 250 and stats["feedback"] == len(offline)
+        assert stats["frames"] == lab["learner1"].n_frames and stats["feedback"] == len(offline)
         assert stats["lost"] == stats["late"] == stats["malformed"] == stats["errors"] == 0
         assert stats["latency_p99_ms"] is not None
     finally:
@@ -136,18 +135,18 @@ def test_three_performers_each_with_own_expert_no_cross_talk(lab, tmp_path):
         f"[performers.a{k}]\nexpert = '{lab[f'expert{k}']}'\n" for k in (1, 2, 3)))
     offline = {f"a{k}": _offline(lab[f"expert{k}"], lab[f"learner{k}"], f"a{k}") for k in (1, 2, 3)}
     engine, eps = _engine_proc(tmp_path, "--config", str(cfg))
-    viewer = Subscriber(eps["feedback"], ("feedback/",))
+    viewer = Subscriber(eps["feedback"], ("feedback/", "status/"))
     status = Subscriber(eps["feedback"], ("status/",))
     driver = Publisher(eps["frames"])
     try:
         join(driver, viewer, "frame/")
-        time.sleep(0.3)
+        wait_status(viewer)                    # the engine has the viewer's subscriptions
         streams = [list(lab[f"learner{k}"].frames(f"a{k}")) for k in (1, 2, 3)]
         for k in range(max(map(len, streams))):  # interleaved, as three drivers would send them
             for s in streams:
                 if k < len(s):
                     driver.send_frame(s[k])
-            time.sleep(0.0005)
+            time.sleep(0.0005)  # paced (not a wait): 900 frames at once would exceed the HWM
         for pid in offline:
             driver.send_end(pid)
         live = _collect(viewer, set(offline))
@@ -190,13 +189,14 @@ def test_dropped_reordered_and_malformed_input_is_counted_and_alignment_goes_on(
     halt = threading.Event()
     thread = threading.Thread(target=engine.run, args=(halt,))
     thread.start()
-    viewer = Subscriber(eps["feedback"], ("feedback/",))
-    junk = zmq.Context.instance().socket(zmq.PUB)
+    viewer = Subscriber(eps["feedback"], ("feedback/", "status/"))
+    junk = zmq.Context.instance().socket(zmq.XPUB)   # a PUB that also hears the subscriptions
     junk.connect(eps["frames"])
     driver = Publisher(eps["frames"])
     try:
         join(driver, viewer, "frame/")
-        time.sleep(0.3)
+        wait_status(viewer)                    # the engine has the viewer's subscriptions
+        assert junk.poll(10_000) and junk.recv().startswith(b"\x01")   # the engine subscribed
         for i, k in enumerate(order):
             f = frames[k]
             f.seq = k
@@ -227,6 +227,7 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
     viewer = Subscriber(eps["feedback"], ("feedback/",))
     driver = Publisher(eps["frames"])  # one driver socket for the whole test: never restarted
     frames = list(lab["learner1"].frames("p1"))
+    rate_hz = lab["learner1"].rate_hz
     seen: list[wire.Message] = []
 
     def send_until_feedback(start_seq: int, n_feedback: int) -> int:
@@ -236,23 +237,23 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         while len(seen) < target:
             assert time.monotonic() < deadline, "no feedback"
             f = frames[seq % len(frames)]
-            f.seq, f.time_s = seq, seq / 100.0
+            f.seq, f.time_s = seq, seq / rate_hz
             driver.send_frame(f)
             seq += 1
-            time.sleep(0.005)
+            time.sleep(0.005)  # paced like a driver (not a wait), the viewer read in between
             while (m := viewer.recv(0)) is not None:
                 seen.append(m)
         return seq
 
     try:
         join(driver, viewer, "frame/")
-        wait_for(lambda: recorder.poll() is not None or session.exists(), 30)
-        time.sleep(0.5)  # the recorder's subscription reaches the engine
+        # the recorder has the engine's status on disk: its subscription reached the engine
+        wait_for(lambda: recorder.poll() is not None or "status" in _recorded_kinds(session), 30)
+        assert recorder.poll() is None, recorder.communicate()
         seq = send_until_feedback(0, 20)
         engine.send_signal(signal.SIGKILL)
         engine.wait(10)
         before_kill = [m.seq for m in seen]
-        time.sleep(0.3)
         engine, eps2 = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
         n_before = len(seen)
         send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
@@ -272,6 +273,16 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         stop(engine)
         if recorder.poll() is None:
             stop(recorder)
+
+
+def _recorded_kinds(session: Path) -> list[str]:
+    """Kinds of the messages a running recorder has written so far (none before its header)."""
+    from coach_live.errors import FormatError
+
+    try:
+        return [wire.decode(d).kind for _, d in SessionReader.open(session).records()]
+    except (FileNotFoundError, FormatError):
+        return []
 
 
 def test_control_requests_change_the_live_comparator(lab, tmp_path):

@@ -13,13 +13,10 @@ import pytest
 import zmq
 
 from coach_live import wire
-from coach_live.engine.expert import Expert
 from coach_live.errors import DecodeError
-from coach_live.io import load_motion
 from coach_live.runtime.bus import Publisher
 from coach_live.runtime.engine_proc import EngineProcess
-from conftest import shared_file
-from _runtime_util import control, ipc, wait_for
+from _runtime_util import cmu_expert, control, ipc, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -62,7 +59,7 @@ def test_decoding_deeply_nested_or_huge_json_is_a_decode_error(kind):
 
 def test_hostile_hellos_and_control_requests_leave_the_engine_serving(tmp_path):
     d = tmp_path
-    Expert.build(load_motion(shared_file("optical/opencap-subject4/DJ1.trc")), "DJ1").save(d / "dj1.npz")
+    cmu_expert(1, d / "dj1.npz")
     eps = {k: ipc(d, k) for k in ("frames", "feedback", "control")}
     engine = EngineProcess(str(d / "dj1.npz"), frames=eps["frames"], feedback=eps["feedback"],
                            control=eps["control"])

@@ -12,10 +12,7 @@ import os
 
 import pytest
 
-from coach_live.engine.expert import Expert
-from coach_live.io import load_motion
-from conftest import shared_file
-from _runtime_util import control, ipc, start, stop, wait_for
+from _runtime_util import cmu_expert, control, ipc, start, stop, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -29,7 +26,7 @@ def engine(tmp_path_factory):
     for folder in (home / "experts", allowed, outside):
         folder.mkdir(parents=True)
     for k, path in ((1, outside / "dj1.npz"), (2, home / "experts" / "dj2.npz"), (3, allowed / "dj3.npz")):
-        Expert.build(load_motion(shared_file(f"optical/opencap-subject4/DJ{k}.trc")), f"DJ{k}").save(path)
+        cmu_expert(k, path)                    # experts cmu1..cmu3 of the bundled CMU 02_05
     os.symlink(outside / "dj1.npz", allowed / "escape.npz")
     eps = {k: ipc(d, k) for k in ("frames", "feedback", "control")}
     proc = start("engine", "--frames", eps["frames"], "--feedback", eps["feedback"], "--control",
@@ -54,8 +51,8 @@ def _load(engine, spec: str) -> dict:
 
 def test_stored_names_and_files_in_an_allowed_folder_load(engine):
     reply = _load(engine, "dj2")
-    assert reply["ok"] and reply["expert"] == "DJ2" and reply["joints"]
-    assert _load(engine, str(engine["allowed"] / "dj3.npz"))["expert"] == "DJ3"
+    assert reply["ok"] and reply["expert"] == "cmu2" and reply["joints"]
+    assert _load(engine, str(engine["allowed"] / "dj3.npz"))["expert"] == "cmu3"
 
 
 def test_anything_else_gets_one_answer_whether_it_exists_or_not(engine):

@@ -1,4 +1,6 @@
-"""Session files, the recorder process and replay: append-only, crash-tolerant, bit-exact."""
+"""Session files, the recorder process and replay: append-only, crash-tolerant, bit-exact.
+
+Real data: the bundled CMU dribble-and-shoot (494 frames, 120 Hz)."""
 
 from __future__ import annotations
 
@@ -15,8 +17,8 @@ from coach_live.io import load_motion, save_motion
 from coach_live.io.session import SessionReader, SessionWriter
 from coach_live.model import JOINTS, Frame
 from coach_live.runtime.bus import Publisher, Subscriber
-from conftest import shared_file
-from _runtime_util import finish, ipc, start, stop
+from _bundled import dribble_shoot, dribble_shoot_path
+from _runtime_util import finish, ipc, start, stop, wait_for
 
 
 def _frame(seq: int, pid: str = "p1") -> Frame:
@@ -60,13 +62,21 @@ def test_corrupt_chunk_stops_reading_there(tmp_path):
 
 
 def test_load_motion_reads_a_session_of_real_data(tmp_path):
-    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
-    path = tmp_path / "djasym1.session"
+    motion = dribble_shoot()                     # bundled CMU: 494 frames at 120 Hz
+    path = tmp_path / "dribble.session"
     save_motion(motion, path)
     back = load_motion(path)
-    assert back.joints == motion.joints and back.n_frames == motion.n_frames == 250
+    assert back.joints == motion.joints and back.n_frames == motion.n_frames == 494
     assert back.positions.tobytes() == motion.positions.tobytes()
-    assert np.array_equal(back.valid, motion.valid) and back.rate_hz == pytest.approx(100.0)
+    assert np.array_equal(back.valid, motion.valid) and back.rate_hz == pytest.approx(120.0)
+
+
+def _records(path) -> list:
+    """The records a recorder has flushed to ``path`` so far (none before its header)."""
+    try:
+        return list(SessionReader.open(path).records())
+    except (FileNotFoundError, FormatError):
+        return []
 
 
 def test_recorder_killed_keeps_everything_up_to_the_kill(tmp_path):
@@ -75,12 +85,14 @@ def test_recorder_killed_keeps_everything_up_to_the_kill(tmp_path):
     out = tmp_path / "rec.session"
     rec = start("record", "-o", str(out), "--connect", ep)
     try:
-        pub.wait_subscribed("frame/", 30)
+        assert pub.wait_subscribed("frame/", 30)
         for k in range(200):
             pub.send_frame(_frame(k))
-            time.sleep(0.001)
+            time.sleep(0.001)  # paced like a driver (not a wait)
         pub.send_status("engine", {"fps": 1})
-        time.sleep(0.3)  # longer than the recorder's flush period (<= 100 ms)
+        # the recorder flushes at least every 100 ms: kill it once all it received is on disk
+        wait_for(lambda: rec.poll() is not None or len(_records(out)) == 201, 30)
+        assert rec.poll() is None, rec.communicate()
         rec.send_signal(signal.SIGKILL)
         rec.wait(10)
     finally:
@@ -112,7 +124,7 @@ def test_recorder_counts_a_restarted_stream_without_false_late_frames(tmp_path):
             pub.send_frame(_frame(k))
         pub.send_frame(_frame(5))               # a really late frame within the second pass
         pub.send_end("p1")
-        time.sleep(0.3)
+        wait_for(lambda: len(_records(tmp_path / "rec.session")) == 43, 10)   # 41 frames, 2 ends
     finally:
         halt.set()
         worker.join(10)
@@ -122,7 +134,7 @@ def test_recorder_counts_a_restarted_stream_without_false_late_frames(tmp_path):
 
 
 def test_replay_republishes_recorded_bytes_with_end_of_stream(tmp_path):
-    motion = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    motion = dribble_shoot()
     path = tmp_path / "s.session"
     save_motion(motion, path)
     sub = Subscriber(ipc(tmp_path, "frames"), ("frame/", "hello/"), bind=True)
@@ -139,7 +151,7 @@ def test_replay_republishes_recorded_bytes_with_end_of_stream(tmp_path):
     first = got[:next(i for i, m in enumerate(got) if m.kind == "end") + 1]
     frames = [m.body for m in first if m.kind == "frame"]
     assert first[0].kind == "hello" and first[0].body["joints"] == list(motion.joints)
-    assert len(frames) == 250 and first[-1].kind == "end"
+    assert len(frames) == 494 and first[-1].kind == "end"
     assert np.stack([f.positions for f in frames]).tobytes() == motion.positions.tobytes()
     assert all(m.capture_ns > 0 for m in first if m.kind == "frame")  # restamped with this host's clock
     sends = [m.send_ns for m in first if m.kind == "frame"]
@@ -148,7 +160,7 @@ def test_replay_republishes_recorded_bytes_with_end_of_stream(tmp_path):
 
 def test_replay_of_a_motion_file_and_missing_file_error(tmp_path):
     sub = Subscriber(ipc(tmp_path, "frames"), ("frame/",), bind=True)
-    proc = start("replay", str(shared_file("optical/opencap-subject4/DJ1.trc")), "--speed", "0",
+    proc = start("replay", str(dribble_shoot_path()), "--speed", "0",
                  "--performer", "coach", "--frames", sub.endpoint)
     try:
         frames = []
@@ -158,7 +170,7 @@ def test_replay_of_a_motion_file_and_missing_file_error(tmp_path):
             if m.kind == "end":
                 break
             frames.append(m)
-        assert len(frames) == 269 and {m.name for m in frames} == {"coach"} and m.name == "coach"
+        assert len(frames) == 494 and {m.name for m in frames} == {"coach"} and m.name == "coach"
     finally:
         out, err = stop(proc)
         sub.close()

@@ -2,7 +2,8 @@
 
 A new comparator holds the normaliser's calibration window (0.5 s) and then releases it in one
 burst, so at start-up the first half second of feedback used to arrive half a second late.
-Here a real-time replay (speed 1, fresh capture stamps) of OpenCap DJAsym1 goes through a real
+Here a real-time replay (speed 1, fresh capture stamps) of a 2.5 s window of the bundled CMU
+02_05 trial (against one 1.5 s cycle of the same trial as the expert) goes through a real
 engine process over ZeroMQ: the outputs older than the stale limit when published are counted,
 not sent; every output is either received or counted; the warm-up is reported per performer and
 the steady-state latency percentiles never include an output the limit would have dropped.
@@ -16,10 +17,9 @@ import pytest
 
 from coach_live.engine.expert import Expert
 from coach_live.engine.offline import compare_motion
-from coach_live.io import load_motion, save_motion
+from coach_live.io import save_motion
 from coach_live.runtime.bus import Subscriber
-from conftest import shared_file
-from _runtime_util import control, finish, ipc, start, stop, wait_for
+from _runtime_util import cmu_expert, cmu_learner, control, finish, ipc, start, stop, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -32,9 +32,8 @@ def _alive(endpoint: str) -> bool:
 
 
 def test_the_calibration_burst_is_dropped_as_stale_and_kept_out_of_latency(tmp_path):
-    expert = Expert.build(load_motion(shared_file("optical/opencap-subject4/DJ1.trc")), "DJ1")
-    expert.save(tmp_path / "dj1.npz")
-    learner = load_motion(shared_file("optical/opencap-subject4/DJAsym1.trc"))
+    cmu_expert(1, tmp_path / "dj1.npz")
+    learner = cmu_learner(1)
     save_motion(learner, tmp_path / "learner.session")
     learner.meta["performer_id"] = "p1"
     with warnings.catch_warnings():

@@ -17,26 +17,21 @@ import pytest
 from coach_live import wire
 from coach_live.engine.expert import Expert
 from coach_live.engine.offline import compare_motion
-from coach_live.io import load_motion
 from coach_live.model import Feedback, Frame, Motion
 from coach_live.runtime.bus import Subscriber
 from coach_live.runtime.engine_proc import EngineProcess
 from coach_live.runtime.limits import EngineLimits
 from coach_live.runtime.stats import SequenceTracker
-from conftest import shared_file
-from _runtime_util import ipc, join
-
-DATA = "optical/opencap-subject4/"
+from _runtime_util import cmu_expert, cmu_learner, ipc, join
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
-    """Expert DJ1 (a file) and learner DJAsym1 (real OpenCap data)."""
+    """Expert cmu1 (a file) and learner 1: real CMU 02_05 data bundled with the package."""
     d = tmp_path_factory.mktemp("streams")
-    Expert.build(load_motion(shared_file(f"{DATA}DJ1.trc")), "DJ1").save(d / "dj1.npz")
-    return {"expert": d / "dj1.npz", "learner": load_motion(shared_file(f"{DATA}DJAsym1.trc"))}
+    return {"expert": cmu_expert(1, d / "cmu1.npz"), "learner": cmu_learner(1)}
 
 
 @pytest.fixture

@@ -222,7 +222,7 @@ def test_live_source_locks_onto_the_first_performer_and_keeps_updating(tmp_path)
         for k in range(400):
             fb.performer_id, fb.seq = ("p1", k) if src.performer is None or k % 2 else ("p2", k)
             pub.send_feedback(fb)
-            time.sleep(0.003)
+            time.sleep(0.003)  # paced like an engine's output (not a wait): the loop ends on what it saw
             got = src.poll()
             if got is not None:
                 seen.append((got.performer_id, got.seq))
@@ -239,9 +239,8 @@ def test_keyed_viewer_receives_from_a_keyed_engine_and_an_unkeyed_one_waits(tmp_
     """A real engine with CurveZMQ server keys: the viewer source with the session's client keys
     gets feedback and its control requests take effect; one without keys gets nothing (its HUD
     says it is waiting for data) and its control requests go unanswered."""
-    from conftest import shared_file
+    from _bundled import dribble_shoot
     from coach_live.engine.expert import Expert
-    from coach_live.io import load_motion
     from coach_live.runtime.bus import Publisher
     from coach_live.runtime.engine_proc import EngineProcess
     from coach_live.runtime.security import generate_keys, load_keys
@@ -249,8 +248,8 @@ def test_keyed_viewer_receives_from_a_keyed_engine_and_an_unkeyed_one_waits(tmp_
 
     generate_keys(tmp_path / "keys", ("viewer",))
     server, client = load_keys(tmp_path / "keys", "server"), load_keys(tmp_path / "keys", "client", "viewer")
-    motion = load_motion(shared_file("optical/opencap-subject4/DJ1.trc"))
-    expert = Expert.build(motion, "dj1").save(tmp_path / "dj1.npz")
+    motion = dribble_shoot()                                # the bundled CMU recording
+    expert = Expert.build(motion, "dribble").save(tmp_path / "dribble.npz")
     eps = {k: _endpoint(tmp_path, k) for k in ("frames", "feedback", "control")}
     engine = EngineProcess(str(expert), frames=eps["frames"], feedback=eps["feedback"],
                            control=eps["control"], server_keys=server, mirror_frames=False)

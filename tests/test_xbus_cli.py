@@ -1,4 +1,7 @@
-"""``coach-live simulate xbus`` and ``coach-live drive xbus`` as processes, frames over ZeroMQ."""
+"""``coach-live simulate xbus`` and ``coach-live drive xbus`` as processes, frames over ZeroMQ.
+
+The simulated sensors follow the bundled CMU dribble-and-shoot (494 frames, short to
+synthesise); the bundled wheelchair racing (upper body only) is the recording that lacks segments."""
 
 from __future__ import annotations
 
@@ -12,6 +15,8 @@ import pytest
 
 from conftest import shared_file
 from coach_live.runtime.bus import Subscriber
+
+DRIBBLE = "optical/cmu/cmu_dribble_shoot_basketball.c3d"
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,7 +37,7 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def test_simulator_and_driver_processes_publish_frames(tmp_path):
-    trc = shared_file("optical/opencap-subject4/DJ1.trc")
+    trc = shared_file(DRIBBLE)
     link = tmp_path / "mti"
     segs = ("pelvis", "trunk", "r_thigh", "l_thigh")
     sim = _cli("simulate", "xbus", str(trc), "--link", str(link), "--segments", ",".join(segs),
@@ -64,7 +69,7 @@ def test_simulator_and_driver_processes_publish_frames(tmp_path):
 
 
 def test_bus_simulator_and_driver_processes(tmp_path):
-    trc = shared_file("optical/opencap-subject4/DJ1.trc")
+    trc = shared_file(DRIBBLE)
     link = tmp_path / "bus"
     segs = "pelvis,r_thigh,l_thigh"
     sim = _cli("simulate", "xbus", str(trc), "--link", str(link), "--segments", segs, "--bus", "--loop")
@@ -108,10 +113,10 @@ def test_user_errors_are_one_line(args, message):
 
 @pytest.mark.parametrize("segments, message", [
     ("pelvis,tail", "unknown segment(s) tail"),
-    ("r_hand", "lacks the joints to build segment(s) r_hand"),   # DJ1 has no hand markers
+    ("r_thigh", "lacks the joints to build segment(s) r_thigh"),   # racing has no leg markers
 ])
 def test_bad_simulator_segments_are_one_line(segments, message):
-    trc = shared_file("optical/opencap-subject4/DJ1.trc")
+    trc = shared_file("optical/kineticstoolkit/racing_full.c3d")
     p = _cli("simulate", "xbus", str(trc), "--segments", segments, env={**os.environ})
     out, err = p.communicate(timeout=60)
     assert p.returncode == 2
