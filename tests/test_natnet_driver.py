@@ -42,12 +42,23 @@ def _collect(driver: NatNetDriver, n: int, timeout_s: float = 20.0, until=None) 
 
 
 def _driver(**kw) -> NatNetDriver:
-    """A driver on 127.0.0.1 whose socket buffers 4 MiB (the kernel's default, about 200 KiB, is
-    0.2 s of this stream at 4x): on a loaded test machine a stalled test process would otherwise
-    lose datagrams in the kernel, which these tests would count as the simulator's faults."""
-    driver = NatNetDriver("127.0.0.1", **kw)
-    driver.client._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-    return driver
+    """A driver on 127.0.0.1 (its socket asks for a 4 MiB receive buffer, so a stall of this test
+    process loses nothing in the kernel that these tests would count as the simulator's faults)."""
+    return NatNetDriver("127.0.0.1", **kw)
+
+
+def test_the_driver_socket_buffers_seconds_of_a_stream():
+    """The kernel's default receive buffer (about 200 KiB) is 0.2 s of a 4x stream; the client asks
+    for RECEIVE_BUFFER (Linux reports twice what was granted, capped by net.core.rmem_max)."""
+    from drivers.natnet.client import RECEIVE_BUFFER
+
+    driver = _driver()
+    try:
+        granted = driver.client._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        cap = int(open("/proc/sys/net/core/rmem_max").read())
+        assert granted >= 2 * min(RECEIVE_BUFFER, cap) and RECEIVE_BUFFER >= 4 << 20
+    finally:
+        driver.close()
 
 
 def _server(rec: Recording, **kw) -> NatNetServer:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -60,8 +59,6 @@ def _live(expert: Expert, rec: Recording, n: int) -> tuple[list, NatNetDriver]:
     out: list = []
     with NatNetServer(rec, command_port=0, data_port=0, speed=4.0, wait_for_client=True).start() as server, \
             NatNetDriver("127.0.0.1", command_port=server.command_port) as driver:
-        # a 4 MiB socket buffer (as in test_natnet_driver): a stall of this test process loses nothing
-        driver.client._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         got, deadline = 0, time.monotonic() + 30
         while got < n and time.monotonic() < deadline:
             for frame in driver.read(0.05):

@@ -74,6 +74,7 @@ class NatNetClient:
         self.generation = 0
         self._frame_generation: int | None = None
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        _widen_receive_buffer(self._sock)
         self._sock.bind((local or ("127.0.0.1" if self.server_ip.startswith("127.") else ""), 0))
         self._sock.setblocking(False)
         self._socks = [self._sock]
@@ -216,10 +217,25 @@ class NatNetClient:
             s.close()
 
 
+#: Receive buffer asked for on the data sockets (bytes).  The kernel's default (about 200 KiB on
+#: Linux) holds about 0.2 s of a large Motive stream, so a driver stalled that long (a GC pause, a
+#: busy machine) lost frames; 4 MiB holds seconds.  The kernel caps it at ``net.core.rmem_max``.
+RECEIVE_BUFFER = 4 << 20
+
+
+def _widen_receive_buffer(sock: socket.socket) -> None:
+    """Ask for :data:`RECEIVE_BUFFER`; a kernel that refuses keeps its default (best effort)."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+    except OSError:
+        pass
+
+
 def _multicast_socket(group: str, port: int, local: str) -> socket.socket:
     """Data socket for Motive's multicast stream (joins ``group`` on ``local``'s interface)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    _widen_receive_buffer(s)
     try:
         s.bind(("", port))
         mreq = socket.inet_aton(group) + socket.inet_aton(local or "0.0.0.0")
