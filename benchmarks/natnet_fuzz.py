@@ -4,6 +4,8 @@
 
 Mutations start from the real Motive captures and from rich frames/MODELDEFs of every bitstream
 2.5–4.2 (see ``tests/_natnet_util.py``).  Exit code 1 if any other exception escapes.
+``python benchmarks/fuzz.py --target natnet`` feeds the same packets (one child process, crash
+containment, memory) beside the other targets; this script adds counts per message id.
 """
 
 from __future__ import annotations

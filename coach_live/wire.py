@@ -395,7 +395,9 @@ def load_json(raw: bytes, what: str, *, max_bytes: int = MAX_JSON_BYTES,
               max_depth: int = MAX_JSON_DEPTH) -> Any:
     """Parse UTF-8 JSON text received from a peer; DecodeError (one line) when it is not JSON,
     longer than ``max_bytes`` or nested deeper than ``max_depth`` (checked before parsing, so a
-    ``[[[[...]]]]`` thousands deep never reaches the recursive parser)."""
+    ``[[[[...]]]]`` thousands deep never reaches the recursive parser).  A number Python will
+    not convert (an integer of more than ``sys.get_int_max_str_digits()`` digits raises a
+    plain ValueError inside the parser) is refused the same way."""
     if len(raw) > max_bytes:
         raise DecodeError(f"{what} is {len(raw)} bytes of JSON, more than the {max_bytes} accepted")
     depth = deepest = 0
@@ -406,8 +408,8 @@ def load_json(raw: bytes, what: str, *, max_bytes: int = MAX_JSON_BYTES,
         raise DecodeError(f"{what} nests JSON {deepest} levels deep, more than the {max_depth} accepted")
     try:
         return json.loads(str(raw, "utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError(f"{what} is not JSON ({exc})") from None
+    except ValueError as exc:  # not UTF-8, not JSON, or an integer of more than 4300 digits
+        raise DecodeError(f"{what} is not JSON ({(str(exc).splitlines() or [''])[0][:200]})") from None
 
 
 def _read_json(r: _Reader) -> dict:

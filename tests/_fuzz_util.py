@@ -1,10 +1,14 @@
-"""File-reader fuzzing shared by ``tests/test_c3d_fuzz.py`` and ``benchmarks/fuzz.py``.
+"""Fuzzing shared by the fuzz tests and ``benchmarks/fuzz.py``: mutated real inputs per target.
 
-A :class:`Target` makes mutated inputs from real files and feeds one to its reader; the outcome
-is "ok", "refused" (the reader's own error type, message in ``error``) or "uncaught" (anything
-else, the traceback's last line in ``error``).  :data:`TARGETS` maps names to targets; another
-input (wire, natnet, xbus, joycon, dualsense, engine messages) is one more entry there.
-Seeds make every run reproducible.
+A :class:`Target` makes mutated inputs from real files or from the simulators' and encoders'
+output and feeds one to the code under test; the outcome is "ok", "refused" (the code's own
+error type, or a drop it counted, message in ``error``) or "uncaught" (anything else: the
+exception's type, message and where it was raised in ``error``).  :data:`TARGETS` maps names to
+targets: the file readers here (c3d, trc, csv), NatNet (``tests/_natnet_sessions.py``: the
+driver path; :mod:`_fuzz_devices`: ``protocol.decode``), the device drivers (xbus, joycon,
+dualsense: :mod:`_fuzz_devices`) and the runtime (wire decoder, engine message and control
+handling: :mod:`_fuzz_runtime`).  Seeds make every run reproducible: inputs are a function of
+(count, seed) only, so a batch resumed after a crash regenerates the same ones.
 """
 
 from __future__ import annotations
@@ -112,37 +116,212 @@ def mutate_text(text: str, rng: random.Random) -> tuple[str, str]:
     return f"{kind}@{i}", ("\r\n" if rng.random() < 0.1 else "\n").join(lines)
 
 
-def _run(reader: Callable[[Path], object], data: bytes, suffix: str,
-         allowed: tuple[type[BaseException], ...]) -> tuple[str, str]:
-    """Feed ``data`` (as a file with ``suffix``) to ``reader``, then to ``load_motion``."""
+def uncaught(exc: BaseException) -> str:
+    """One line naming an exception that should not have escaped: type, message, where raised."""
     import traceback
 
+    where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+    at = f" at {Path(where.filename).name}:{where.lineno} ({where.name})" if where else ""
+    text = (str(exc).splitlines() or [""])[0][:300]
+    return f"{type(exc).__name__}: {text}{at}"
+
+
+def guarded(run: Callable[[bytes], tuple[str, str]],
+            allowed: tuple[type[BaseException], ...]) -> Callable[[bytes], tuple[str, str]]:
+    """``run`` with ``allowed`` exceptions as "refused" and any other as "uncaught"."""
+    def wrapped(data: bytes) -> tuple[str, str]:
+        try:
+            return run(data)
+        except allowed as exc:
+            return "refused", (str(exc).splitlines() or [""])[0]
+        except Exception as exc:  # noqa: BLE001 - what the fuzzer hunts for
+            return "uncaught", uncaught(exc)
+    return wrapped
+
+
+_U32 = struct.Struct("<I")
+
+
+def pack(records: list[bytes]) -> bytes:
+    """Records (datagrams, reports, messages) as one input: ``u32 length, bytes`` each."""
+    return b"".join(_U32.pack(len(r)) + r for r in records)
+
+
+def unpack(data: bytes) -> list[bytes]:
+    """The records of :func:`pack`; a record cut short is taken as it is."""
+    out, off = [], 0
+    while off + 4 <= len(data):
+        n = _U32.unpack_from(data, off)[0]
+        out.append(data[off + 4:off + 4 + n])
+        off += 4 + n
+    return out
+
+
+#: Values a mutation writes over an integer field (counts, lengths, ids): the edges of each width.
+ODD_INTS = (0, 1, 2, 0x7F, 0x80, 0xFF, 0x100, 0x7FFF, 0x8000, 0xFFFF, 0x10000, 0x7FFFFFFF, 0x80000000,
+            0xFFFFFFFF)
+
+
+def mutate_bytes(buf: bytes, rng: random.Random, fields: list[tuple[int, int, str]] = (),
+                 n: int | None = None) -> tuple[str, bytes]:
+    """One to four generic mutations of a binary record: bit flips, odd bytes, a random run,
+    insertion, deletion, truncation, extension, and (given ``fields``: (offset, width, "<" or
+    ">")) an integer field set to an edge value.  The label says what was done where."""
+    b = bytearray(buf)
+    done = []
+    for _ in range(n or rng.randint(1, 4)):
+        op = rng.choice(("bit", "bit", "byte", "run", "insert", "delete", "truncate", "extend",
+                         "field", "field"))
+        if op == "field" and not fields:
+            op = "byte"
+        i = rng.randrange(len(b)) if b else 0
+        if not b and op not in ("insert", "extend"):
+            op = "extend"
+        if op == "bit":
+            b[i] ^= 1 << rng.randrange(8)
+        elif op == "byte":
+            b[i] = rng.choice((0, 1, 0x7F, 0x80, 0xFE, 0xFF, b[i] ^ 0xFF, rng.randrange(256)))
+        elif op == "run":
+            k = rng.randint(2, 16)
+            b[i:i + k] = bytes(rng.choice((0, 0xFF, rng.randrange(256))) if rng.random() < 0.5
+                               else rng.randrange(256) for _ in range(len(b[i:i + k])))
+        elif op == "insert":
+            b[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+        elif op == "delete":
+            del b[i:i + rng.randint(1, 8)]
+        elif op == "truncate":
+            del b[i:]
+        elif op == "extend":
+            b += bytes(rng.randrange(256) for _ in range(rng.randint(1, 32)))
+        else:
+            off, width, order = rng.choice(fields)
+            i = off
+            if off + width <= len(b):
+                endian = "little" if order == "<" else "big"
+                v = rng.choice(ODD_INTS + (int.from_bytes(b[off:off + width], endian) + 1,))
+                b[off:off + width] = (v & ((1 << 8 * width) - 1)).to_bytes(width, endian)
+        done.append(f"{op}@{i}")
+    return ",".join(done), bytes(b)
+
+
+def mutate_records(records: list[bytes], rng: random.Random,
+                   mutate_one: Callable[[bytes, random.Random], tuple[str, bytes]],
+                   others: list[list[bytes]] = ()) -> tuple[str, list[bytes]]:
+    """One to three mutations of a sequence of records: one record mutated (``mutate_one``),
+    records dropped, duplicated, swapped, or records of another sequence spliced in."""
+    s = list(records)
+    done = []
+    for _ in range(rng.randint(1, 3)):
+        op = rng.choice(("one", "one", "one", "one", "drop", "dup", "swap", "splice"))
+        i = rng.randrange(len(s)) if s else 0
+        if op == "one" and s:
+            how, s[i] = mutate_one(s[i], rng)
+            op = f"{op}[{how}]"
+        elif op == "drop" and s:
+            del s[i]
+        elif op == "dup" and s:
+            s[i:i] = [s[i]] * rng.choice((1, 1, 2, 50))
+        elif op == "swap" and len(s) > 1:
+            j = rng.randrange(len(s))
+            s[i], s[j] = s[j], s[i]
+        elif op == "splice" and others:
+            other = rng.choice(others)
+            a = rng.randrange(len(other)) if other else 0
+            s[i:i] = other[a:a + rng.randint(1, 8)]
+        done.append(f"{op}@{i}")
+    return ",".join(done), s
+
+
+class _Scratch:
+    """One temporary folder per process for the file readers' inputs (removed at exit)."""
+
+    path: Path | None = None
+
+    @classmethod
+    def file(cls, suffix: str) -> Path:
+        if cls.path is None:
+            import atexit
+            import shutil
+
+            cls.path = Path(tempfile.mkdtemp(prefix="coach-live-fuzz-"))
+            atexit.register(shutil.rmtree, cls.path, True)
+        return cls.path / f"fuzz{suffix}"
+
+
+_MARKERSETS_CACHED = False
+
+
+def _cache_shipped_markersets() -> None:
+    """Parse each shipped marker set once per process: ``load_motion`` otherwise reads and parses
+    every shipped TOML file on each call (about 13 ms; a fuzz input's whole budget).  Sets given
+    by any other path are loaded as before."""
+    global _MARKERSETS_CACHED
+    if _MARKERSETS_CACHED:
+        return
+    from coach_live import markersets
+
+    shipped = markersets.markersets_dir().resolve()
+    load, cache = markersets.load_markerset, {}
+
+    def load_markerset(name_or_path):
+        p = Path(name_or_path)
+        key = p.resolve() if p.suffix == ".toml" else shipped / f"{name_or_path}.toml"
+        if key.parent != shipped or not key.is_file():
+            return load(name_or_path)
+        if key not in cache:
+            cache[key] = load(name_or_path)
+        return cache[key]
+    markersets.load_markerset = load_markerset
+    _MARKERSETS_CACHED = True
+
+
+def _run(reader: Callable[[Path], object], data: bytes, suffix: str,
+         allowed: tuple[type[BaseException], ...]) -> tuple[str, str]:
+    """Feed ``data`` (as a file with ``suffix``) to ``reader``, then to ``load_motion``.
+
+    The file is written once into the process's scratch folder.  ``load_motion`` gets the
+    reader's result instead of reading and parsing the file a second time: the registries'
+    entries for ``reader`` answer with it while ``load_motion`` runs (so a C3D goes to the
+    native parser once per input, not twice), and everything after the reader runs as usual
+    (with the shipped marker sets parsed once: :func:`_cache_shipped_markersets`).
+    """
+    import coach_live.io as cio
     from coach_live.io import load_motion
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / f"fuzz{suffix}"
-        path.write_bytes(data)
-        try:
-            reader(path)
-        except FormatError as exc:
-            return "refused", str(exc)
-        except Exception:  # noqa: BLE001 - what the fuzzer hunts for
-            return "uncaught", traceback.format_exc().strip().splitlines()[-1]
-        try:
-            load_motion(path)
-        except allowed:
-            return "refused", ""
-        except Exception:  # noqa: BLE001
-            return "uncaught", traceback.format_exc().strip().splitlines()[-1]
+
+    _cache_shipped_markersets()
+    path = _Scratch.file(suffix)
+    path.write_bytes(data)
+    try:
+        result = reader(path)
+    except FormatError as exc:
+        return "refused", str(exc)
+    except Exception as exc:  # noqa: BLE001 - what the fuzzer hunts for
+        return "uncaught", uncaught(exc)
+    registries = [r for r in (cio.MARKER_READERS, cio.READERS) if r.get(suffix) is reader]
+    for r in registries:
+        r[suffix] = lambda *_a, **_k: result
+    try:
+        load_motion(path)
+    except allowed as exc:
+        return "refused", str(exc)
+    except Exception as exc:  # noqa: BLE001
+        return "uncaught", uncaught(exc)
+    finally:
+        for r in registries:
+            r[suffix] = reader
     return "ok", ""
 
 
 @dataclass(frozen=True)
 class Target:
     """One fuzz target: ``inputs(count, seed)`` yields (label, bytes) deterministically without
-    running anything (so a batch can resume after a crash); ``run(bytes)`` feeds one input."""
+    running anything (so a batch can resume after a crash); ``run(bytes)`` feeds one input;
+    ``setup()`` (optional) prepares what every input shares (sockets, a loaded expert), once per
+    process and before the first input is timed."""
 
     inputs: Callable[[int, int], Iterator[tuple[str, bytes]]]
     run: Callable[[bytes], tuple[str, str]]
+    setup: Callable[[], None] | None = None
 
 
 def _binary_inputs(suffix: str) -> Callable[[int, int], Iterator[tuple[str, bytes]]]:
@@ -190,6 +369,14 @@ def _synthetic_trc() -> str:
     return "\n".join(head + rows) + "\n"
 
 
+def _lazy(module: str, name: str) -> Callable:
+    """``module.name``, imported at the first call (so listing the targets imports no target)."""
+    def call(*args, **kwargs):
+        import importlib
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+    return call
+
+
 def _targets() -> dict[str, Target]:
     import _natnet_sessions as natnet_sessions
     from coach_live.io.c3d import read_c3d
@@ -198,10 +385,20 @@ def _targets() -> dict[str, Target]:
 
     def reader_run(reader: Callable[[Path], object], suffix: str) -> Callable[[bytes], tuple[str, str]]:
         return lambda data: _run(reader, data, suffix, (FormatError, MarkerSetError))
+
+    def lazy(module: str, prefix: str, setup: bool = False) -> Target:
+        return Target(_lazy(module, f"{prefix}_inputs"), _lazy(module, f"{prefix}_run"),
+                      _lazy(module, f"{prefix}_setup") if setup else None)
     return {"c3d": Target(_binary_inputs(".c3d"), reader_run(read_c3d, ".c3d")),
             "trc": Target(_text_inputs(_trc_sources), reader_run(read_trc, ".trc")),
             "csv": Target(_text_inputs(_csv_sources), reader_run(read_csv, ".csv")),
-            "natnet_driver": Target(natnet_sessions.inputs, natnet_sessions.run)}
+            "natnet": lazy("_fuzz_devices", "natnet"),
+            "natnet_driver": Target(natnet_sessions.inputs, natnet_sessions.run),
+            "xbus": lazy("_fuzz_devices", "xbus"),
+            "joycon": lazy("_fuzz_devices", "joycon"),
+            "dualsense": lazy("_fuzz_devices", "dualsense"),
+            "wire": lazy("_fuzz_runtime", "wire", setup=True),
+            "engine": lazy("_fuzz_runtime", "engine", setup=True)}
 
 
 TARGETS: dict[str, Target] = _targets()

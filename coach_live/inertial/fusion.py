@@ -9,6 +9,7 @@ timestamps, never from a nominal rate.  Every estimate is returned in ENU (Z up)
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -25,6 +26,11 @@ _Q_NWU_TO_ENU = matrix_to_quat(NWU_TO_ENU)
 #: q ↦ q_NWU→ENU ⊗ q as a matrix acting on row vectors (one matmul for a whole suit).
 _LEFT_NWU_TO_ENU = quat_mul(_Q_NWU_TO_ENU, np.eye(4))
 _MAX_DT = 0.5  # a longer gap (reconnect) restarts integration instead of one huge step
+
+
+def _shows_up(acc: np.ndarray) -> bool:
+    """Whether an accelerometer reading can tell which way is up (not zero, norm finite)."""
+    return 0.0 < float(np.linalg.norm(acc)) < math.inf
 
 
 def initial_orientation(acc: np.ndarray, mag: np.ndarray | None = None) -> np.ndarray:
@@ -112,7 +118,14 @@ def madgwick_step(q: np.ndarray, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarr
     qdot = 0.5 * np.stack([-x * gx - y * gy - z * gz, w * gx + y * gz - z * gy,
                            w * gy - x * gz + z * gx, w * gz + x * gy - y * gx], -1) - k[:, None] * grad
     out = q + qdot * dt[:, None]
-    return out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+    # normalised after scaling by the largest component, so that a huge but finite rate (a
+    # corrupt sample that passed as finite) cannot overflow the norm; a step that is not
+    # finite even so is skipped (the orientation holds) instead of turning NaN for good
+    big = np.max(np.abs(out), axis=1)
+    ok_step = np.isfinite(big) & (big > 0)
+    out = out / np.where(ok_step, big, 1.0)[:, None]
+    out = out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+    return np.where(ok_step[:, None], out, q)
 
 
 class SuitMadgwick:
@@ -130,9 +143,11 @@ class SuitMadgwick:
         new = ~self.started
         if new.any():
             for i in np.flatnonzero(new):
+                if not _shows_up(acc[i]):  # no gravity reading yet (an IMU that reads zeros):
+                    continue               # start at the first one that shows which way is up
                 q_enu = initial_orientation(acc[i], None if mag is None else mag[i])
                 self.q_nwu[i] = quat_mul(quat_conj(_Q_NWU_TO_ENU), q_enu)
-            self.started[new] = True
+                self.started[i] = True
         dt = t - self.last_t
         dt = np.where(new | (dt <= 0) | (dt > _MAX_DT), 0.0, dt)
         self.last_t = t
@@ -176,9 +191,14 @@ class OrientationFilter:
         dt = None if self._last_t is None else sample.time_s - self._last_t
         self._last_t = sample.time_s
         if self._q_int is None or dt is None or dt <= 0 or dt > _MAX_DT:
-            self._q_int = initial_orientation(acc, mag)
-            if self.method == "ekf" and self._impl is None:
-                self._impl = _make_ekf(acc, mag, self.gain)
+            if _shows_up(acc):
+                self._q_int = initial_orientation(acc, mag)
+                if self.method == "ekf" and self._impl is None:
+                    self._impl = _make_ekf(acc, mag, self.gain)
+            elif self._q_int is None:  # no gravity reading yet: level until one arrives
+                self._last_t = None
+                self.q = np.array([1.0, 0.0, 0.0, 0.0])
+                return self.q
         else:
             f = self._impl
             if self.method == "mahony":

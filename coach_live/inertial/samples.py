@@ -6,7 +6,10 @@ every segment it touches (``quat_to_matrix`` normalises, so a zero or NaN quater
 into NaN joint centres).  :func:`check_sample` therefore renormalises a quaternion whose norm is
 within :data:`QUAT_NORM_TOLERANCE` of 1 (float32 and fixed-point rounding, a few parts per
 million on a real MTi) and refuses the sample otherwise, as it refuses non-finite signals or
-sample times; the drivers count what it refuses as decode errors and drop it.
+sample times; the drivers count what it refuses as decode errors and drop it.  A sample must
+also carry what the orientation filter needs: a quaternion, or both accelerometer and gyroscope
+(an Xbus message that holds neither, e.g. only counters, would otherwise stop the driver with a
+ValueError from the filter).
 """
 
 from __future__ import annotations
@@ -24,11 +27,14 @@ QUAT_NORM_TOLERANCE = 0.01
 
 def check_sample(sample: ImuSample) -> ImuSample:
     """``sample`` with its quaternion renormalised; :class:`DecodeError` when its time, a signal
-    or its quaternion is not finite, a signal is not a 3-vector, or the quaternion is not unit
-    within :data:`QUAT_NORM_TOLERANCE`."""
+    or its quaternion is not finite, a signal is not a 3-vector, the quaternion is not unit
+    within :data:`QUAT_NORM_TOLERANCE`, or it has neither a quaternion nor acc and gyr."""
     where = f"IMU sample from '{sample.sensor_id}'"
     if not math.isfinite(sample.time_s):
         raise DecodeError(f"{where} has sample time {sample.time_s!r}; dropped")
+    if sample.quat is None and (sample.acc is None or sample.gyr is None):
+        raise DecodeError(f"{where} has neither a quaternion nor accelerometer and gyroscope readings "
+                          "(check the device's output configuration); dropped")
     for name in ("acc", "gyr", "mag"):
         value = getattr(sample, name)
         if value is None:

@@ -401,7 +401,8 @@ class EngineProcess:
                                           f"{', '.join(sorted(self._commands))}"}
         try:
             return {"ok": True, **handler(request)}
-        except (CoachLiveError, ValueError, TypeError, KeyError) as exc:
+        except (CoachLiveError, ValueError, TypeError, KeyError, ArithmeticError) as exc:
+            # ArithmeticError: float() of an integer too large for a float (OverflowError)
             return {"ok": False, "error": str(exc)}
 
     def _targets(self, req: dict) -> list[_Performer]:

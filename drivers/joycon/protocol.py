@@ -147,6 +147,8 @@ class ImuCalibration:
         if any(c == o for c, o in zip(cal.acc_coeff + cal.gyro_coeff, cal.acc_origin + cal.gyro_offset)):
             raise DecodeError("IMU calibration has a coefficient equal to its offset (divisor 0); "
                               "the SPI flash is blank or corrupt")
+        if 0 in cal.acc_coeff + cal.gyro_coeff:  # every reading would scale to 0 (a divide by 0 here)
+            raise DecodeError("IMU calibration has a zero coefficient; the SPI flash is blank or corrupt")
         return cal
 
     def to_bytes(self) -> bytes:
