@@ -318,6 +318,18 @@ def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, orde
     return True
 
 
+@kernel
+def _normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
+                   bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray,
+                   out: np.ndarray) -> tuple[bool, float]:
+    """:func:`_retarget_place` into ``out`` and, when it succeeds, the raw pose's
+    :func:`leg_length_one`: a stream's every frame in one compiled call.  (False, NaN) when
+    the frame needs the full path (a joint invalid or not finite, a zero bone)."""
+    if not _retarget_place(pos, valid, parent, order, bone_len, rotation, translation, out):
+        return False, math.nan
+    return True, leg_length_one(pos, valid, chains)
+
+
 _EYE, _ZERO = np.eye(3), np.zeros(3)
 
 
@@ -333,6 +345,13 @@ class _Kernel:
         self.root = _root_index(reference.parents)
         self.torso = _torso_mask(reference.joints)
         self.tree = _Tree(reference.parents, reference.lengths)
+        #: a complete frame is retargeted and placed in one compiled call (:meth:`apply_one`)
+        self.compiled = placement in ("once", "repetition") and retarget_bones and self.tree.all_finite
+
+    def rigid(self, cal: Calibration) -> tuple[np.ndarray, np.ndarray]:
+        """The rotation and translation applied after retargeting: the calibration's when it is
+        applied here ("once"), else none."""
+        return (cal.rotation, cal.translation) if cal.applied else (_EYE, _ZERO)
 
     def _shape(self, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.retarget_bones:
@@ -358,10 +377,9 @@ class _Kernel:
         call in the common case (placement once or repetition, every joint valid and every bone
         non-zero), falling back to ``apply`` off it."""
         tr = self.tree
-        if self.placement in ("once", "repetition") and self.retarget_bones and tr.all_finite:
+        if self.compiled:
             out = np.empty_like(pos)
-            rotation, translation = (cal.rotation, cal.translation) if cal.applied else (_EYE, _ZERO)
-            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, rotation, translation, out):
+            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, *self.rigid(cal), out):
                 return out, valid.copy()
         out, ok = self.apply(cal, pos[None], valid[None])
         return out[0], ok[0]
@@ -410,6 +428,9 @@ class Normalizer(Stage):
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._same: object = None          # the last joints tuple seen equal to the reference's
         self._legs = leg_chains(reference.joints)
+        self._pose_shape = (len(reference.joints), 3)
+        self._bound: tuple | None = None     # _normalize_one's arguments ...
+        self._bound_to: Calibration | None = None   # ... for this calibration (see _bind)
         self.sizes: list[float] = []
         self.reset()
 
@@ -418,11 +439,17 @@ class Normalizer(Stage):
         self._buffer: list[tuple[Frame, np.ndarray, np.ndarray]] = []
         self._t0: float | None = None
 
+    def _in_order(self, joints: object) -> bool:
+        """Are ``joints`` the reference's, in its order (remembered: the same tuple comes again)?"""
+        if joints is self._same or (isinstance(joints, tuple) and joints == self.reference.joints):
+            self._same = joints
+            return True
+        return False
+
     def _gather(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The frame's positions/valid in the reference's joint order (missing joints invalid)."""
         key = frame.joints
-        if key is self._same or (isinstance(key, tuple) and key == self.reference.joints):   # no gather needed
-            self._same = key
+        if self._in_order(key):                          # no gather needed
             pos = np.array(frame.positions, dtype=np.float64)
             if math.isfinite(pos.sum()):                 # all finite (an overflow only takes the long way)
                 return pos, np.array(frame.valid, dtype=bool)
@@ -444,6 +471,38 @@ class Normalizer(Stage):
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
                      out, ok, frame.source, est)
 
+    def _emit_complete(self, frame: Frame) -> Frame | None:
+        """:meth:`_emit` of a calibrated stream's usual frame in one compiled call: joints in the
+        reference's order, every one valid and finite, no bone of zero length (and a placement
+        that :attr:`_Kernel.compiled` covers); None for any other frame, which takes the full path
+        (the same numbers)."""
+        if self.calibration is not self._bound_to:
+            self._bind(self.calibration)
+        args = self._bound
+        if args is None or not (frame.joints is self._same or self._in_order(frame.joints)):
+            return None
+        pos = np.asarray(frame.positions, dtype=np.float64)
+        valid = np.asarray(frame.valid, dtype=bool)
+        shape = self._pose_shape
+        if pos.shape != shape or valid.shape != shape[:1]:
+            return None
+        out = np.empty(shape)
+        done, size = _normalize_one(pos, valid, *args, out)
+        if not done:
+            return None
+        self.sizes = [size]
+        est = None if frame.estimated is None else self._estimated(frame)
+        return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
+                     out, valid.copy(), frame.source, est)
+
+    def _bind(self, cal: Calibration) -> None:
+        """The constant arguments of :func:`_normalize_one` under calibration ``cal`` (None when
+        the placement takes the full path), bound once per calibration."""
+        kern = self._kernel
+        tr = kern.tree
+        self._bound = (tr.parent, tr.order, tr.bone_len, *kern.rigid(cal), self._legs) if kern.compiled else None
+        self._bound_to = cal
+
     def _estimated(self, frame: Frame) -> np.ndarray:
         """The frame's ``estimated`` flags in the reference's joint order (missing joints: not estimated)."""
         if frame.joints is self._same or tuple(frame.joints) == self.reference.joints:   # same order
@@ -460,6 +519,10 @@ class Normalizer(Stage):
         return out
 
     def update(self, frame: Frame) -> list[Frame]:
+        if self.calibration is not None:
+            out = self._emit_complete(frame)
+            if out is not None:
+                return [out]
         self.sizes = []
         pos, valid = self._gather(frame)
         if self.calibration is not None:

@@ -35,6 +35,8 @@ from ..jit import kernel
 from ..stage import Stage
 
 _INF = np.inf
+_F8 = np.dtype(np.float64)
+_new_tuple = tuple.__new__                                   # a NamedTuple from its values, as _make does
 _LOSSES = {"truncated": 0, "squared": 1, "euclidean": 2}     # the loss codes the kernels take
 
 
@@ -370,13 +372,15 @@ class OnlineAligner(Stage):
     def update(self, item: np.ndarray | tuple[np.ndarray, np.ndarray | None]) -> list[Match]:
         x, valid = (item if isinstance(item, tuple) else (item, None))
         cost = self.cost
-        x = np.asarray(x, dtype=np.float64)
+        if type(x) is not np.ndarray or x.dtype is not _F8:       # (every frame: cheaper than asarray)
+            x = np.asarray(x, dtype=np.float64)
         if x.shape != cost.pose_shape or (valid is not None and len(valid) != cost.n_joints):
             cost.check(x, valid)                       # raises, saying what is wrong
         f = _align_step(x, cost.all_valid if valid is None else valid, *self._args)
         if f < 0:
             return []
-        return [Match(int(self._state[0]) - self.lag, f, float(self._offset[0]))]
+        # Match(...) without the Python-level __new__ (one per frame)
+        return [_new_tuple(Match, (self._state.item(0) - self.lag, f, self._offset.item(0)))]
 
     def finish(self) -> list[Match]:
         """With a lag, the last ``lag`` frames, backtracked from the final best cell."""
@@ -397,7 +401,8 @@ class OnlineAligner(Stage):
     def live_frame(self) -> int:
         """The expert frame the newest learner frame matches now (the column's best cell, before
         the lag's smoothing); −1 before the first frame."""
-        return int(self._state[3]) if self._state[0] >= 0 else -1
+        state = self._state
+        return state.item(3) if state.item(0) >= 0 else -1
 
     @property
     def final_distance(self) -> float:

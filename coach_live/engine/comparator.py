@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
@@ -45,7 +46,7 @@ from .align import OnlineAligner
 from .config import EngineConfig
 from .directive import Directive
 from .expert import Expert
-from .placement import RepetitionPlacement
+from .placement import RepetitionPlacement, place_into
 from .reps import RepetitionTracker, rep_score
 from .spline import BSplineResampler
 from .temporal import TemporalAnalyzer
@@ -76,6 +77,8 @@ class Comparator:
         n = expert.n_frames
         self._expert_pos = np.nan_to_num(expert.positions)
         self._expert_vel = np.nan_to_num(expert.velocity)
+        # each expert frame's pose and velocity, as the views a Feedback carries (made once, not per frame)
+        self._expert_frames = list(zip(self._expert_pos, self._expert_vel))
         self.normalizer = Normalizer(expert.reference, calibration_s=cfg.calibration_s,
                                      placement=cfg.placement, retarget=cfg.retarget)
         self.spline = BSplineResampler(expert.rate_hz, 3 * j + 1)     # + the learner's leg length
@@ -250,10 +253,7 @@ class Comparator:
             self._begin_placement()
         self._last_seq, self._last_capture = nf.seq, nf.capture_ns
         y, v = self._y, self._v
-        y[:-1] = nf.positions.reshape(-1)
-        y[-1] = size
-        v[:-1].reshape(-1, 3)[:] = nf.valid[:, None]
-        v[-1] = math.isfinite(size)
+        _pack(nf.positions, nf.valid, float(size), y, v)
         return (float(nf.time_s), y, v)
 
     def _begin_placement(self) -> None:
@@ -273,20 +273,28 @@ class Comparator:
         return self._counts["frames_out"] + len(self._meta)
 
     def _resampled(self, items: list) -> list[Feedback]:
+        """The spline's outputs through placement, the tracker and the aligner; the feedback
+        they complete."""
         out: list[Feedback] = []
         j = len(self.joints)
+        placement = self.placement
         for k, t_k, y, v in items:
             pose = y[:-1].reshape(j, 3)
-            size = float(y[-1]) if v[-1] else math.nan
-            valid = self._all_joints if v[:-1].all() else v[:-1].reshape(j, 3).all(axis=1)
-            time_s = float(t_k) - (self._t_first or 0.0)
+            if placement is None:
+                placed = pose
+                size, complete = _unpack(y, v)
+            else:
+                if k == 0:
+                    placement.level(pose, self._expert_pos[self._start])
+                placed = np.empty((j, 3))        # placement.apply(pose), in the same compiled call
+                size, complete = _unpack_placed(y, v, placement.root, placement.rotation, placement.scale,
+                                                placement.anchor, placement.translation, placed)
+            valid = self._all_joints if complete else v[:-1].reshape(j, 3).all(axis=1)
+            time_s = t_k - (self._t_first or 0.0)
             self._last_time = time_s
-            if self.placement is not None and k == 0:
-                self.placement.level(pose, self._expert_pos[self._start])
-            if self.placement is not None and not valid[0]:
+            if placement is not None and not complete and not valid[0]:
                 valid = self._no_joints              # nothing is placed without its root
-            placed = pose if self.placement is None else self.placement.apply(pose)
-            version = -1 if self.placement is None else self.placement.version
+            version = -1 if placement is None else placement.version
             if self._prev_placed is None:
                 self._prev_placed = placed
             ru = self.reps.update((placed, self._progress))[0]
@@ -295,9 +303,10 @@ class Comparator:
             if self._between:
                 if self._back_at_start(placed, valid, ru.realign or ru.started or leaving):
                     self._restart(k)
-            elif self._next_begins(placed, valid, ru.realign):
+            elif ru.realign and self._next_begins(placed, valid):
                 out += self._end_repetition(started=True)   # the next one begins at the start pose
-            self._rep_events(ru, time_s)
+            if ru.started or ru.ended:
+                self._rep_events(ru, time_s)
             self._prev_placed = placed
             if self._between:
                 if self.placement is not None and self.placement.version != version:
@@ -307,18 +316,21 @@ class Comparator:
                 continue
             self._meta.append((k, self._last_seq, self._last_capture, self._performer, time_s, pose, valid, size,
                                placed, version))
-            out += self._aligned(self.aligner.update((placed, valid)))
+            matches = self.aligner.update((placed, valid))
+            if matches:
+                out += self._aligned(matches)
             self._segment_frames += 1
             if self._segment_frames > 2 and self.aligner.live_frame >= self._last - 1:
                 out += self._end_repetition(started=False)  # the expert's end is reached
         return out
 
-    def _next_begins(self, placed: np.ndarray, valid: np.ndarray, realign: bool) -> bool:
-        """Inside a repetition: does the next one begin before the match reached the expert's
-        end?  When the tracker says so (``realign``) near the end, or with the learner back in
-        the start pose (a repetition cut short); never just after the alignment began."""
+    def _next_begins(self, placed: np.ndarray, valid: np.ndarray) -> bool:
+        """Inside a repetition, the tracker saying a new attempt begins (``realign``): does the
+        next one begin before the match reached the expert's end?  Near the end, or with the
+        learner back in the start pose (a repetition cut short); never just after the alignment
+        began."""
         live = self.aligner.live_frame
-        if not realign or live - self.expert.lead_in <= self._end_zone:
+        if live - self.expert.lead_in <= self._end_zone:
             return False
         return self._last - live <= self._end_zone or self._rms_start(placed, valid) <= self._near_m
 
@@ -390,7 +402,8 @@ class Comparator:
         return out
 
     def _rep_events(self, ru, time_s: float) -> None:
-        """Events of one tracker update: the repetitions that ended, then the one that starts."""
+        """Events of one tracker update: the repetitions that ended, then the one that starts
+        (called only for an update that has either)."""
         pid = self._performer
         rate = self.expert.rate_hz
         for rep, start, end, dist, score in ru.ended:
@@ -403,14 +416,18 @@ class Comparator:
             self._events.append(RepetitionEvent(pid, ru.rep_id, "start", time_s, time_s))
 
     def _aligned(self, matches: list) -> list[Feedback]:
+        """The feedback of the output frames the aligner's ``matches`` settle, oldest first."""
         out = []
+        placement = self.placement
         for m in matches:
             k, seq, cap, pid, time_s, pose, valid, size, placed, version = self._meta.popleft()
-            if self.placement is not None:
-                self.placement.observe(pose, valid, size, m.expert_frame)
+            i = m.expert_frame
+            if placement is not None:
+                if placement.fitting:
+                    placement.observe(pose, valid, size, i)
                 # placed as it entered, unless the fit has moved since
-                pose = placed if self.placement.version == version else self.placement.apply(pose)
-            out.append(self._feedback(k, seq, cap, pid, time_s, pose, valid, m.expert_frame))
+                pose = placed if placement.version == version else placement.apply(pose)
+            out.append(self._feedback(k, seq, cap, pid, time_s, pose, valid, i))
         return out
 
     def _between_feedback(self, k: int, seq: int, cap: int, pid: str, time_s: float, pose: np.ndarray,
@@ -431,40 +448,85 @@ class Comparator:
         score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
         origin, vector, _, _ = agg.arrays(pose, diff)
         hidden = np.zeros(len(agg.names), dtype=bool)
-        return Feedback(performer_id=pid, seq=seq, frame=k, time_s=time_s, capture_ns=cap, expert_frame=i,
-                        joints=self.joints, learner=pose, expert=e, expert_velocity=self._expert_vel[i],
-                        diff=diff, distance=dist, tempo=self._ones.copy(), timing=self._oks.copy(),
-                        enabled=agg.enabled.copy(), rep_id=self._rep_id, progress=self._progress, score=score,
-                        level=agg.level, sensitivity=agg.sensitivity_m,
-                        arrows=ArrowSet(agg.names, origin, vector, hidden), directive="",
-                        events=events, cue=start_cue(self.directive.axes(pose),
-                                                     self._expert_pos[self._start][0] - pose[0]))
+        cue = start_cue(self.directive.axes(pose), self._expert_pos[self._start][0] - pose[0])
+        # positional, in _FEEDBACK_FIELDS order
+        return Feedback(pid, seq, k, time_s, cap, i, self.joints, pose, e, self._expert_vel[i], diff, dist,
+                        self._ones.copy(), self._oks.copy(), agg.enabled.copy(), self._rep_id, self._progress,
+                        score, agg.level, agg.sensitivity_m, ArrowSet(agg.names, origin, vector, hidden), "",
+                        events, cue, 1.0, 0)
 
     def _feedback(self, k: int, seq: int, cap: int, pid: str, time_s: float, pose: np.ndarray,
                   valid: np.ndarray, i: int) -> Feedback:
+        """The Feedback of output frame ``k`` (``pose`` placed) matched to expert frame ``i``."""
         self._counts["frames_out"] += 1
-        e = self._expert_pos[i]
+        e, ev = self._expert_frames[i]
         j = len(self.joints)
         diff, dist = np.empty((j, 3)), np.empty(j)
         sq_sum, n_valid = _differences(e, pose, valid, diff, dist)
-        complete = n_valid == j
-        tempo, timing = self.temporal.update((k, pose if complete else np.where(valid[:, None], pose, e), i))[0]
-        self._progress = i / self._last
+        temporal = self.temporal
+        tempo, timing = temporal.update((k, pose if n_valid == j else np.where(valid[:, None], pose, e), i))[0]
+        self._progress = progress = i / self._last
         self._sq_sum += sq_sum
         self._sq_n += n_valid
         score = rep_score(self._sq_sum, self._sq_n, 1.0, self.reps.truncation_m) if self._sq_n else math.nan
         agg = self.aggregator
         origin, vector, visible, length = agg.arrays(pose, diff)
-        text = self.directive.say(time_s, pose, self._expert_vel[i], agg.matrix, agg.names, vector, length,
-                                  visible, min_m=self.config.directive_min_m)
+        text = self.directive.say(time_s, pose, ev, agg.matrix, agg.names, vector, length, visible,
+                                  min_m=self.config.directive_min_m)
         events, self._events = self._events, []
-        return Feedback(performer_id=pid, seq=seq, frame=k, time_s=time_s, capture_ns=cap, expert_frame=i,
-                        joints=self.joints, learner=pose, expert=e, expert_velocity=self._expert_vel[i],
-                        diff=diff, distance=dist, tempo=tempo, timing=timing, enabled=agg.enabled.copy(),
-                        rep_id=self._rep_id, progress=self._progress, score=score, level=agg.level,
-                        sensitivity=agg.sensitivity_m, arrows=ArrowSet(agg.names, origin, vector, visible),
-                        directive=text, events=events, body_tempo=self.temporal.body_tempo,
-                        body_timing=self.temporal.body_timing)
+        # positional, in _FEEDBACK_FIELDS order
+        return Feedback(pid, seq, k, time_s, cap, i, self.joints, pose, e, ev, diff, dist, tempo, timing,
+                        agg.enabled.copy(), self._rep_id, progress, score, agg.level, agg.sensitivity_m,
+                        ArrowSet(agg.names, origin, vector, visible), text, events, "", temporal.body_tempo,
+                        temporal.body_timing)
+
+
+#: The fields of :class:`Feedback` in the order the comparator passes them.  It builds one every
+#: output frame with positional arguments (26 keywords cost about three times as much), so a
+#: change of the model's field order must not go unnoticed.
+_FEEDBACK_FIELDS = ("performer_id", "seq", "frame", "time_s", "capture_ns", "expert_frame", "joints", "learner",
+                    "expert", "expert_velocity", "diff", "distance", "tempo", "timing", "enabled", "rep_id",
+                    "progress", "score", "level", "sensitivity", "arrows", "directive", "events", "cue",
+                    "body_tempo", "body_timing")
+assert tuple(f.name for f in fields(Feedback)) == _FEEDBACK_FIELDS, "the Feedback calls rely on this field order"
+
+
+@kernel
+def _pack(positions: np.ndarray, valid: np.ndarray, size: float, y: np.ndarray, v: np.ndarray) -> None:
+    """The spline's input channels: the pose's coordinates (J, 3) flattened, then the raw leg
+    length ``size``, into ``y``; each channel's validity (its joint's, the size's finiteness)
+    into ``v``."""
+    n = positions.shape[0]
+    for j in range(n):
+        for k in range(3):
+            y[3 * j + k] = positions[j, k]
+            v[3 * j + k] = valid[j]
+    y[3 * n] = size
+    v[3 * n] = np.isfinite(size)
+
+
+@kernel
+def _unpack(y: np.ndarray, v: np.ndarray) -> tuple[float, bool]:
+    """Of a spline output row (the channels of :func:`_pack`): the leg length (NaN when not
+    valid) and whether every coordinate channel is valid."""
+    n = len(y) - 1
+    complete = True
+    for c in range(n):
+        if not v[c]:
+            complete = False
+            break
+    return (y[n] if v[n] else math.nan), complete
+
+
+@kernel
+def _unpack_placed(y: np.ndarray, v: np.ndarray, root: int, rotation: np.ndarray, scale: float,
+                   anchor: np.ndarray, translation: np.ndarray, placed: np.ndarray) -> tuple[float, bool]:
+    """:func:`_unpack`, and the row's pose placed into ``placed`` with a placement's fit
+    (:func:`~.placement.place_into`, as :meth:`RepetitionPlacement.apply` does): a spline
+    output's two steps in one compiled call."""
+    n = placed.shape[0]
+    place_into(y[:3 * n].reshape(n, 3), root, rotation, scale, anchor, translation, placed)
+    return _unpack(y, v)
 
 
 @kernel
@@ -534,10 +596,13 @@ def start_cue(axes: np.ndarray, to_start: np.ndarray, *, min_m: float = 0.1) -> 
 
 
 def _well_formed(frame: Frame) -> bool:
-    """Shapes agree with the joint names and the time is a finite number."""
+    """Shapes agree with the joint names and the time is a finite number (shapes read straight
+    off arrays, every frame's case: ``np.shape`` costs more)."""
     try:
         n = len(frame.joints)
-        return (np.shape(frame.positions) == (n, 3) and np.shape(frame.valid) == (n,)
-                and math.isfinite(float(frame.time_s)))
+        pos, valid = frame.positions, frame.valid
+        pos_shape = pos.shape if type(pos) is np.ndarray else np.shape(pos)
+        valid_shape = valid.shape if type(valid) is np.ndarray else np.shape(valid)
+        return pos_shape == (n, 3) and valid_shape == (n,) and math.isfinite(float(frame.time_s))
     except (TypeError, ValueError):
         return False

@@ -85,9 +85,12 @@ def relevance_weights(joints: Sequence[str]) -> np.ndarray:
 #: Words of the three body axes, by sign: code 2·axis + (0 positive, 1 negative); axes up, forward, left.
 _WORDS = ("higher", "lower", "forward", "back", "to the left", "to the right")
 
-#: Texts already said, by (name, words): a live directive repeats for many frames.  Bounded.
+#: Texts already said, by (name, words): a live directive repeats for many frames.  Bounded
+#: (emptied when full, so the texts of the stream going on come back in).
 _TEXTS: dict[tuple, str] = {}
 _MAX_TEXTS = 4096
+#: :func:`pretty_name` of the group names said so far (a skeleton has a few dozen).
+_PRETTY: dict[str, str] = {}
 
 
 class Directive:
@@ -102,17 +105,23 @@ class Directive:
         joints = tuple(joints)
         pairs = [(joints.index(f"l_{p}"), joints.index(f"r_{p}"))
                  for p in ("hip", "shoulder") if f"l_{p}" in joints and f"r_{p}" in joints]
-        self._left = np.array([li for li, _ in pairs], dtype=np.int64)
-        self._right = np.array([ri for _, ri in pairs], dtype=np.int64)
+        # the left and right hip and shoulder indices, as rows of one array
+        self._sides = np.array([[li for li, _ in pairs], [ri for _, ri in pairs]], dtype=np.int64)
+        self._left, self._right = self._sides
         self.relevance = relevance_weights(joints)
-        self.foot = np.array([j.split("_", 1)[-1] in FOOT_PARTS for j in joints])
         j = len(joints)
-        self._prev = np.zeros((j, 3))                    # the last learner pose
-        self._lv = np.zeros((j, 3))                      # smoothed learner velocity
-        self._ev = np.zeros((j, 3))                      # smoothed expert velocity
-        self._known = np.zeros(j, dtype=bool)           # the learner velocity has a value
+        # the stream's vectors and flags, each set as rows of one array (every array a compiled
+        # call takes costs time): the last learner pose, the smoothed learner and expert
+        # velocities; the learner velocity has a value, planted (per joint: still in learner
+        # and expert, last frame), and (constant) a foot joint
+        self._motion = np.zeros((3, j, 3))
+        self._prev, self._lv, self._ev = self._motion
+        self._flags = np.zeros((3, j), dtype=bool)
+        self._known, self.planted, self.foot = self._flags
+        self.foot[:] = [name.split("_", 1)[-1] in FOOT_PARTS for name in joints]
         self._t = np.zeros(1)                            # time of the last frame (NaN: none yet)
-        self.planted = np.zeros(j, dtype=bool)          #: per joint: still in learner and expert (last frame)
+        # the state and the constant tables, in the order _track_and_choose takes them
+        self._state = (self._motion, self._flags, self._t, self._sides, self.relevance)
         self.reset()
 
     def reset(self) -> None:
@@ -135,11 +144,30 @@ class Directive:
         velocity (J, 3) at the aligned frame, and the arrows — groups ``names`` averaging the
         joints by the rows of ``matrix`` (G, J), their ``vectors`` (G, 3), ``lengths`` and
         ``visible`` flags; '' when no arrow qualifies or nothing is left to say."""
-        _track(float(time_s), pose, expert_velocity, self._prev, self._lv, self._ev, self._known, self._t,
-               STILL_SMOOTHING_S, MAX_GAP_S, PLANTED_SPEED_MPS, self.planted)
-        g, *words = _choose(pose, self._left, self._right, matrix, self.relevance, self.foot, self.planted,
-                            vectors, lengths, visible, float(min_m))
-        return _text(names[g], tuple(words)) if g >= 0 else ""
+        chosen = _track_and_choose(float(time_s), pose, expert_velocity, matrix, vectors, lengths, visible,
+                                   float(min_m), STILL_SMOOTHING_S, MAX_GAP_S, PLANTED_SPEED_MPS, *self._state)
+        g = chosen[0]
+        if g < 0:
+            return ""
+        key = (names[g], chosen[1:])
+        text = _TEXTS.get(key)
+        return _remember(key) if text is None else text
+
+
+@kernel
+def _track_and_choose(time_s: float, pose: np.ndarray, expert_vel: np.ndarray, matrix: np.ndarray,
+                      vectors: np.ndarray, lengths: np.ndarray, visible: np.ndarray, min_m: float,
+                      tau_s: float, max_gap_s: float, still_mps: float, motion: np.ndarray, flags: np.ndarray,
+                      t_last: np.ndarray, sides: np.ndarray,
+                      relevance: np.ndarray) -> tuple[int, int, int, int, int, int, int, int]:
+    """:func:`_track` then :func:`_choose` in one compiled call (a live directive is said every
+    output frame, and each call from Python costs more than both steps' arithmetic), on the
+    state of :class:`Directive` (``motion`` rows: last pose, learner and expert velocity;
+    ``flags`` rows: known, planted, foot; ``sides`` rows: left and right joints)."""
+    planted = flags[1]
+    _track(time_s, pose, expert_vel, motion[0], motion[1], motion[2], flags[0], t_last, tau_s, max_gap_s,
+           still_mps, planted)
+    return _choose(pose, sides[0], sides[1], matrix, relevance, flags[2], planted, vectors, lengths, visible, min_m)
 
 
 @kernel
@@ -203,17 +231,38 @@ def _words(f: float, l: float, u: float, min_m: float) -> tuple[int, int, int, i
     """(count, cm₀, word₀, cm₁, word₁, cm₂, word₂): the body-frame components of at least
     ``min_m`` (and 1 cm once rounded), largest first (ties in the order up, forward, left),
     in whole cm with their word codes (see ``_WORDS``); unused pairs are 0."""
-    mags = np.array([abs(u), abs(f), abs(l)])
-    codes = np.array([0 if u > 0 else 1, 2 if f > 0 else 3, 4 if l > 0 else 5])
-    order = np.argsort(-mags, kind="mergesort")
-    out = np.zeros(6, dtype=np.int64)
-    n = 0
-    for a in order:
+    mags = (abs(u), abs(f), abs(l))
+    codes = (0 if u > 0 else 1, 2 if f > 0 else 3, 4 if l > 0 else 5)
+    n = cm0 = w0 = cm1 = w1 = cm2 = w2 = 0
+    for a in _largest_first(mags[0], mags[1], mags[2]):
         cm = int(np.rint(mags[a] * 100.0))
         if mags[a] >= min_m and cm >= 1:
-            out[2 * n], out[2 * n + 1] = cm, codes[a]
+            if n == 0:
+                cm0, w0 = cm, codes[a]
+            elif n == 1:
+                cm1, w1 = cm, codes[a]
+            else:
+                cm2, w2 = cm, codes[a]
             n += 1
-    return n, out[0], out[1], out[2], out[3], out[4], out[5]
+    return n, cm0, w0, cm1, w1, cm2, w2
+
+
+@kernel
+def _largest_first(m0: float, m1: float, m2: float) -> tuple[int, int, int]:
+    """The indices of three magnitudes (≥ 0, or NaN) largest first, equals in index order and
+    NaN last: a stable insertion sort, without the arrays a sort call needs (it runs every
+    output frame)."""
+    a0, a1, a2 = 0, 1, 2
+    x0 = m0 if m0 == m0 else -1.0
+    x1 = m1 if m1 == m1 else -1.0
+    x2 = m2 if m2 == m2 else -1.0
+    if x1 > x0:
+        a0, a1, x0, x1 = a1, a0, x1, x0
+    if x2 > x1:
+        a1, a2, x1, x2 = a2, a1, x2, x1
+        if x1 > x0:
+            a0, a1, x0, x1 = a1, a0, x1, x0
+    return a0, a1, a2
 
 
 @kernel
@@ -249,14 +298,20 @@ def _choose(pose: np.ndarray, left: np.ndarray, right: np.ndarray, matrix: np.nd
     return g, n, c0, w0, c1, w1, c2, w2
 
 
-def _text(name: str, words: tuple[int, ...]) -> str:
-    """``'right wrist: 8 cm higher, 3 cm forward'`` from a ``_words`` tuple ('' for no words)."""
-    key = (name, words)
-    text = _TEXTS.get(key)
-    if text is None:
-        n = words[0]
-        text = "" if not n else f"{pretty_name(name)}: " + ", ".join(
-            f"{words[1 + 2 * i]} cm {_WORDS[words[2 + 2 * i]]}" for i in range(n))
-        if len(_TEXTS) < _MAX_TEXTS:
-            _TEXTS[key] = text
+def _remember(key: tuple[str, tuple[int, ...]]) -> str:
+    """The text of ``key`` = (group name, ``_words`` tuple), e.g. ``'right wrist: 8 cm higher,
+    3 cm forward'`` ('' for no words), built and kept in ``_TEXTS`` (a new one most frames of
+    a live stream whose differences change by the centimetre, so its pieces are cached or
+    made in one pass)."""
+    name, words = key
+    n = words[0]
+    text = ""
+    if n:
+        part = _PRETTY.get(name)
+        if part is None:
+            part = _PRETTY[name] = pretty_name(name)
+        text = f"{part}: " + ", ".join([f"{words[1 + 2 * i]} cm {_WORDS[words[2 + 2 * i]]}" for i in range(n)])
+    if len(_TEXTS) >= _MAX_TEXTS:
+        _TEXTS.clear()
+    _TEXTS[key] = text
     return text

@@ -88,9 +88,10 @@ def _observe(q: np.ndarray, valid: np.ndarray, e: np.ndarray, root: int, torso: 
 
 
 @kernel
-def _place(q: np.ndarray, root: int, rotation: np.ndarray, scale: float, anchor: np.ndarray,
-           translation: np.ndarray, out: np.ndarray) -> None:
-    """``out`` = R · (q + (s − 1) · (q_root − a)) + t for pose ``q`` (J, 3) (NaN stays NaN)."""
+def place_into(q: np.ndarray, root: int, rotation: np.ndarray, scale: float, anchor: np.ndarray,
+               translation: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = R · (q + (s − 1) · (q_root − a)) + t for pose ``q`` (J, 3) (NaN stays NaN): the
+    placement of :meth:`RepetitionPlacement.apply` (the comparator calls it from its own kernel)."""
     f = scale - 1.0
     sx, sy, sz = f * (q[root, 0] - anchor[0]), f * (q[root, 1] - anchor[1]), f * (q[root, 2] - anchor[2])
     for j in range(q.shape[0]):
@@ -132,6 +133,7 @@ class RepetitionPlacement:
         self._size_e = self._size_l = 0.0
         self._sums.fill(0.0)
         self._last_i = -1                       # the expert frame of the last aligned pair
+        self.fitting = True                     #: this repetition's fit still takes aligned frames
         self.version += 1
         self.fits = 0                           # repetitions whose placement has been fitted
 
@@ -164,19 +166,21 @@ class RepetitionPlacement:
         """A new repetition: its first aligned frames refit the yaw and translation."""
         self._sums.fill(0.0)
         self._last_i = -1
+        self.fitting = True
 
     def observe(self, q: np.ndarray, valid: np.ndarray, size: float, i: int) -> None:
         """One aligned frame: learner pose ``q`` (retargeted, not placed), its raw leg length and
-        the expert frame ``i`` it matched."""
-        e = self._expert[i]
-        es = self._size[i]
+        the expert frame ``i`` it matched (nothing to do once :attr:`fitting` is False, so a
+        caller may leave those frames out)."""
         if not valid[self.root]:
             return                  # nothing to fit without the root (its pose is not placed)
-        if self._sums[_N] >= self.fit_frames or i == self._last_i:
+        if i == self._last_i or not self.fitting:
             self._last_i = i
-            return                  # the fit is done, or the expert stalls here (no corresponding pose)
+            return                  # the expert stalls here (no corresponding pose), or the fit is done
         self._last_i = i
         self.version += 1
+        e = self._expert[i]
+        es = self._size[i]
         if math.isfinite(size) and size > 0 and math.isfinite(es):
             self._size_e += es
             self._size_l += size
@@ -184,6 +188,7 @@ class RepetitionPlacement:
         if self._sums[_N] == 0:
             self.anchor = np.array([q[self.root, 0], 0.0, q[self.root, 2]])
         _observe(q, valid, e, self.root, self._torso, self._feet, self._sums)
+        self.fitting = self._sums.item(_N) < self.fit_frames
         self._fit()
 
     def _fit(self) -> None:
@@ -210,7 +215,7 @@ class RepetitionPlacement:
     def apply(self, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Pose ``q`` (J, 3) placed with the current fit (into ``out`` when given)."""
         res = np.empty_like(q) if out is None else out
-        _place(q, self.root, self.rotation, self.scale, self.anchor, self.translation, res)
+        place_into(q, self.root, self.rotation, self.scale, self.anchor, self.translation, res)
         return res
 
     def state(self) -> dict:

@@ -57,6 +57,8 @@ from .align import LocalCost, local_cost_into, sq3
 from ..stage import Stage
 
 _INF = np.inf
+_F8 = np.dtype(np.float64)
+_new_tuple = tuple.__new__                                   # a NamedTuple from its values, as _make does
 _HORIZONTAL = np.array([1.0, 0.0, 1.0])      # the coordinates of a position along the floor (Y up)
 
 
@@ -399,8 +401,8 @@ def rep_score(distance: float, frames: int, weight_sum: float, truncation_m: flo
     (also the comparator's running score; plain floats, it runs every output frame)."""
     if not math.isfinite(distance) or frames <= 0 or weight_sum <= 0:
         return 0.0
-    rms = math.sqrt(distance / (frames * weight_sum))
-    return min(100.0, max(0.0, 100.0 * (1.0 - rms / truncation_m)))
+    score = 100.0 * (1.0 - math.sqrt(distance / (frames * weight_sum)) / truncation_m)
+    return 100.0 if score > 100.0 else (score if score > 0.0 else 0.0)     # NaN: 0, as min/max would
 
 
 # RepetitionTracker's state: integers (``_st``) and floats (``_fs``), by index
@@ -578,7 +580,8 @@ class RepetitionTracker(Stage):
 
     def update(self, item: tuple[np.ndarray, float]) -> list[RepUpdate]:
         x, progress = item
-        x = np.asarray(x, dtype=np.float64)
+        if type(x) is not np.ndarray or x.dtype is not _F8:       # (every frame: cheaper than asarray)
+            x = np.asarray(x, dtype=np.float64)
         if x.shape != self._shape:
             raise ValueError(f"poses must be {self._shape} like the template's, got {x.shape}")
         r = _tracker_step(x, float(progress), *self._args)
@@ -590,7 +593,8 @@ class RepetitionTracker(Stage):
                 self._arrives.append(int(self._st[_T]))
             if r & _ENDED:
                 ended = [self._report()]
-        return [RepUpdate._make((r & _STARTED != 0, ended, r & _AT_REST != 0, int(self._st[_REP]), r & _REALIGN != 0))]
+        return [_new_tuple(RepUpdate, (r & _STARTED != 0, ended, r & _AT_REST != 0, self._st.item(_REP),
+                                       r & _REALIGN != 0))]
 
     def force_start(self) -> int:
         """A repetition starts now (a user reset): returns its id."""

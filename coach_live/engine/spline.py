@@ -64,9 +64,10 @@ def _push(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, slot: int, t: float, x
 
 @kernel
 def _emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, k: int, t0: float, rate_hz: float,
-          last_knot: int, ys: np.ndarray, vs: np.ndarray, ts: np.ndarray) -> int:
-    """Outputs ``k, k+1, ...`` up to parameter ``u = last_knot`` (every control point they weight
-    is present), at most ``len(ts)`` of them, into ``ys``/``vs``/``ts``; returns how many.
+          last_knot: int, ys: np.ndarray, vs: np.ndarray) -> int:
+    """Outputs ``k, k+1, ...`` (at times ``t0 + k / rate_hz``) up to parameter ``u = last_knot``
+    (every control point they weight is present), at most ``len(ys)`` of them, into
+    ``ys``/``vs``; returns how many.
 
     ``tb``/``xb``/``vb`` hold the last four samples in a ring (sample i in slot i % 4), ``n``
     samples accepted so far.  Control points past the buffered ones are clamped (the first and
@@ -76,7 +77,7 @@ def _emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, k: int, t0: fl
     first = n - held
     c = xb.shape[1]
     count = 0
-    while count < len(ts):
+    while count < len(ys):
         tk = t0 + (k + count) / rate_hz
         if n == 1:
             i, s = 0, (0.0 if k + count == 0 else np.inf)
@@ -115,9 +116,21 @@ def _emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, k: int, t0: fl
                 ok = vb[p0, ch] and vb[p1, ch] and vb[p2, ch] and vb[p3, ch]
                 ys[count, ch] = y if ok else np.nan
                 vs[count, ch] = ok
-        ts[count] = tk
         count += 1
     return count
+
+
+@kernel
+def _push_emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, t: float, x: np.ndarray,
+               valid: np.ndarray, k: int, t0: float, rate_hz: float, ys: np.ndarray, vs: np.ndarray) -> int:
+    """:func:`_push` sample ``n`` (the ``n``-th accepted), then :func:`_emit` the outputs it
+    completes (up to knot ``n − 1``): a stream's every sample in one compiled call."""
+    _push(tb, xb, vb, n % 4, t, x, valid)
+    return _emit(tb, xb, vb, n + 1, k, t0, rate_hz, n - 1, ys, vs)
+
+
+#: The dtypes of the channel values and flags.
+_VALUES, _FLAGS = np.dtype(np.float64), np.dtype(bool)
 
 
 class BSplineResampler(Stage):
@@ -137,6 +150,8 @@ class BSplineResampler(Stage):
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         self.rate_hz = float(rate_hz)
         self.n_channels = int(n_channels)
+        self._shape = (self.n_channels,)
+        self._chunk_shape = (self.CHUNK, self.n_channels)
         self.reset()
 
     def reset(self) -> None:
@@ -145,38 +160,58 @@ class BSplineResampler(Stage):
         self._xb = np.zeros((4, c))            # values (NaN-free: invalid entries zeroed)
         self._vb = np.zeros((4, c), dtype=bool)    # validity
         self._n = 0                            # samples accepted so far
+        self._t_last = -math.inf               # the time of the last one
         self._t0 = 0.0
         self._k = 0                            # next output index
         self.dropped = 0
 
+    def _items(self, got: int, ys: np.ndarray, vs: np.ndarray) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """The first ``got`` rows of a kernel call's outputs as ``(k, t_k, y, valid)``, numbered
+        on; ``t_k`` as the kernel computes it (the same float operations)."""
+        k, t0, rate = self._k, self._t0, self.rate_hz
+        self._k = k + got
+        return [(k + i, t0 + (k + i) / rate, ys[i], vs[i]) for i in range(got)]
+
     def _release(self, last_knot: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         out = []
         while True:
-            ys = np.empty((self.CHUNK, self.n_channels))
-            vs = np.empty((self.CHUNK, self.n_channels), dtype=bool)
-            ts = np.empty(self.CHUNK)
-            got = _emit(self._tb, self._xb, self._vb, self._n, self._k, self._t0, self.rate_hz,
-                        last_knot, ys, vs, ts)
-            out += zip(range(self._k, self._k + got), ts[:got].tolist(), ys[:got], vs[:got])
-            self._k += got
+            # fresh output arrays for each call: the outputs are handed out as their rows
+            ys, vs = np.empty(self._chunk_shape), np.empty(self._chunk_shape, dtype=bool)
+            got = _emit(self._tb, self._xb, self._vb, self._n, self._k, self._t0, self.rate_hz, last_knot, ys, vs)
+            out += self._items(got, ys, vs)
             if got < self.CHUNK:
                 return out
 
     # -- Stage protocol ------------------------------------------------------------------
     def update(self, item: tuple[float, np.ndarray, np.ndarray]) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """One sample: pushed and what it completes emitted in one compiled call.  Its every step
+        runs per frame, so arrays of the right kind pass unconverted and the usual single
+        output skips the general bookkeeping."""
         t, x, valid = item
         t = float(t)
-        if not math.isfinite(t) or (self._n and not t > self._tb[(self._n - 1) % 4]):
+        if not math.isfinite(t) or not t > self._t_last:
             self.dropped += 1
             return []
-        slot = self._n % 4
-        if self._n == 0:
+        shape = self._shape
+        if not (type(x) is np.ndarray and x.dtype is _VALUES and x.shape == shape):
+            x = np.asarray(x, dtype=np.float64).reshape(shape)
+        if not (type(valid) is np.ndarray and valid.dtype is _FLAGS and valid.shape == shape):
+            valid = np.asarray(valid, dtype=bool).reshape(shape)
+        n, k = self._n, self._k
+        if n == 0:
             self._t0 = t
-        _push(self._tb, self._xb, self._vb, slot, t, np.asarray(x, dtype=np.float64).reshape(self.n_channels),
-              np.asarray(valid, dtype=bool).reshape(self.n_channels))
-        self._n += 1
-        # with samples 0..n-1 present: knot n-2 and every segment before it are complete
-        return self._release(self._n - 2)
+        self._t_last = t
+        ys, vs = np.empty(self._chunk_shape), np.empty(self._chunk_shape, dtype=bool)
+        got = _push_emit(self._tb, self._xb, self._vb, n, t, x, valid, k, self._t0, self.rate_hz, ys, vs)
+        self._n = n + 1
+        if got == 1:                           # the usual case: one output per sample
+            self._k = k + 1
+            return [(k, self._t0 + k / self.rate_hz, ys[0], vs[0])]
+        out = self._items(got, ys, vs)
+        if got == self.CHUNK:                  # a long gap: the rest of what the sample completes
+            # with samples 0..n present: knot n-1 and every segment before it are complete
+            out += self._release(n - 1)
+        return out
 
     def finish(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
         if self._n == 0:

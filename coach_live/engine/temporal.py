@@ -66,6 +66,11 @@ from ..model import Skeleton
 from ..stage import Stage
 from .tempo import path_expert_at, path_push, segment_tempo, timing_code
 
+#: :func:`~.tempo.timing_code` as plain Python, for the verdict asked from Python every output
+#: frame (a compiled call costs more than its two comparisons).
+_timing_code_py = getattr(timing_code, "py_func", timing_code)
+_F8 = np.dtype(np.float64)
+
 #: Half-width (s) of the window over which the expert's speed decides whether a joint moves.
 ACTIVITY_HALF_WINDOW_S = 0.1
 # The frame kernel takes its state in a few packed arrays (each array argument costs ~0.1 µs
@@ -244,7 +249,9 @@ class TemporalAnalyzer(Stage):
         k, learner, expert_frame = item
         if self._k0 is None:
             self._k0 = int(k)
-        x = np.asarray(learner, dtype=np.float64).reshape(self.n_joints * 3)
+        if type(learner) is not np.ndarray or learner.dtype is not _F8:     # (every frame: cheaper than asarray)
+            learner = np.asarray(learner, dtype=np.float64)
+        x = learner.reshape(self.n_joints * 3)
         tempo = np.empty(self.n_joints)
         timing = np.empty(self.n_joints, dtype=np.int8)
         self._body = temporal_frame(x, int(k) - self._k0, int(expert_frame), self.tolerance, *self._kernel_args,
@@ -271,7 +278,7 @@ class TemporalAnalyzer(Stage):
     @property
     def body_timing(self) -> int:
         """The whole-body verdict: ``TIMING_*`` code of :attr:`body_tempo`."""
-        return int(timing_code(self._body, self.tolerance))
+        return _timing_code_py(self._body, self.tolerance)
 
     @property
     def part_frames(self) -> np.ndarray:
