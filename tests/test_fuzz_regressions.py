@@ -13,8 +13,8 @@
   marked valid; a huge but finite rate overflowed the quaternion's norm to the same effect;
 - joycon: a calibration block with a zero coefficient passed, and scaled every reading to 0.
 
-One more is still open (marked xfail): a frame with no joints at all (valid on the wire) makes
-the comparator's normaliser raise IndexError; the engine counts it as a comparator error.
+- comparator: a frame with no joints at all (valid on the wire) made the normaliser raise
+  IndexError (the engine counted it as a comparator error); it is a bad frame now, counted.
 """
 
 from __future__ import annotations
@@ -182,11 +182,7 @@ def test_joycon_calibration_with_a_zero_coefficient_is_refused():
         p.ImuCalibration.from_bytes(block)
 
 
-# ----------------------------------------------------------------------------- still open
-
-@pytest.mark.xfail(raises=IndexError, strict=True,
-                   reason="coach_live/normalize.py _gather indexes an empty frame at 0 (not fixed here)")
-def test_comparator_takes_a_frame_without_joints():
+def test_comparator_counts_a_frame_without_joints_as_bad():
     from coach_live.engine.comparator import Comparator
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion
@@ -197,4 +193,6 @@ def test_comparator_takes_a_frame_without_joints():
     comp = Comparator(Expert.build(m, "cmu"))
     for k in range(4):
         comp.update(Frame("p1", k, float(m.times[k]), 0, m.joints, m.positions[k], m.valid[k]))
-    comp.update(Frame("p1", 4, float(m.times[4]), 0, (), np.zeros((0, 3)), np.zeros(0, bool)))
+    bad = comp.stats()["bad_frames"]
+    assert comp.update(Frame("p1", 4, float(m.times[4]), 0, (), np.zeros((0, 3)), np.zeros(0, bool))) == []
+    assert comp.stats()["bad_frames"] == bad + 1

@@ -159,7 +159,7 @@ class Comparator:
     def update(self, frame: Frame) -> list[Feedback]:
         """Consume one learner frame; return the feedback for the output frames it completes.
 
-        A malformed frame (array shapes that do not match its joint names, no time) is counted
+        A malformed frame (no joints, array shapes that do not match its joint names, no time) is counted
         in ``stats()['bad_frames']`` and dropped; it never raises.
         """
         self._counts["frames_in"] += 1
@@ -332,7 +332,13 @@ class Comparator:
         live = self.aligner.live_frame
         if live - self.expert.lead_in <= self._end_zone:
             return False
-        return self._last - live <= self._end_zone or self._rms_start(placed, valid) <= self._near_m
+        at_start = self._rms_start(placed, valid)
+        if not (self._last - live <= self._end_zone or at_start <= self._near_m):
+            return False
+        # an expert that ends near where it began, or an occlusion that fooled the tracker: the
+        # learner is still in this repetition while the match explains it far better (by half)
+        # than the start pose would
+        return 2.0 * _rms_to(placed, valid, floor_relative(self._expert_pos[live])) >= at_start
 
     def _end_repetition(self, started: bool) -> list[Feedback]:
         """This repetition's comparison is over: the frames still in the fixed lag come out
@@ -596,13 +602,13 @@ def start_cue(axes: np.ndarray, to_start: np.ndarray, *, min_m: float = 0.1) -> 
 
 
 def _well_formed(frame: Frame) -> bool:
-    """Shapes agree with the joint names and the time is a finite number (shapes read straight
-    off arrays, every frame's case: ``np.shape`` costs more)."""
+    """At least one joint, shapes that agree with the joint names and a finite time (shapes read
+    straight off arrays, every frame's case: ``np.shape`` costs more)."""
     try:
         n = len(frame.joints)
         pos, valid = frame.positions, frame.valid
         pos_shape = pos.shape if type(pos) is np.ndarray else np.shape(pos)
         valid_shape = valid.shape if type(valid) is np.ndarray else np.shape(valid)
-        return pos_shape == (n, 3) and valid_shape == (n,) and math.isfinite(float(frame.time_s))
+        return n > 0 and pos_shape == (n, 3) and valid_shape == (n,) and math.isfinite(float(frame.time_s))
     except (TypeError, ValueError):
         return False
