@@ -78,6 +78,15 @@ def test_engine_answers_a_float_setting_of_4300_digits_with_an_error(engine):
         assert reply["ok"] is False and "too large" in reply["error"], reply
 
 
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan])
+def test_engine_refuses_a_setting_that_is_not_a_finite_number(engine, value):
+    """JSON's Infinity/NaN (or 1e999) parse as floats: no sensitivity, tolerance or threshold
+    takes them, and nothing is stored."""
+    for cmd in ("set_sensitivity", "set_tolerance", "set_extremum_threshold"):
+        reply = engine.control({"cmd": cmd, "value": value})
+        assert reply["ok"] is False and "invalid" in reply["error"], (cmd, reply)
+
+
 def test_engine_counts_a_hello_with_a_5000_digit_integer_as_malformed(engine):
     before = engine.malformed
     engine.handle(_message("hello", "p1", b'{"performer_id": "p1", "joints": [], "n": ' + DIGITS + b"}"))

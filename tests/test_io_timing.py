@@ -84,3 +84,14 @@ def test_a_session_without_a_rate_is_refused_in_one_line(tmp_path, times, needle
     with pytest.raises(FormatError, match=needle) as err:
         load_motion(path)
     assert "\n" not in str(err.value)
+
+
+def test_a_session_whose_clock_restarts_is_refused_not_spliced(tmp_path):
+    """A looping replay recorded: the second run's times start again at 0; taking the frames later
+    than the first run's end would splice two runs into one motion."""
+    path = tmp_path / "loop.session"
+    _session(path, [0.0, 0.1, 0.2, 0.3, 0.0, 0.1, 0.2, 0.3, 0.4])
+    with pytest.raises(FormatError, match=r"restarts at its frame 5 \(0.3 s, then 0 s\)") as err:
+        load_motion(path)
+    assert "\n" not in str(err.value)
+

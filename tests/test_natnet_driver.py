@@ -52,11 +52,17 @@ def test_the_driver_socket_buffers_seconds_of_a_stream():
     for RECEIVE_BUFFER (Linux reports twice what was granted, capped by net.core.rmem_max)."""
     from drivers.natnet.client import RECEIVE_BUFFER
 
+    try:
+        cap = int(open("/proc/sys/net/core/rmem_max").read())
+        default = int(open("/proc/sys/net/core/rmem_default").read())
+    except OSError:
+        pytest.skip("needs Linux's /proc/sys/net/core to know what the kernel grants")
+    if cap <= default:
+        pytest.skip(f"net.core.rmem_max ({cap}) is not above the default ({default}): no larger buffer to grant")
     driver = _driver()
     try:
         granted = driver.client._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-        cap = int(open("/proc/sys/net/core/rmem_max").read())
-        assert granted >= 2 * min(RECEIVE_BUFFER, cap) and RECEIVE_BUFFER >= 4 << 20
+        assert granted >= 2 * min(RECEIVE_BUFFER, cap) > 2 * default and RECEIVE_BUFFER >= 4 << 20
     finally:
         driver.close()
 

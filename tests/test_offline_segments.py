@@ -4,6 +4,7 @@ one-hour gap at 120 Hz, 432,000 made-up rows).  Data: the bundled CMU 02_05 reco
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -43,25 +44,25 @@ def test_stream_time_verdicts_at_the_limits():
 def test_a_one_hour_gap_in_a_file_gives_two_segments_and_nothing_for_the_gap(cmu):
     expert = Expert.build(cmu, "cmu")
     at = cmu.n_frames // 2
-    starts: list[float] = []
+    starts: list[tuple[int, float]] = []
     feedback, comp = run_compare(expert, _with_gap(cmu, at, GAP_S), segments=starts)
     gap_start = float(cmu.times[at] - cmu.times[0]) + GAP_S
-    assert starts == [0.0, pytest.approx(gap_start)]
+    assert [t for _, t in starts] == [0.0, pytest.approx(gap_start)]
     assert len(feedback) < cmu.n_frames + 10  # about one row per learner frame, none for the gap
     # each segment is compared as if its part were a file of its own (times from its start)
     part = lambda sl: replace(cmu, times=cmu.times[sl], positions=cmu.positions[sl], valid=cmu.valid[sl])  # noqa: E731
     before, _ = run_compare(expert, part(slice(0, at)))
     after, _ = run_compare(expert, part(slice(at, None)))
-    assert len(feedback) == len(before) + len(after)
+    assert len(feedback) == len(before) + len(after) and [i for i, _ in starts] == [0, len(before)]
     for a, b in zip(feedback, before + after):
         assert (a.frame, a.expert_frame) == (b.frame, b.expert_frame) and a.time_s == pytest.approx(b.time_s, abs=1e-9)
         assert np.allclose(a.diff, b.diff, equal_nan=True)
 
 
 def test_without_a_gap_there_is_one_segment(cmu):
-    starts: list[float] = []
+    starts: list[tuple[int, float]] = []
     feedback, _ = run_compare(Expert.build(cmu, "cmu"), _with_gap(cmu, 10, MAX_TIME_GAP_S * 0.9), segments=starts)
-    assert starts == [0.0] and len(feedback) > cmu.n_frames + MAX_TIME_GAP_S * 0.9 * cmu.rate_hz * 0.9
+    assert starts == [(0, 0.0)] and len(feedback) > cmu.n_frames + MAX_TIME_GAP_S * 0.9 * cmu.rate_hz * 0.9
 
 
 def test_compare_cli_says_where_the_time_jumped(cmu, tmp_path, capsys):
@@ -69,6 +70,10 @@ def test_compare_cli_says_where_the_time_jumped(cmu, tmp_path, capsys):
     save_motion(_with_gap(cmu, 240, GAP_S), learner)
     expert = tmp_path / "cmu.npz"
     save_motion(cmu, expert)
-    assert main(["compare", str(expert), str(learner), "-o", str(tmp_path / "d.csv")]) == 0
+    summary_path = tmp_path / "s.json"
+    assert main(["compare", str(expert), str(learner), "-o", str(tmp_path / "d.csv"),
+                 "--summary", str(summary_path)]) == 0
     out = capsys.readouterr().out
     assert "compared as 2 segments" in out and f"{240 / cmu.rate_hz + GAP_S:.3f} s" in out
+    doc = json.loads(summary_path.read_text())          # the last segment's: its frames, its comparator
+    assert doc["frames"] == cmu.n_frames - 240 == doc["stats"]["frames_in"]

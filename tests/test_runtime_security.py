@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import stat
 import time
 
@@ -63,7 +62,7 @@ def test_loopback_hosts_are_literal_and_never_resolved():
     not looked up (no DNS traffic; a hosts file cannot turn a LAN name into 'loopback')."""
     assert all(map(is_loopback_host, ["127.0.0.1", "127.255.0.9", "::1", "[::1]", "localhost"]))
     assert not any(map(is_loopback_host, ["", "0.0.0.0", "::", "*", "192.0.2.7", "localhost.example",
-                                          socket.gethostname(), "127.0.0.1.nip.io"]))
+                                          "ip6-localhost", "127.0.0.1.nip.io"]))
 
 
 def test_cli_refuses_with_one_line_and_keys_cli_writes_files(tmp_path):

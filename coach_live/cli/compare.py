@@ -64,16 +64,18 @@ def run(args: argparse.Namespace) -> int:
         raise CoachLiveError(f"the learner shares only {len(common)} joints with expert '{expert.name}' "
                              f"({', '.join(common) or 'none'}); use recordings with the same marker set")
     show = not args.no_progress and learner.duration > PROGRESS_AFTER_S
-    starts: list[float] = []
+    starts: list[tuple[int, float]] = []
     feedbacks, comp = run_compare(expert, learner, cfg, _progress if show else None, segments=starts)
     path = write_diff(feedbacks, args.output, fmt)
     print(f"wrote {len(feedbacks)} frames x {len(comp.joints)} joints -> {path}")
     if len(starts) > 1:
         print(f"note: the learner's time jumps forward by more than {MAX_TIME_GAP_S:g} s at "
-              f"{', '.join(f'{t:.3f} s' for t in starts[1:])}: compared as {len(starts)} segments, each "
-              "from its own start (frame numbers restart; the summary's statistics are the last segment's)")
+              f"{', '.join(f'{t:.3f} s' for _, t in starts[1:])}: compared as {len(starts)} segments, "
+              "each from its own start (frame numbers and times restart at 0 in the diff; the summary "
+              "describes the last segment)")
     if args.summary:
-        print(f"summary -> {write_summary(summary(feedbacks, comp), args.summary)}")
+        last = starts[-1][0] if starts else 0
+        print(f"summary -> {write_summary(summary(feedbacks[last:], comp), args.summary)}")
     if args.plot:
         print(f"plot -> {plot(feedbacks, args.plot, f'{Path(args.learner).name} vs {expert.name}')}")
     return 0

@@ -26,14 +26,15 @@ FORMATS = ("csv", "npz", "json")
 
 def run_compare(expert: Expert, motion: Motion, config: EngineConfig | None = None,
                 progress: Callable[[int, int], None] | None = None,
-                segments: list[float] | None = None) -> tuple[list[Feedback], Comparator]:
+                segments: list[tuple[int, float]] | None = None) -> tuple[list[Feedback], Comparator]:
     """Stream ``motion`` through a new Comparator; returns the feedback and the comparator (for stats).
 
     A forward jump in the recording's time longer than :data:`~.stream_time.MAX_TIME_GAP_S` ends
     the stream segment there, as in the live engine: the comparator is finished and a fresh one
     takes the frames after the gap, so nothing is made up for it (frame numbers start again at
-    0).  The comparator returned is the last segment's; the learner time of each segment's first
-    frame is appended to ``segments`` when given.
+    0).  The comparator returned is the last segment's; for each segment, the index of its first
+    output in the returned list and the learner time of its first frame are appended to
+    ``segments`` when given (a summary of the last segment is ``summary(out[i:], comp)``).
     """
     comp = Comparator(expert, config)
     clock = StreamTime()
@@ -46,7 +47,7 @@ def run_compare(expert: Expert, motion: Motion, config: EngineConfig | None = No
                 out.extend(comp.finish())
                 comp = Comparator(expert, config)
             if segments is not None:
-                segments.append(frame.time_s)
+                segments.append((len(out), frame.time_s))
         out.extend(comp.update(frame))
         if progress is not None and (i % step == 0 or i == n - 1):
             progress(i + 1, n)

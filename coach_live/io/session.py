@@ -200,7 +200,7 @@ def read_session_motion(path: str | Path, markerset: object = None, up: object =
     if any(f.joints != joints for f in frames):
         raise FormatError(f"session file '{path}': the joints of '{frames[0].performer_id}' change "
                           "mid-session; split the session where the driver was reconfigured")
-    frames, dropped = _in_time_order(frames)
+    frames, dropped = _in_time_order(frames, str(path))
     if not frames:
         raise FormatError(f"session file '{path}': no frame of '{performer or performers[0]}' has a valid time")
     times = np.array([f.time_s for f in frames])
@@ -213,14 +213,27 @@ def read_session_motion(path: str | Path, markerset: object = None, up: object =
                         "dropped_out_of_order": dropped})
 
 
-def _in_time_order(frames: list[Frame]) -> tuple[list[Frame], int]:
+#: A frame this far (s) behind the newest is a device clock that restarted, not a late datagram
+#: (the engine's ``[engine.limits] clock_back_tolerance_s`` default).
+CLOCK_BACK_TOLERANCE_S = 0.1
+
+
+def _in_time_order(frames: list[Frame], where: str) -> tuple[list[Frame], int]:
     """The frames whose time is finite and later than every kept frame before them, and how many
     others were dropped: a live session records frames as they arrived, so a reordered datagram
-    or a duplicate is there too, and the engine dropped it as late; a motion needs increasing times."""
+    or a duplicate is there too, and the engine dropped it as late; a motion needs increasing
+    times.  A clock that restarts (a looping replay, a rebooted device: the engine began a new
+    segment there) cannot become one motion: FormatError naming the frame, nothing spliced."""
     kept: list[Frame] = []
     newest = -math.inf
-    for f in frames:
-        if math.isfinite(f.time_s) and f.time_s > newest:
+    for k, f in enumerate(frames):
+        if not math.isfinite(f.time_s):
+            continue
+        if f.time_s < newest - CLOCK_BACK_TOLERANCE_S:
+            raise FormatError(f"session file '{where}': the clock of '{f.performer_id}' restarts at its "
+                              f"frame {k + 1} ({newest:g} s, then {f.time_s:g} s), a new run of the stream; "
+                              "one motion cannot hold both runs: record or replay them one at a time")
+        if f.time_s > newest:
             kept.append(f)
             newest = f.time_s
     return kept, len(frames) - len(kept)

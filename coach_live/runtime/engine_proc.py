@@ -475,9 +475,9 @@ class EngineProcess:
         value = cast(req["value"])
         if key == "level" and value not in GROUP_LEVELS:
             raise ValueError(f"level {value!r} is unknown; use one of {', '.join(GROUP_LEVELS)}")
-        if key == "sensitivity" and not value >= 0:
+        if key == "sensitivity" and not 0 <= value < math.inf:
             raise ValueError(f"sensitivity {value!r} m is invalid; use zero or more metres")
-        if key == "tolerance" and not value > 0:
+        if key == "tolerance" and not 0 < value < math.inf:
             raise ValueError(f"tolerance {value!r} is invalid; use a positive number (e.g. 0.15)")
         if key == "extremum_threshold_s" and not 0 < value < math.inf:
             raise ValueError(f"extremum threshold {value!r} s is invalid; use a positive number of seconds (e.g. 0.05)")
