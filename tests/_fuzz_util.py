@@ -23,6 +23,7 @@ from typing import Callable, Iterator
 
 from coach_live.errors import FormatError, MarkerSetError
 from coach_live.paths import bundled_data_dir
+from _records import pack, unpack  # noqa: F401 - the targets' record format
 
 
 #: The shared real-data folder, found as tests/conftest.py finds it.
@@ -137,24 +138,6 @@ def guarded(run: Callable[[bytes], tuple[str, str]],
         except Exception as exc:  # noqa: BLE001 - what the fuzzer hunts for
             return "uncaught", uncaught(exc)
     return wrapped
-
-
-_U32 = struct.Struct("<I")
-
-
-def pack(records: list[bytes]) -> bytes:
-    """Records (datagrams, reports, messages) as one input: ``u32 length, bytes`` each."""
-    return b"".join(_U32.pack(len(r)) + r for r in records)
-
-
-def unpack(data: bytes) -> list[bytes]:
-    """The records of :func:`pack`; a record cut short is taken as it is."""
-    out, off = [], 0
-    while off + 4 <= len(data):
-        n = _U32.unpack_from(data, off)[0]
-        out.append(data[off + 4:off + 4 + n])
-        off += 4 + n
-    return out
 
 
 #: Values a mutation writes over an integer field (counts, lengths, ids): the edges of each width.

@@ -7,7 +7,7 @@ MODELDEF and a few frames, taken from the real Motive capture and from the simul
 asset combination (markers, skeleton, both, a skeleton with unmatched marker labels) at two
 bitstreams.  A fuzz input is one session, mutated (bytes of a datagram, datagrams dropped,
 duplicated or swapped, another session spliced in as a mid-stream asset change, a SERVERINFO
-with another version), serialised as ``u16 length, datagram`` records.
+with another version), serialised as ``_records.pack`` records (``u32 length, datagram``).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import numpy as np
 
 from coach_live.errors import DecodeError
 from coach_live.paths import bundled_data_dir
+from _records import pack, unpack  # noqa: F401 - a session is its datagrams as records
 
 DATA = Path(__file__).resolve().parent / "data"
 #: How long one input may take to be read back (its datagrams are on loopback already).
@@ -34,18 +35,6 @@ READ_DEADLINE_S = 5.0
 _LEN = struct.Struct("<H")
 
 
-def pack(datagrams: list[bytes]) -> bytes:
-    return b"".join(_LEN.pack(len(d)) + d for d in datagrams)
-
-
-def unpack(data: bytes) -> list[bytes]:
-    """The datagrams of a serialised session; a record cut short is taken as it is."""
-    out, off = [], 0
-    while off + 2 <= len(data):
-        n = _LEN.unpack_from(data, off)[0]
-        out.append(data[off + 2:off + 2 + n])
-        off += 2 + n
-    return out
 
 
 def _capture_session() -> list[bytes]:
