@@ -1,4 +1,6 @@
-"""IMU recordings the Xbus simulator can stream: BROAD HDF5, Xsens text exports, or optical files.
+"""IMU recordings the Xbus simulator can stream: BROAD HDF5, Xsens text exports, real suit
+recordings (a folder of MT Manager exports or Xsens DOT CSVs, an OpenSim orientation ``.sto``:
+:mod:`coach_live.io.imu_files`), or optical files.
 
 Optical recordings (anything ``coach_live.io.load_motion`` reads) are turned into one synthetic
 sensor per segment by :mod:`simulators.imu_synth`.
@@ -79,6 +81,9 @@ def load_recordings(path: str | Path, *, segments: tuple[str, ...] = LOWER_BODY_
         return [load_broad(p)]
     if suffix == ".txt":
         return [load_xsens_text(p)]
+    from coach_live.io.imu_files import is_imu_recording
+    if p.is_dir() or suffix == ".sto" or (suffix == ".csv" and is_imu_recording(p)):
+        return load_suit_recording(p)
     from coach_live.io import load_motion
 
     unknown = [s for s in segments if s not in SEGMENTS]
@@ -90,3 +95,62 @@ def load_recordings(path: str | Path, *, segments: tuple[str, ...] = LOWER_BODY_
     except ValueError as exc:  # the motion has no joints for a segment asked for
         raise ConfigError(f"'{p}': {exc}; choose other segments with --segments") from None
     return list(syn.recordings.values())
+
+
+def load_suit_recording(path: str | Path, mapping: str | Path | None = None) -> list[ImuRecording]:
+    """A real multi-sensor recording as one :class:`ImuRecording` per mapped segment, on the
+    recording's common grid (:func:`coach_live.io.imu_files.align_tracks`).
+
+    The orientations are the file's, unchanged (short packet losses bridged by slerp); a sample
+    still missing after that is a NaN row, which the virtual MTi does not send (the loss is
+    replayed).  Signals the file lacks are derived so the device can stream a full MTData2
+    message: the angular rate (sensor frame) from successive orientations, the specific force
+    from ``FreeAcc`` (DOT: world-frame, gravity removed) or as recorded (MT Manager ``Acc``),
+    zero where neither exists (a ``.sto``).  ``meta`` keeps the recording's gap counts.
+    """
+    from coach_live.io.imu_files import align_tracks, read_imu_recording
+
+    rec = read_imu_recording(path, mapping)
+    aligned = align_tracks(rec)
+    tracks = {t.sensor_id: t for t in rec.tracks}
+    out = []
+    for segment, quats in aligned.quats.items():
+        track = tracks[aligned.sensors[segment]]
+        missing = ~np.isfinite(quats).all(axis=1)
+        acc = _specific_force(track, aligned.times, quats)
+        acc[missing] = np.nan
+        out.append(ImuRecording(segment, aligned.times - aligned.times[0], acc,
+                                _angular_rate(quats, aligned.rate_hz), None, quats,
+                                meta={"source": rec.format, "sensor": track.sensor_id,
+                                      "gaps": aligned.gaps[track.sensor_id]}))
+    return out
+
+
+def _angular_rate(quats: np.ndarray, rate_hz: float) -> np.ndarray:
+    """(T, 3) sensor-frame angular rate (rad/s) from the rotation between successive samples
+    (the last sample repeats the one before; NaN next to a missing sample)."""
+    from coach_live.inertial.rotations import matrix_log, quat_to_matrix
+
+    bad = ~np.isfinite(quats).all(axis=1)
+    r = quat_to_matrix(np.where(bad[:, None], [1.0, 0.0, 0.0, 0.0], quats))
+    step = matrix_log(np.transpose(r[:-1], (0, 2, 1)) @ r[1:]) * rate_hz
+    gyr = np.vstack([step, step[-1:]]) if len(step) else np.zeros((len(quats), 3))
+    gyr[bad | np.append(bad[1:], False)] = np.nan
+    return gyr
+
+
+def _specific_force(track, times: np.ndarray, quats: np.ndarray) -> np.ndarray:
+    """(T, 3) sensor-frame specific force at ``times``: the track's ``acc`` interpolated, else
+    ``R^T (free_acc + g ẑ)`` from the world-frame free acceleration, else gravity's reaction alone."""
+    from coach_live.inertial.rotations import quat_to_matrix
+    from simulators.imu_synth import GRAVITY
+
+    def at(values: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(times, track.times, values[:, i]) for i in range(3)], axis=1)
+
+    if track.acc is not None:
+        return at(track.acc)
+    world = at(track.free_acc) if track.free_acc is not None else np.zeros((len(times), 3))
+    world[:, 2] += GRAVITY
+    r = quat_to_matrix(np.where(np.isfinite(quats).all(axis=1)[:, None], quats, [1.0, 0.0, 0.0, 0.0]))
+    return np.einsum("tji,tj->ti", r, world)
