@@ -224,6 +224,9 @@ class Frame:
     stream; it drives resampling); ``capture_ns`` is ``time.monotonic_ns()`` at the earliest
     point of capture on this host (0 when unknown, e.g. offline files), used for latency.
     ``estimated`` marks joints that were not measured (e.g. a segment without a sensor).
+    ``calibration`` counts the body calibrations an inertial driver's frames were solved with
+    (0 for sources without one); it stays in the driver process, whose publisher ends the
+    performer's stream when it changes (the engine then measures the learner afresh).
     """
 
     performer_id: str
@@ -235,6 +238,7 @@ class Frame:
     valid: np.ndarray
     source: str = "unknown"
     estimated: np.ndarray | None = None
+    calibration: int = 0
 
 
 #: Timing states of a joint, as written in CSV files and shown in the viewer.

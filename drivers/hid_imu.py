@@ -13,7 +13,7 @@ import threading
 import time
 from typing import TYPE_CHECKING, Callable, Protocol, TextIO
 
-from coach_live.errors import DecodeError, DeviceError
+from coach_live.errors import ConfigError, DecodeError, DeviceError
 from coach_live.inertial.samples import check_sample
 from coach_live.model import Frame, ImuSample
 from drivers.hid_socket import check_loopback, parse_tcp_endpoint
@@ -93,6 +93,7 @@ class HidImuDriver:
         self.samples = 0
         self._next_attempt = 0.0
         self._connected_once = False
+        self._closed = False
         self._connect()
 
     def _connect(self) -> bool:
@@ -117,7 +118,10 @@ class HidImuDriver:
         return True
 
     def read_samples(self, timeout_s: float = 0.1) -> "list[ImuSample]":
-        """IMU samples (:class:`~coach_live.model.ImuSample`) received within ``timeout_s``."""
+        """IMU samples (:class:`~coach_live.model.ImuSample`) received within ``timeout_s``
+        (none once :meth:`close` was called: a closed driver does not reopen its device)."""
+        if self._closed:
+            return []
         if self.session is None:
             if time.monotonic() < self._next_attempt or not self._connect():
                 time.sleep(min(timeout_s, max(0.0, self._next_attempt - time.monotonic())))
@@ -126,7 +130,7 @@ class HidImuDriver:
             samples = self.session.read_samples(timeout_s)
         except DeviceError as exc:
             self.note_error(str(exc))
-            self.close()
+            self._drop()
             self._next_attempt = time.monotonic() + self.reconnect_period_s
             return []
         self.samples += len(samples)
@@ -136,10 +140,27 @@ class HidImuDriver:
         samples = self.read_samples(timeout_s)
         return self.consumer(samples) if self.consumer is not None and samples else []
 
+    def recalibrate(self) -> None:
+        """Calibrate again from the next still period (no frames until it is found)."""
+        calibrator = getattr(self.consumer, "calibrator", None)
+        if calibrator is None:
+            raise ConfigError(f"driver '{self.name}' has no suit, so nothing to recalibrate; start it with --suit")
+        calibrator.recalibrate()
+
     def status(self) -> dict:
-        return {**super().status(), "samples": self.samples, "connected": self.session is not None}
+        st = {**super().status(), "samples": self.samples, "connected": self.session is not None}
+        calibrator = getattr(self.consumer, "calibrator", None)
+        if calibrator is not None:
+            st["calibration"] = calibrator.status()
+        return st
 
     def close(self) -> None:
+        """Release the device for good (reads return nothing and never reopen it)."""
+        self._closed = True
+        self._drop()
+
+    def _drop(self) -> None:
+        """Close the transport after a failure; :meth:`read_samples` reopens it in time."""
         transport, self.transport, self.session = self.transport, None, None  # safe from another thread
         if transport is not None:
             _close_quietly(transport)
@@ -176,7 +197,6 @@ def imu_sensor_id(args: "argparse.Namespace", default: str) -> str:
     """The sensor id stamped on this controller's samples: ``--sensor-id``, else the one its
     ``--suit`` gives it (the sensor whose ``hid_serial`` is ``--serial``, else the suit's only HID
     sensor), else ``default`` (the driver name)."""
-    from coach_live.errors import ConfigError
     from coach_live.inertial.suit import load_suit
 
     if args.sensor_id:
@@ -199,20 +219,25 @@ def imu_sensor_id(args: "argparse.Namespace", default: str) -> str:
 class SuitFrames:
     """Samples of one controller → joint-centre frames through a suit's body model.
 
-    The first ``calibration_s`` of samples is the calibration pose (no frames); then every sample
-    gives one frame.  Segments without a sensor are held to their parent and marked estimated.
+    Calibration is :class:`~coach_live.inertial.calibration.SuitCalibrator`'s: no frames until the
+    controller has been still for the suit's ``calibration_s`` (the calibration pose, wherever it
+    is held); then every sample gives one frame.  One sensor makes no thigh+shank pair, so the
+    heading cannot come from knee flexion: it is the suit's explicit ``heading`` angle, else the
+    sensor's own +x taken as the performer's right (the pelvis rule, as before).  Segments
+    without a sensor are held to their parent and marked estimated.
     """
 
     def __init__(self, suit_path: str, sensor_id: str, performer_id: str) -> None:
+        from coach_live.inertial.calibration import SuitCalibrator
         from coach_live.inertial.fusion import OrientationFilter
         from coach_live.inertial.suit import load_suit
 
         self.suit = load_suit(suit_path)
         self.body = self.suit.body()
+        self.calibrator = SuitCalibrator.from_suit(self.suit, self.body)
         self.sensor_id = sensor_id
         self.performer_id = performer_id
         self.filter = OrientationFilter(self.suit.filter, self.suit.gain)
-        self._t0: float | None = None
         self._seq = 0
 
     def __call__(self, samples: list[ImuSample]) -> list[Frame]:
@@ -223,15 +248,13 @@ class SuitFrames:
             if s.sensor_id != self.sensor_id:
                 continue
             q = self.filter.update(s)
-            self._t0 = s.time_s if self._t0 is None else self._t0
+            self.calibrator.update(s.time_s, {self.sensor_id: q})
             if not self.body.calibrated:
-                if s.time_s - self._t0 >= self.suit.calibration_s:
-                    self.body.calibrate({self.sensor_id: q}, self.suit.pose)
                 continue
             pos = self.body.solve({self.sensor_id: q})
             frames.append(Frame(self.performer_id, self._seq, s.time_s, s.capture_ns, self.body.joints, pos,
                                 np.ones(len(self.body.joints), bool), source="inertial",
-                                estimated=self.body.estimated.copy()))
+                                estimated=self.body.estimated.copy(), calibration=self.calibrator.epoch))
             self._seq += 1
         return frames
 

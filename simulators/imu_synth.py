@@ -8,8 +8,10 @@ magnetic field in the sensor frame, and the orientation itself (as a device quat
 constant bias and bias drift (random walk) are optional.
 
 The recording is preceded by a calibration phase: ``still_s`` seconds in an N-pose (facing the
-performer's initial heading) and ``blend_s`` seconds of smooth transition into the first frame,
-because real suits are calibrated the same way and a recording rarely starts in a clean N-pose.
+performer's initial heading, :attr:`Synthesis.heading`) and ``blend_s`` seconds of smooth
+transition into the first frame, because real suits are calibrated the same way and a recording
+rarely starts in a clean N-pose.  ``mounts`` straps the sensors on at any orientation
+(:func:`random_mounts` draws them), as real users do.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 from coach_live.inertial.body import SEGMENTS, forward_kinematics, measure_offsets, segment_frames
 from coach_live.inertial.rotations import (ENU_TO_YUP, heading_y, matrix_log, matrix_to_quat,
-                                           rot_y, rotvec_to_matrix)
+                                           quat_to_matrix, rot_y, rotvec_to_matrix)
 from coach_live.model import Motion
 
 GRAVITY = 9.81
@@ -80,19 +82,31 @@ class Synthesis:
     reference: Motion
     calibration_s: float
     rigid: Motion | None = None
+    #: the direction faced in the N-pose (rad about Y: the performer's right from +x)
+    heading: float = 0.0
 
 
 def default_mount(segment: str) -> np.ndarray:
     """A fixed, deliberately non-trivial sensor mounting per segment (sensor frame in segment frame).
 
-    The pelvis sensor is only tilted about its x axis, keeping +x to the performer's right as the
-    body model's default heading rule expects; the others are turned arbitrarily.
+    The pelvis sensor is only tilted about its x axis, keeping +x to the performer's right (the
+    pelvis heading rule holds); the others are turned arbitrarily.
     """
     k = list(SEGMENTS).index(segment)
     if segment == "pelvis":
         return rotvec_to_matrix(np.array([0.3, 0.0, 0.0]))
     rng = np.random.default_rng(1000 + k)
     return rotvec_to_matrix(rng.normal(0.0, 0.8, 3))
+
+
+def random_mounts(segments: tuple[str, ...], seed: int) -> dict[str, np.ndarray]:
+    """A uniformly random sensor mounting (sensor frame in segment frame) for every segment."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for seg in segments:
+        q = rng.normal(size=4)
+        out[seg] = quat_to_matrix(q / np.linalg.norm(q))
+    return out
 
 
 def _fill_gaps(times: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -185,7 +199,8 @@ def synthesize(motion: Motion, segments: tuple[str, ...] = LOWER_BODY_8, *, stil
     rj = tuple(j for j in ref.joints if j in rigid_pos)
     rigid = Motion(t, np.stack([rigid_pos[j] for j in rj], 1), np.ones((len(t), len(rj)), bool), rj,
                    motion.rate_hz, meta=dict(motion.meta))
-    return Synthesis(recs, offsets, ref, int(round(still_s * motion.rate_hz)) / motion.rate_hz, rigid)
+    return Synthesis(recs, offsets, ref, int(round(still_s * motion.rate_hz)) / motion.rate_hz, rigid,
+                     heading_y(rot["pelvis"][0]))
 
 
 def _unit_random(rng: np.random.Generator) -> np.ndarray:

@@ -90,20 +90,30 @@ def check_frame(frame) -> None:
 _SHARED = (type, types.FunctionType, types.MethodType, types.BuiltinFunctionType, types.ModuleType)
 
 
-def _fresh(obj, depth: int = 0):
+def _fresh(obj, depth: int = 0, memo: dict[int, object] | None = None):
     """A copy of a consumer template that shares nothing mutable with it (cheaper than deepcopy:
-    arrays, dicts and lists are copied one level, plain objects recursively)."""
+    arrays, dicts and lists are copied one level, plain objects recursively).  An object reached
+    twice (a driver's body, also held by its calibrator) is copied once, as deepcopy would."""
+    memo = {} if memo is None else memo
+    if id(obj) in memo:
+        return memo[id(obj)]
     if isinstance(obj, np.ndarray):
-        return obj.copy()
-    if isinstance(obj, dict):
-        return {k: _fresh(v, depth + 1) if isinstance(v, np.ndarray) else v for k, v in obj.items()}
-    if isinstance(obj, list):
-        return list(obj)
-    if depth > 3 or not hasattr(obj, "__dict__") or isinstance(obj, _SHARED):
+        out = obj.copy()
+    elif isinstance(obj, dict):
+        out = {k: _fresh(v, depth + 1, memo) if isinstance(v, np.ndarray) else v for k, v in obj.items()}
+    elif isinstance(obj, list):
+        out = list(obj)
+    elif isinstance(obj, deque):
+        out = deque(obj, obj.maxlen)
+    elif depth > 3 or not hasattr(obj, "__dict__") or isinstance(obj, _SHARED):
         return obj
-    out = copy.copy(obj)
-    for k, v in vars(out).items():
-        setattr(out, k, _fresh(v, depth + 1))
+    else:
+        out = copy.copy(obj)
+        memo[id(obj)] = out
+        for k, v in vars(out).items():
+            setattr(out, k, _fresh(v, depth + 1, memo))
+        return out
+    memo[id(obj)] = out
     return out
 
 
@@ -376,7 +386,8 @@ def _xbus(data: bytes) -> tuple[str, str]:
     line = _Line(_chunks(stream, random.Random(chunk_seed)))
     device = MtiDevice(NO_PORT, "s0", bus={1: "s0", 2: "s1"} if bus else None)
     device.serial = line
-    driver = XbusDriver([device], _fresh(_xbus_body(bus)), "p1", calibration_s=0.05) if config & 0x80 else None
+    driver = (XbusDriver([device], _fresh(_xbus_body(bus)), "p1", calibration_s=0.05, still_rad_s=1000.0)
+              if config & 0x80 else None)  # any motion counts as still: fuzz inputs reach the solver
     reads = 0
     while line.chunks and device.serial is line:  # a WakeUp drops the port: the input ends there
         reads += 1
@@ -463,7 +474,9 @@ def _suit_path() -> str:
     from _fuzz_util import _Scratch
 
     path = _Scratch.file(".suit.toml")
-    path.write_text('[suit]\nname = "fuzz"\ncalibration_s = 0.02\n\n[sensors.pelvis]\nid = "imu"\n')
+    # any motion counts as still (still_rad_s): fuzz inputs calibrate at once and reach the solver
+    path.write_text('[suit]\nname = "fuzz"\ncalibration_s = 0.02\nstill_rad_s = 1000.0\n\n'
+                    '[sensors.pelvis]\nid = "imu"\n')
     return str(path)
 
 

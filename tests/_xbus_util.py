@@ -95,7 +95,7 @@ def format_output_config(pairs: list[tuple[int, int]]) -> str:
 
 def run_chain(recordings, body, *, raw: bool = False, speed: float = 4.0, precision: int = 0,
               calibration_s: float = 2.0, filter: str = "madgwick", tmpdir: str = "/tmp",
-              timeout_s: float = 60.0):
+              timeout_s: float = 60.0, heading: str | float = "movement"):
     """Stream recordings through virtual MTis on ptys into an XbusDriver until they are all sent.
 
     Returns (frames, driver, simulators).  The first recording is the driver's reference sensor.
@@ -111,7 +111,8 @@ def run_chain(recordings, body, *, raw: bool = False, speed: float = 4.0, precis
         s.start()
     devices = [MtiDevice(s.path, s.rec.sensor_id, precision=precision, quaternion=not raw) for s in sims]
     # playback runs faster than real time, so allow a proportionally longer wait for stragglers
-    driver = XbusDriver(devices, body, "p1", filter=filter, calibration_s=calibration_s, max_wait_s=0.25 * speed)
+    driver = XbusDriver(devices, body, "p1", filter=filter, calibration_s=calibration_s, max_wait_s=0.25 * speed,
+                        heading=heading)
     frames = []
     try:
         driver.connect()

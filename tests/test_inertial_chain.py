@@ -47,11 +47,11 @@ def _floor(syn, body, skip_s: float) -> np.ndarray:
     return np.linalg.norm((a - a[:, [p]]) - (b - b[:, [p]]), axis=-1)[:, meas]
 
 
-def _run(rec, tmp_path, noise, raw):
+def _run(rec, tmp_path, noise, raw, heading="movement"):
     syn = synthesize(rec, noise=noise, quaternion=not raw)
     body = Body(syn.offsets, {s: s for s in LOWER_BODY_8})
     frames, driver, sims = run_chain([syn.recordings[s] for s in LOWER_BODY_8], body, raw=raw,
-                                     tmpdir=str(tmp_path), speed=4.0)
+                                     tmpdir=str(tmp_path), speed=4.0, heading=heading)
     assert all(s.finished for s in sims)
     assert driver.stats.malformed == 0 and driver.stats.lost == 0
     # every sample after calibration became a frame
@@ -60,7 +60,10 @@ def _run(rec, tmp_path, noise, raw):
 
 
 def test_noise_free_chain_reproduces_the_recording(rec, tmp_path, record_property):
-    syn, body, frames = _run(rec, tmp_path, None, raw=False)
+    """Exact given the true heading: the synthesised pelvis sensor's +x points to the performer's
+    right, so the pelvis rule gives it (the heading from knee bends, 1.1° off on this recording,
+    is tested in test_inertial_calibration.py)."""
+    syn, body, frames = _run(rec, tmp_path, None, raw=False, heading="pelvis")
     n_pre = len(syn.reference.times) - len(rec.times)
     # exact up to float32 on the wire: the rigid body with the recording's segment lengths
     rigid, est = _errors(frames, body, syn.rigid)

@@ -204,8 +204,11 @@ def test_no_controller_is_a_one_line_device_error():
     assert "\n" not in str(err.value) and "--device" in str(err.value)
 
 
-def test_suit_publishes_frames_over_zeromq(recording, tmp_path):
-    """With a suit the driver fuses the samples and publishes frame/<performer> on ZeroMQ."""
+def test_suit_publishes_frames_over_zeromq(tmp_path):
+    """With a suit the driver fuses the samples and publishes frame/<performer> on ZeroMQ.  The
+    x-io recording starts with the sensor lying still, the calibration pose the suit waits for
+    (the hand-held Xsens one is first still after about 9 s)."""
+    recording = load_imu_recording(shared_file("imu/xio-fusion/sensor_data.csv"))
     from coach_live.runtime.bus import Subscriber
     from drivers.hid_imu import imu_sensor_id
 

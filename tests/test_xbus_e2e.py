@@ -21,12 +21,18 @@ from simulators.xbus.recordings import load_broad
 from simulators.xbus.virtual import VirtualMti
 
 
+#: Seconds the sensor is held still at the start: the calibration pose the driver waits for.
+HOLD_S = 0.4
+
+
 def _recording(n: int = 2000, rate: float = 100.0, seed: int = 1) -> ImuRecording:
-    """A slowly turning sensor with consistent quaternion, gyro and gravity (deterministic)."""
+    """A sensor held still for :data:`HOLD_S`, then slowly turning, with consistent quaternion,
+    gyro and gravity (deterministic)."""
     t = np.arange(n) / rate
-    ang = 0.5 * np.sin(0.7 * t)
+    moving = np.maximum(t - HOLD_S, 0.0)
+    ang = 0.5 * np.sin(0.7 * moving)
     quat = np.stack([np.cos(ang / 2), np.zeros(n), np.zeros(n), np.sin(ang / 2)], 1)
-    gyr = np.stack([np.zeros(n), np.zeros(n), 0.35 * np.cos(0.7 * t)], 1)
+    gyr = np.stack([np.zeros(n), np.zeros(n), np.where(t > HOLD_S, 0.35 * np.cos(0.7 * moving), 0.0)], 1)
     acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + np.random.default_rng(seed).normal(0, 0.01, (n, 3))
     mag = np.stack([20 * np.sin(ang), 20 * np.cos(ang), -40 * np.ones(n)], 1)
     return ImuRecording("pelvis", t, acc, gyr, mag, quat)

@@ -4,10 +4,12 @@ Each segment has an anatomical frame built from joint centres (x to the performe
 along the segment towards its proximal end, z = x × y, backwards), so that in an N-pose every
 segment frame equals the body's heading frame.  A calibration pose, held still for a few seconds,
 fixes each sensor's mounting rotation; afterwards a segment's orientation is its sensor's
-orientation with the mounting taken out.  Joint centres follow from the pelvis outwards with
-constant offsets in each segment frame (the segment lengths).  A segment without a sensor keeps
-the orientation it had relative to its parent in the calibration pose, and its joints are marked
-estimated.  World frame: coach_live's Y up (sensor orientations arrive in ENU and are converted).
+orientation with the mounting taken out (finding that pose in the data, and the direction the
+performer faced in it, is :mod:`coach_live.inertial.calibration`'s job).  Joint centres follow
+from the pelvis outwards with constant offsets in each segment frame (the segment lengths).  A
+segment without a sensor keeps the orientation it had relative to its parent in the calibration
+pose, and its joints are marked estimated.  World frame: coach_live's Y up (sensor orientations
+arrive in ENU and are converted).
 """
 
 from __future__ import annotations
@@ -197,7 +199,8 @@ class Body:
     """Forward kinematics from sensor orientations to joint centres for one performer.
 
     ``sensors`` maps segment → sensor id.  Call :meth:`calibrate` once with the orientations
-    measured while the performer holds the calibration pose, then :meth:`solve` per frame.
+    measured while the performer holds the calibration pose, then :meth:`solve` per frame (or
+    :meth:`solve_many` for a whole recording).
     """
 
     def __init__(self, offsets: Mapping[str, Mapping[str, np.ndarray]], sensors: Mapping[str, str],
@@ -242,12 +245,33 @@ class Body:
             self._ancestry[self._jidx[j], ks] = 1.0
         self._sensor_rows = np.array([self._seg_index[s] for s in self._sensor_segs], dtype=np.int64)
         self._free = [s for s in self.segments if s not in self.sensors]
+        # the sensor segment whose orientation sets each segment's (free ones follow their parent)
+        self._driver: dict[str, str | None] = {}
+        for s in self.segments:
+            parent = SEGMENTS[s].parent
+            self._driver[s] = s if s in self.sensors else (self._driver[parent] if parent else None)
         self._left = np.tile(ENU_TO_YUP, (len(self._sensor_segs), 1, 1))
         self._right = np.tile(np.eye(3), (len(self._sensor_segs), 1, 1))
 
     @property
     def calibrated(self) -> bool:
         return self.mounts is not None
+
+    @property
+    def sensor_segments(self) -> list[str]:
+        """Segments carrying a sensor, in the order of :meth:`solve_array`'s rows."""
+        return list(self._sensor_segs)
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        """Sensor ids in :attr:`sensor_segments` order."""
+        return [self.sensors[s] for s in self._sensor_segs]
+
+    def joints_moved_by(self, segments: list[str]) -> np.ndarray:
+        """(J,) mask of the joints whose position depends on the sensors of ``segments``: their
+        own points and everything further from the pelvis, through segments held to them."""
+        links = np.array([self._driver[self.segments[g]] in segments for g in self._link_seg], dtype=bool)
+        return self._ancestry[:, links].any(axis=1)
 
     def sensor_matrices(self, quats_enu: Mapping[str, np.ndarray]) -> np.ndarray:
         """(S,3,3) sensor→Y-up-world rotations in :attr:`_sensor_segs` order."""
@@ -258,8 +282,10 @@ class Body:
                   heading: float | None = None) -> None:
         """Fix the mounting of every sensor from orientations taken in a known pose.
 
-        ``heading`` (rad about Y) is the direction the performer faces; by default it is read from
-        the pelvis sensor, whose +x axis must point to the performer's right.
+        ``heading`` (rad about Y: the angle of the performer's right from +x; the performer
+        faces −z of that frame) is the direction the performer faces.  Without it the pelvis
+        sensor's +x axis is taken as the performer's right; :class:`~coach_live.inertial.
+        calibration.SuitCalibrator` measures it from knee flexion instead.
         """
         missing = [s for s in self._sensor_segs if self.sensors[s] not in quats_enu]
         if missing:
@@ -277,6 +303,10 @@ class Body:
         self.mounts = np.transpose(seg_cal, (0, 2, 1)) @ r
         self._refresh()
 
+    def clear_calibration(self) -> None:
+        """Forget the mountings (until the next :meth:`calibrate`; :meth:`solve` refuses meanwhile)."""
+        self.mounts = None
+
     def _refresh(self) -> None:
         """Fold heading corrections, the ENU→Y-up change and the mountings into two matrix stacks."""
         if self.mounts is None:
@@ -292,15 +322,15 @@ class Body:
         return np.array([quats_enu[self.sensors[s]] for s in self._sensor_segs], dtype=np.float64)
 
     def _rotations(self, q: np.ndarray) -> np.ndarray:
-        """(G,3,3) world rotations of all segments from (S,4) sensor quaternions (ENU)."""
+        """(…,G,3,3) world rotations of all segments from (…,S,4) sensor quaternions (ENU)."""
         if self.mounts is None:
             raise ConfigError("the body model is not calibrated; hold the calibration pose first")
-        rots = np.empty((len(self.segments), 3, 3))
-        rots[self._sensor_rows] = self._left @ quat_to_matrix(q) @ self._right
+        rots = np.empty(q.shape[:-2] + (len(self.segments), 3, 3))
+        rots[..., self._sensor_rows, :, :] = self._left @ quat_to_matrix(q) @ self._right
         for s in self._free:  # held to the parent as in the calibration pose
             parent = SEGMENTS[s].parent
-            base = rots[self._seg_index[parent]] @ self.pose[parent].T if parent else self.heading
-            rots[self._seg_index[s]] = base @ self.pose[s]
+            base = rots[..., self._seg_index[parent], :, :] @ self.pose[parent].T if parent else self.heading
+            rots[..., self._seg_index[s], :, :] = base @ self.pose[s]
         return rots
 
     def solve(self, quats_enu: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -311,6 +341,12 @@ class Body:
         """:meth:`solve` for (S,4) quaternions already in sensor-segment order (the hot path)."""
         rots = self._rotations(q)
         links = np.einsum("kij,kj->ki", rots[self._link_seg], self._link_off)
+        return self.root_position + self._ancestry @ links
+
+    def solve_many(self, q: np.ndarray) -> np.ndarray:
+        """(T,J,3) joint centres of (T,S,4) quaternions in :attr:`sensor_segments` order."""
+        rots = self._rotations(np.asarray(q, dtype=np.float64))
+        links = np.einsum("tkij,kj->tki", rots[:, self._link_seg], self._link_off)
         return self.root_position + self._ancestry @ links
 
     def reset_heading(self, quats_enu: Mapping[str, np.ndarray], segments: list[str] | None = None,

@@ -7,7 +7,10 @@ Layout (strict keys; a wrong key is a one-line error naming the valid ones)::
     filter = "madgwick"          # madgwick | mahony | ekf (used when a sensor sends no quaternion)
     gain = 0.08                  # optional filter gain
     pose = "npose"               # calibration pose: npose | tpose
-    calibration_s = 2.0          # seconds held still at the start
+    calibration_s = 2.0          # seconds held still in the pose (found anywhere in the data)
+    still_rad_s = 0.2            # optional: every sensor slower than this counts as still
+    heading = "movement"         # movement (knee bends after the pose) | pelvis (its +x points
+                                 #   right) | degrees (the performer's right, from +x about up)
     lengths = "template"         # template | measured:<motion file> | expert:<name or path>
     height = 1.75                # scales the template (metres)
 
@@ -32,9 +35,11 @@ from coach_live.config import check_keys, load_toml
 from coach_live.errors import ConfigError
 
 from .body import POSES, SEGMENTS, Body, measure_offsets, template_offsets
+from .calibration import HEADING_RULES, STILL_RAD_S
 from .fusion import FILTERS
 
-_SUIT_KEYS = frozenset({"name", "filter", "gain", "pose", "calibration_s", "lengths", "height", "performer"})
+_SUIT_KEYS = frozenset({"name", "filter", "gain", "pose", "calibration_s", "lengths", "height", "performer",
+                        "still_rad_s", "heading"})
 _SENSOR_KEYS = frozenset({"port", "bus_id", "device_id", "hid_serial", "id"})
 _TOP_KEYS = frozenset({"suit", "sensors", "lengths"})
 
@@ -61,8 +66,15 @@ class Suit:
     lengths: str = "template"
     height: float = 1.75
     performer: str = "p1"
+    still_rad_s: float = STILL_RAD_S
+    heading: str | float = "movement"
     given_lengths: dict[str, float] = field(default_factory=dict)
     sensors: dict[str, SensorSpec] = field(default_factory=dict)
+
+    def heading_rule(self) -> str | float:
+        """The heading rule for :class:`~coach_live.inertial.calibration.SuitCalibrator`:
+        ``"movement"``, ``"pelvis"``, or the configured angle in radians."""
+        return self.heading if isinstance(self.heading, str) else float(np.radians(self.heading))
 
     def offsets(self) -> dict[str, dict[str, np.ndarray]]:
         """Joint offsets per segment from the configured length source, given lengths applied."""
@@ -100,8 +112,13 @@ def parse_suit(data: dict, where: str = "suit config") -> Suit:
         raise ConfigError(f"filter '{suit.filter}' in {where}; choose one of {', '.join(FILTERS)}")
     if suit.pose not in POSES:
         raise ConfigError(f"pose '{suit.pose}' in {where}; choose one of {', '.join(POSES)}")
-    if not isinstance(suit.calibration_s, (int, float)) or suit.calibration_s <= 0:
+    if not _positive_number(suit.calibration_s):
         raise ConfigError(f"calibration_s in {where} must be a positive number of seconds")
+    if not _positive_number(suit.still_rad_s):
+        raise ConfigError(f"still_rad_s in {where} must be a positive angular speed (rad/s), e.g. {STILL_RAD_S}")
+    if not (suit.heading in HEADING_RULES or (_number(suit.heading) and np.isfinite(suit.heading))):
+        raise ConfigError(f"heading {suit.heading!r} in {where}; use {' or '.join(map(repr, HEADING_RULES))} "
+                          "or an angle in degrees (the performer's right, from +x about up)")
     lengths = data.get("lengths", {})
     check_keys(lengths, frozenset(SEGMENTS), f"[lengths] of {where}")
     suit.given_lengths = {k: float(v) for k, v in lengths.items()}
@@ -118,6 +135,14 @@ def parse_suit(data: dict, where: str = "suit config") -> Suit:
     if not suit.sensors:
         raise ConfigError(f"{where} names no sensors; add a [sensors.<segment>] table per sensor")
     return suit
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _positive_number(v: object) -> bool:
+    return _number(v) and 0 < v < float("inf")
 
 
 def load_suit(path: str | Path) -> Suit:

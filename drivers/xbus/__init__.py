@@ -2,8 +2,10 @@
 
 ``coach-live drive xbus --port [SEGMENT=]PATH [--port ...] [--bus PATH=SEG,SEG,...] [--suit TOML]
 [--performer ID] [--frames EP] [--config SESSION.toml]`` configures each MTi (quaternion, acceleration,
-rate of turn, magnetic field, packet counter, sample time fine), calibrates from the first seconds
-held in the suit's pose, and publishes ``hello/<performer>`` (joint names, source "inertial"),
+rate of turn, magnetic field, packet counter, sample time fine), calibrates once the performer has
+stood still in the suit's pose for ``calibration_s`` and takes the heading from the first knee
+bends after it (:mod:`coach_live.inertial.calibration`; ``--heading`` or the suit's ``heading``
+chooses another rule), and publishes ``hello/<performer>`` (joint names, source "inertial"),
 ``frame/<performer>`` (source kind "inertial" in the wire header), ``status/drive-xbus`` once a second
 and ``end`` on exit.  The session config gives the default frames endpoint and the CurveZMQ
 keys; without keys the frames endpoint must be on loopback.  A frame's ``capture_ns`` is
@@ -37,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="several sensors on one port, bus ids 1, 2, ... in the order given")
     parser.add_argument("--suit", default=None, help="suit config TOML (sensor → segment, lengths)")
     parser.add_argument("--performer", default=None, help="performer id in the topic (default: suit's, or p1)")
+    parser.add_argument("--heading", default=None, metavar="movement|pelvis|DEGREES",
+                        help="where the heading comes from: knee bends after the still pose (movement, the "
+                             "default), the pelvis sensor's +x pointing right (pelvis), or a fixed angle "
+                             "about the vertical in degrees; overrides the suit's heading")
     add_publisher_arguments(parser)
     parser.add_argument("--baud", type=int, default=115200)
     parser.add_argument("--precision", choices=sorted(_PRECISIONS), default="float32",
@@ -57,6 +63,8 @@ def build_driver(args: argparse.Namespace) -> "XbusDriver":
     from .driver import XbusDriver
 
     suit = load_suit(args.suit) if args.suit else Suit(name="cli")
+    if getattr(args, "heading", None) is not None:
+        suit.heading = _heading_option(args.heading)
     if args.port or args.bus:
         suit.sensors = {}
         for spec in args.bus:
@@ -96,7 +104,26 @@ def build_driver(args: argparse.Namespace) -> "XbusDriver":
                                  precision=_PRECISIONS[args.precision], coords=_COORDS[args.coords],
                                  quaternion=not args.raw))
     return XbusDriver(devices, suit.body(), args.performer or suit.performer, filter=suit.filter,
-                      gain=suit.gain, pose=suit.pose, calibration_s=suit.calibration_s)
+                      gain=suit.gain, pose=suit.pose, calibration_s=suit.calibration_s,
+                      still_rad_s=suit.still_rad_s, heading=suit.heading_rule())
+
+
+def _heading_option(text: str) -> str | float:
+    """``--heading``: a rule name or an angle in degrees (the suit's ``heading`` key, from the CLI)."""
+    import math
+
+    from coach_live.errors import ConfigError
+    from coach_live.inertial.calibration import HEADING_RULES
+
+    if text in HEADING_RULES:
+        return text
+    try:
+        degrees = float(text)
+    except ValueError:
+        degrees = math.nan
+    if not math.isfinite(degrees):
+        raise ConfigError(f"--heading {text!r}: use {' or '.join(HEADING_RULES)} or an angle in degrees")
+    return degrees
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
         return driver
 
     pub, _ = open_with_publisher(args, connect)          # the publisher before any port is opened
-    print(f"xbus: {len(driver.devices)} sensor(s); hold the calibration pose; publishing "
+    print(f"xbus: {len(driver.devices)} sensor(s); stand still in the calibration pose, then walk a few "
+          f"steps or bend the knees twice; publishing "
           f"frame/{driver.performer_id} on {pub.endpoint}", flush=True)
     publish_frames(driver, pub, driver.performer_id)
     return 0

@@ -3,10 +3,13 @@
 Samples of all sensors are put in time order on a common time base (see
 :meth:`XbusDriver._align`); one frame is produced per sample of the reference (first) sensor once
 every other connected sensor has reached that time (or lags by more than ``max_wait_s``, so one
-stalled sensor cannot stop the stream).  The first ``calibration_s`` of data is the calibration
-pose; frames start after it.  Frame times are on the common base (0 = start of measurement);
-a frame's ``capture_ns`` is its reference sample's: ``time.monotonic_ns()`` right after the
-serial read that brought it (see :mod:`drivers.xbus.device`), not when the frame is assembled.
+stalled sensor cannot stop the stream).  Calibration is :class:`~coach_live.inertial.calibration.
+SuitCalibrator`'s: frames start once every sensor has been still for ``calibration_s`` (the
+calibration pose, found wherever it is held), with a provisional heading that is replaced when
+the performer has walked a few steps or bent the knees twice.  Frame times are on the common
+base (0 = start of measurement); a frame's ``capture_ns`` is its reference sample's:
+``time.monotonic_ns()`` right after the serial read that brought it (see
+:mod:`drivers.xbus.device`), not when the frame is assembled.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 
 from coach_live.errors import ConfigError, DeviceError
 from coach_live.inertial.body import Body
+from coach_live.inertial.calibration import STILL_RAD_S, SuitCalibrator
 from coach_live.inertial.fusion import OrientationFilter
 from coach_live.model import Frame, ImuSample
 
@@ -27,22 +31,28 @@ from .device import MtiDevice
 
 
 class XbusDriver(Driver):
-    """Frames of one performer from MTi devices; ``body`` maps segments to the devices' sensor ids."""
+    """Frames of one performer from MTi devices; ``body`` maps segments to the devices' sensor ids.
+
+    ``calibration_s``, ``still_rad_s`` and ``heading`` configure the calibration stage (see
+    :class:`~coach_live.inertial.calibration.SuitCalibrator`; ``heading`` is ``"movement"``,
+    ``"pelvis"`` or an angle in radians).
+    """
 
     name = "xbus"
     source_kind = "inertial"
 
     def __init__(self, devices: list[MtiDevice], body: Body, performer_id: str = "p1", *,
                  filter: str = "madgwick", gain: float | None = None, pose: str = "npose",
-                 calibration_s: float = 2.0, max_wait_s: float = 0.1) -> None:
+                 calibration_s: float = 2.0, max_wait_s: float = 0.1, still_rad_s: float = STILL_RAD_S,
+                 heading: str | float = "movement") -> None:
         super().__init__()
         if not devices:
             raise ValueError("an Xbus driver needs at least one device")
         self.devices = devices
         self.body = body
         self.performer_id = performer_id
-        self.pose = pose
-        self.calibration_s = calibration_s
+        self.calibrator = SuitCalibrator(body, pose=pose, min_still_s=calibration_s, still_rad_s=still_rad_s,
+                                         heading=heading)
         self.max_wait_s = max_wait_s
         self._device_of = {sid: d for d in devices for sid in d.sensor_ids}
         missing = sorted(set(body.sensors.values()) - set(self._device_of))
@@ -55,7 +65,6 @@ class XbusDriver(Driver):
         self._offsets: dict[str, float] = {}
         self._last_raw: dict[str, float] = {}
         self.ref = devices[0].sensor_ids[0]
-        self._t_start: float | None = None
         self._seq = 0
         self._seen = {"checksum": 0, "decode": 0, "lost": 0, "reconnects": 0}
         # joints that lose their measurement while a sensor is unplugged
@@ -171,12 +180,8 @@ class XbusDriver(Driver):
         quats = {sid: f.q for sid, f in self.filters.items() if f.q is not None}
         if len(quats) < len(self.filters):
             return None
-        if self._t_start is None:
-            self._t_start = t
+        self.calibrator.update(t, quats)
         if not self.body.calibrated:
-            if t - self._t_start < self.calibration_s - 1e-9:
-                return None
-            self.body.calibrate(quats, self.pose)
             return None
         pos = self.body.solve(quats)
         self._seq += 1
@@ -185,11 +190,16 @@ class XbusDriver(Driver):
             if not d.connected:  # held at its last orientation until it is back
                 est |= self._sensor_joints[sid]
         return Frame(self.performer_id, self._seq - 1, t, sample.capture_ns, self.body.joints,
-                     pos, np.ones(len(pos), dtype=bool), source=self.source_kind, estimated=est)
+                     pos, np.ones(len(pos), dtype=bool), source=self.source_kind, estimated=est,
+                     calibration=self.calibrator.epoch)
 
     def reset_heading(self, segments: list[str] | None = None) -> None:
         """Heading reset on demand (the performer faces the calibration direction)."""
         self.body.reset_heading({sid: f.q for sid, f in self.filters.items()}, segments)
+
+    def recalibrate(self) -> None:
+        """Calibrate again from the next still period (no frames until it is found)."""
+        self.calibrator.recalibrate()
 
     def status(self) -> dict:
         st = super().status()
@@ -197,6 +207,7 @@ class XbusDriver(Driver):
                                 "checksum_errors": d.checksum_errors, "garbage_bytes": d.garbage_bytes,
                                 "lost": d.lost, "reconnects": d.reconnects} for d in self.devices}
         st["calibrated"] = self.body.calibrated
+        st["calibration"] = self.calibrator.status()
         return st
 
     def close(self) -> None:

@@ -225,8 +225,8 @@ class VirtualMti:
                 if due > time.monotonic():
                     break
                 for rec, bid in zip(self.recs, self.bids):
-                    if rec.quat is not None and not np.isfinite(rec.quat[self._k]).all():
-                        continue  # a packet the recording lost: replayed as lost
+                    if rec.quat is not None and np.isnan(rec.quat[self._k]).all():
+                        continue  # a packet the recording lost (an all-NaN row): replayed as lost
                     frame = bytearray(xp.encode_message(xp.MID_MTDATA2, self._sample_payload(rec, self._k), bid))
                     with self._lock:
                         if self._corrupt:
