@@ -38,7 +38,8 @@ VERSION_MAJOR = 1
 VERSION_MINOR = 2
 
 #: Message types (header byte 6).
-MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6}
+MESSAGE_TYPES: dict[str, int] = {"frame": 1, "feedback": 2, "status": 3, "event": 4, "hello": 5, "end": 6,
+                                  "command": 7}
 _TYPE_NAMES = {v: k for k, v in MESSAGE_TYPES.items()}
 
 #: Header flags.
@@ -75,6 +76,13 @@ _JSON_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
 _JSON_BRACKETS = re.compile(rb"[\[\]{}]")
 #: Appended to decode errors of messages that have the right header but a body we cannot read.
 _FORMAT_HINT = "; the sender and receiver disagree on the format: run the same coach_live version everywhere"
+#: Operations a ``command/<performer_id>`` message may ask of that performer's driver, with the
+#: arguments each takes (all optional): ``reset_heading`` re-zeroes the heading (of the whole
+#: body, or of the named sensor segments), ``recalibrate`` restarts the calibration pose.
+COMMAND_OPS: dict[str, tuple[str, ...]] = {"reset_heading": ("segments",), "recalibrate": ()}
+#: Most segments one ``reset_heading`` may name (a full suit has 17).
+MAX_COMMAND_SEGMENTS = 32
+_SEGMENT_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
 @dataclass
@@ -82,7 +90,7 @@ class Message:
     """A decoded message: what it is (``kind``), where it travelled (``topic``) and its ``body``.
 
     ``body`` is a :class:`Frame` (``frame``), :class:`Feedback` (``feedback``), ``dict``
-    (``status``, ``hello``), :class:`RepetitionEvent` (``event``) or ``None`` (``end``).
+    (``status``, ``hello``, ``command``), :class:`RepetitionEvent` (``event``) or ``None`` (``end``).
     """
 
     kind: str
@@ -308,6 +316,53 @@ def encode_end(performer_id: str, stream: str = "frame", *, seq: int = 0,
                  source="unknown", flags=FLAG_END_OF_STREAM, joints=0)
 
 
+def check_command(request: Any) -> dict:
+    """A driver command (``{"op": ..., ...}``, :data:`COMMAND_OPS`) checked strictly: a JSON
+    object with a known ``op`` and only that op's arguments; ``segments`` (optional) a non-empty
+    list of distinct lower-case segment names.  Returns a copy; ValueError (one line) otherwise.
+    The engine checks before it forwards and the driver before it acts, so neither trusts the other."""
+    if not isinstance(request, dict):
+        raise ValueError(f"a driver command must be a JSON object like {{\"op\": \"reset_heading\"}}, "
+                         f"not {type(request).__name__}")
+    op = request.get("op")
+    if not isinstance(op, str) or op not in COMMAND_OPS:
+        raise ValueError(f"unknown driver command op {op!r:.40}; use one of {', '.join(COMMAND_OPS)}")
+    extra = sorted(map(str, set(request) - {"op", *COMMAND_OPS[op]}))
+    if extra:
+        allowed = f"only {', '.join(COMMAND_OPS[op])}" if COMMAND_OPS[op] else "no arguments"
+        raise ValueError(f"{op} takes {allowed}, not {', '.join(map(repr, extra)):.80}")
+    out = {"op": op}
+    if request.get("segments") is not None:
+        out["segments"] = _check_segments(request["segments"])
+    return out
+
+
+def _check_segments(segments: Any) -> list[str]:
+    """``segments`` of a heading reset: 1 to :data:`MAX_COMMAND_SEGMENTS` distinct names."""
+    if not isinstance(segments, list) or not segments or len(segments) > MAX_COMMAND_SEGMENTS:
+        raise ValueError(f"segments must be a list of 1 to {MAX_COMMAND_SEGMENTS} segment names "
+                         f"(e.g. [\"r_thigh\", \"l_thigh\"]), or left out for the whole body; got {segments!r:.80}")
+    for name in segments:
+        if not isinstance(name, str) or not _SEGMENT_NAME.fullmatch(name):
+            raise ValueError(f"segment {name!r:.40} is not a segment name (lower case, e.g. 'r_thigh')")
+    if len(set(segments)) != len(segments):
+        raise ValueError(f"segments {segments!r:.80} name a segment twice; name each once")
+    return list(segments)
+
+
+def command_topic(performer_id: str) -> bytes:
+    """The exact subscription of one performer's commands: ``command/<id>`` and its NUL, so a
+    driver of ``p1`` does not also get ``p10``'s."""
+    return _topic("command", performer_id)
+
+
+def encode_command(performer_id: str, request: dict, *, seq: int = 0, send_ns: int | None = None) -> bytes:
+    """``command/<performer_id>``: a driver command (:func:`check_command`), as a JSON object,
+    from the engine to that performer's driver."""
+    return _pack("command", command_topic(performer_id), _json(check_command(request)), seq=seq,
+                 capture_ns=0, send_ns=send_ns, source="unknown", flags=0, joints=0)
+
+
 # --------------------------------------------------------------------------- decoding
 
 class _Reader:
@@ -531,7 +586,7 @@ def decode(data: bytes) -> Message:
                         body_timing=body_timing)
     elif kind == "event":
         body = _read_event(r, name)
-    elif kind in ("status", "hello"):
+    elif kind in ("status", "hello", "command"):
         body = _read_json(r)
     else:
         body = None

@@ -5,6 +5,11 @@ call, waiting at most ``timeout_s``) and :meth:`Driver.close`.  The base owns th
 :meth:`read`, the statistics every driver reports in ``status/<process>``, and the :meth:`run`
 loop that hands frames to a sink (in production a ZeroMQ publisher, in tests a list).  Drivers
 never import the engine.
+
+Operator commands (:meth:`Driver.command`: ``reset_heading``, ``recalibrate``; see
+``coach_live.wire.COMMAND_OPS``) run the driver's method of the same name when it has one; they
+reach a driver process from the engine (``drivers.publish.CommandInbox``) and :meth:`run` serves
+them between two reads, on the reading thread, so a command never races :meth:`read`.
 """
 
 from __future__ import annotations
@@ -15,11 +20,14 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
+from coach_live import wire
 from coach_live.errors import CoachLiveError
 from coach_live.model import Frame
 
 FrameSink = Callable[[Frame], None]
 StatusSink = Callable[[dict], None]
+#: Serves the operator commands waiting for a driver; True when it served any (see :meth:`Driver.run`).
+CommandServer = Callable[[], bool]
 
 
 @dataclass
@@ -33,6 +41,9 @@ class DriverStats:
     reconnects: int = 0
     errors: int = 0
     last_error: str = ""
+    commands: int = 0         #: operator commands carried out
+    command_errors: int = 0   #: operator commands refused (malformed, unsupported, or failed)
+    last_command: str = ""    #: what became of the last command, e.g. "reset_heading done"
 
 
 class Driver(abc.ABC):
@@ -83,9 +94,48 @@ class Driver(abc.ABC):
         self.stats.errors += 1
         self.stats.last_error = message
 
+    def command_ops(self) -> list[str]:
+        """The operator commands this driver carries out: those of ``wire.COMMAND_OPS`` it has a method for."""
+        return [op for op in wire.COMMAND_OPS if callable(getattr(self, op, None))]
+
+    def command(self, request: object) -> dict:
+        """Carry out one operator command, e.g. ``{"op": "reset_heading", "segments": ["r_thigh"]}``
+        or ``{"op": "recalibrate"}``: checked strictly (``wire.check_command``), then the driver's
+        method of that name is called with the command's arguments.
+
+        Returns ``{"ok": True, "op": ...}``, or ``{"ok": False, "op": ..., "error": "..."}`` for a
+        malformed command, an op this driver lacks, or a method that failed (not calibrated yet,
+        a segment without a sensor); either way it is counted in :attr:`stats` (``commands``,
+        ``command_errors``, ``last_command``) and so reported in ``status``.  Call it from the
+        thread that reads (as :meth:`run` does): the methods change what :meth:`read` computes.
+        """
+        op = request.get("op") if isinstance(request, dict) else None
+        op = op if isinstance(op, str) and op in wire.COMMAND_OPS else None  # named in the outcome when known
+        try:
+            checked = wire.check_command(request)
+            op = checked.pop("op")
+            if op not in self.command_ops():
+                raise CoachLiveError(f"driver '{self.name}' does not support {op}; it supports "
+                                     f"{', '.join(self.command_ops()) or 'no commands'}")
+            getattr(self, op)(**checked)
+        except Exception as exc:  # noqa: BLE001 - a refused or failed command is counted, the driver goes on
+            why = str(exc) if isinstance(exc, (CoachLiveError, ValueError)) else f"{type(exc).__name__}: {exc}"
+            self.stats.command_errors += 1
+            self.stats.last_command = f"{op or 'command'} refused: {why}"
+            return {"ok": False, "op": op, "error": why}
+        self.stats.commands += 1
+        self.stats.last_command = f"{op} done"
+        return {"ok": True, "op": op}
+
     def run(self, sink: FrameSink, status_sink: StatusSink | None = None,
-            stop: threading.Event | None = None, status_period_s: float = 1.0) -> None:
-        """Read frames until ``stop`` is set, passing each to ``sink`` and status to ``status_sink``."""
+            stop: threading.Event | None = None, status_period_s: float = 1.0,
+            commands: CommandServer | None = None) -> None:
+        """Read frames until ``stop`` is set, passing each to ``sink`` and status to ``status_sink``.
+
+        ``commands`` (optional) is called after every read, on this thread, to serve the operator
+        commands waiting (through :meth:`command`); when it served one, the status goes out at
+        once, so the outcome is reported without waiting for the next period.
+        """
         stop = stop or threading.Event()
         next_status = time.monotonic()
         try:
@@ -97,6 +147,8 @@ class Driver(abc.ABC):
                     frames = []
                 for frame in frames:
                     sink(frame)
+                if commands is not None and commands():
+                    next_status = time.monotonic()
                 if status_sink is not None and time.monotonic() >= next_status:
                     status_sink(self.status())
                     next_status = time.monotonic() + status_period_s

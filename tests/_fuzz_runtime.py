@@ -140,7 +140,7 @@ def mutate_message(msg: bytes, rng: random.Random) -> tuple[str, bytes]:
     if op == "version":
         b[off + 4:off + 6] = bytes(rng.choice(((1, 0), (1, 1), (1, 2), (1, 3), (1, 255), (0, 9), (2, 0))))
     elif op == "type":
-        b[off + 6] = rng.choice((*wire.MESSAGE_TYPES.values(), 0, 7, 255))
+        b[off + 6] = rng.choice((*wire.MESSAGE_TYPES.values(), 0, max(wire.MESSAGE_TYPES.values()) + 1, 255))
     elif op == "flags":
         flags = rng.choice((0, 1, 2, 3, 4, 6, 7, 0xFFFF)) ^ (b[off + 8] if rng.random() < 0.5 else 0)
         b[off + 8:off + 10] = struct.pack("<H", flags)

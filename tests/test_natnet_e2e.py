@@ -140,8 +140,9 @@ def test_processes_with_loss_and_jitter_complete_and_report_loss(data):
                 p.terminate()
             p.wait(10)
         sub.close()
-    assert len(hellos) == 1 and hellos[0][0] == 0                 # announced before the first frame
-    assert tuple(hellos[0][1]["joints"]) == motion.joints
+    assert hellos and hellos[0][0] == 0                           # announced before the first frame,
+    assert all(tuple(h["joints"]) == motion.joints for _, h in hellos)   # and the same again with each status
+    assert len(hellos) <= len(statuses) + 1
     last = statuses[-1]
     assert last["driver"] == "natnet" and any(s["connected"] for s in statuses)
     assert 0 < last["lost"] < 0.15 * motion.n_frames

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from coach_live import wire
+from coach_live.errors import DecodeError
 from coach_live.model import Frame, RepetitionEvent
 
 F1, F05, F025, F2, FM1, F0, NAN = ("000000000000f03f", "000000000000e03f", "000000000000d03f",
@@ -130,6 +131,33 @@ def test_hello_is_the_golden_bytes():
     body = wire.decode(HELLO).body
     assert body["joints"] == ["chest", "pelvis"] and body["rate_hz"] == 100.0
     assert body["session"] == "00112233aabbccdd" and body["units"] == "m"
+
+
+COMMAND_JSON = b'{"op":"reset_heading","segments":["r_thigh"]}'
+COMMAND = h("636f6d6d616e642f703100",                   # "command/p1" NUL
+            header(7, 0, 0, 0, 3, 0, 9, 45),            # command: no joints, capture 0, 45 JSON bytes
+            COMMAND_JSON.hex())
+
+
+def test_command_is_the_golden_bytes():
+    """``command/p1`` (type 7) from the protocol's *command payload* table: a JSON object with
+    ``op`` and, for a heading reset, ``segments``."""
+    assert len(COMMAND_JSON) == 45
+    got = wire.encode_command("p1", {"op": "reset_heading", "segments": ["r_thigh"]}, seq=3, send_ns=9)
+    assert got == COMMAND
+    m = wire.decode(COMMAND)
+    assert (m.kind, m.topic, m.name, m.seq) == ("command", "command/p1", "p1", 3)
+    assert m.body == {"op": "reset_heading", "segments": ["r_thigh"]}
+    assert wire.command_topic("p1") == bytes.fromhex("636f6d6d616e642f703100")
+
+
+def test_a_command_on_another_family_or_an_unknown_op_is_refused():
+    """A type-7 message must travel on ``command/<id>``; the encoder checks the command itself."""
+    wrong = h("7374617475732f703100", header(7, 0, 0, 0, 3, 0, 9, 45), COMMAND_JSON.hex())  # "status/p1"
+    with pytest.raises(DecodeError, match="command message on topic 'status/p1'"):
+        wire.decode(wrong)
+    with pytest.raises(ValueError, match="unknown driver command op 'fly'"):
+        wire.encode_command("p1", {"op": "fly"})
 
 
 @pytest.mark.parametrize("stream, topic", [("frame", "6672616d652f703100"), ("feedback", "666565646261636b2f703100")])

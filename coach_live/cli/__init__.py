@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("coach_live.cli.replay", "republish a recorded session with its timing"),
     "broker": ("coach_live.cli.broker", "run an XSUB/XPUB proxy where drivers and viewers meet"),
     "tap": ("coach_live.cli.tap", "print live messages and their rates"),
+    "control": ("coach_live.cli.control", "ask a performer's driver, through the engine, to reset heading or recalibrate"),
     "keys": ("coach_live.cli.keys", "generate CurveZMQ key pairs"),
     "drive": ("coach_live.cli.drive", "run a device driver (natnet, xbus, joycon, dualsense)"),
     "simulate": ("coach_live.cli.simulate", "run a device simulator (natnet, xbus, joycon, dualsense)"),

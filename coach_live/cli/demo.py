@@ -257,7 +257,8 @@ def _run(args: argparse.Namespace) -> int:
         chain.start("simulator", ["simulate", "natnet", trial, "--loop", "--wait", "--host", "127.0.0.1",
                                   "--command-port", str(cmd_port), "--data-port", str(data_port)])
         chain.start("driver", ["drive", "natnet", "--server", "127.0.0.1", "--command-port", str(cmd_port),
-                               "--data-port", str(data_port), "--frames", frames_ep, "--performer", "p1"])
+                               "--data-port", str(data_port), "--frames", frames_ep, "--commands", feedback_ep,
+                               "--performer", "p1"])
         if headless:
             from ..viewer.sources import ControlClient
 

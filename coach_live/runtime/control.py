@@ -96,3 +96,26 @@ class ControlClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+#: How the answers name the driver commands.
+DRIVER_COMMAND_NAMES = {"reset_heading": "heading reset", "recalibrate": "recalibration"}
+
+
+def driver_command_outcome(op: str, reply: dict) -> tuple[bool, str]:
+    """(delivered, a short line) for the engine's ``reply`` to driver command ``op``
+    (``reset_heading``, ``recalibrate``): delivered when the engine forwarded it and a driver of
+    every performer it went to listens for commands.  What the driver then made of it is in its
+    status (``status/drive-<name>`` on the engine's output: ``last_command``, ``command_errors``)."""
+    name = DRIVER_COMMAND_NAMES.get(op, op)
+    if not reply.get("ok"):
+        return False, f"{name} refused: {reply.get('error', 'no reason given')}"
+    forwarded, listening = list(reply.get("forwarded", [])), list(reply.get("listening", []))
+    deaf = [str(pid) for pid in forwarded if pid not in listening]
+    why = [f"no driver of {', '.join(deaf)} listens for commands"] if deaf else []
+    if reply.get("unsupported"):
+        why.append(f"the driver of {', '.join(map(str, reply['unsupported']))} does not support it")
+    head = (f"{name} sent to the driver of {', '.join(map(str, listening))}" if listening
+            else f"{name} reached no driver")
+    text = head + ("; " if listening else ": ") + "; ".join(why) if why else head
+    return bool(listening) and not deaf, text

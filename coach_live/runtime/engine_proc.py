@@ -2,10 +2,11 @@
 
 Sockets (endpoints from flags or the session config):
 
-- frames: SUB on ``frame/`` and ``hello/`` (bound by default; drivers connect),
-- output: PUB of ``feedback/<id>``, ``event/<id>``, ``status/engine`` (bound by default); it also
-  republishes every frame/hello/end it received, so a recorder connected here has the whole
-  session in one place,
+- frames: SUB on ``frame/``, ``hello/`` and ``status/drive-`` (bound by default; drivers connect),
+- output: PUB of ``feedback/<id>``, ``event/<id>``, ``status/engine`` and ``command/<id>``
+  (bound by default); it also republishes every frame/hello/end and driver status it received,
+  so a recorder connected here has the whole session in one place, and a viewer or tap sees the
+  drivers' health,
 - control: REP, JSON requests ``{"cmd": ..., ...}`` answered ``{"ok": true, ...}`` or
   ``{"ok": false, "error": "..."}`` (see :meth:`EngineProcess.control`).
 
@@ -40,6 +41,17 @@ in one burst once it has seen ``calibration_s`` of frames.  That first release o
 segment is the warm-up: its oldest age is reported per performer (``warmup_ms``) and kept out of
 ``latency_p50_ms``/``latency_p99_ms``, which describe the steady state only.
 
+Driver commands (``reset_heading``, ``recalibrate``): the engine's control socket is the one place
+an operator asks a driver for something.  The engine checks the request, then publishes it as
+``command/<id>`` on its output socket, to which the driver processes subscribe; it answers at
+once (forwarded, and whether a driver of that performer is subscribed), and the driver's outcome
+appears in its own status, which the engine relays.  A recalibration also restarts that
+performer's comparator (its calibration window: the learner's size and placement), because the
+joint centres change with the body's calibration; the driver marks the point itself, with an
+``end`` in its frame stream right where the new calibration begins, so no frame of the old
+calibration reaches the new window (restarting when the request is forwarded would race the
+frames still on their way, and would restart a performer whose driver never recalibrated).
+
 ``load_expert`` reads only what the operator allowed: a stored expert by name
 (:func:`~coach_live.engine.expert.experts_dir`), an expert the engine was started with, or a
 file inside one of ``expert_dirs`` (``--expert-dir``, ``[engine] expert_dirs``).  Anything else
@@ -68,6 +80,7 @@ from ..engine.events import event_weights
 from ..engine.expert import Expert, check_name, resolve_expert, stored_path
 from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
+from ..inertial.body import SEGMENTS
 from ..model import GROUP_LEVELS, JOINTS, Feedback, Frame
 from .bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT, FRAMES_ENDPOINT, Publisher, Subscriber, open_socket
 from .limits import CLOCK_RESET, TIME_JUMP, EngineLimits, StreamTime
@@ -88,6 +101,8 @@ STALE_AFTER_S = 0.25
 NOT_ALLOWED = ("expert {spec!r} is not a stored expert nor a file in an allowed folder; store it "
                "with 'coach-live expert add FILE --name NAME', or start the engine with "
                "--expert-dir FOLDER ([engine] expert_dirs in the session config)")
+#: Driver status topics, relayed to the output (a driver's command outcomes are in its status).
+DRIVER_STATUS = "status/drive-"
 
 
 @dataclass
@@ -161,8 +176,8 @@ class EngineProcess:
                                  "performers to experts in the session config ([performers.<id>])")
         def keys_for(bind: bool) -> CurveKeys | None:
             return server_keys if bind else client_keys
-        self.sub = Subscriber(frames, ("frame/", "hello/"), bind=frames_bind, keys=keys_for(frames_bind),
-                              hwm=100_000, max_message_bytes=_SOCKET_MAX_BYTES)
+        self.sub = Subscriber(frames, ("frame/", "hello/", DRIVER_STATUS), bind=frames_bind,
+                              keys=keys_for(frames_bind), hwm=100_000, max_message_bytes=_SOCKET_MAX_BYTES)
         self.pub = Publisher(feedback, bind=feedback_bind, keys=keys_for(feedback_bind), hwm=10_000)
         self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys,
                                options=[(zmq.LINGER, 0), (zmq.MAXMSGSIZE, _SOCKET_MAX_BYTES)])
@@ -177,6 +192,7 @@ class EngineProcess:
         self.refused = 0  #: messages for performers beyond limits.max_performers
         self.control_errors = 0
         self.last_error = ""
+        self._command_seq: dict[str, int] = {}  #: per performer: the last command/<id> sequence number
         self._started = time.monotonic()
         self._commands: dict[str, Callable[[dict], dict]] = {
             "stats": lambda req: {"stats": self.stats()},
@@ -189,6 +205,8 @@ class EngineProcess:
             "set_extremum_threshold": lambda req: self._cmd_set(req, "extremum_threshold_s", float),
             "set_joint": self._cmd_set_joint,
             "reset_repetition": self._cmd_reset_repetition,
+            "reset_heading": lambda req: self._cmd_driver(req, "reset_heading"),
+            "recalibrate": lambda req: self._cmd_driver(req, "recalibrate"),
         }
 
     def endpoints(self) -> dict[str, str]:
@@ -325,6 +343,10 @@ class EngineProcess:
             self.malformed += 1
             self.last_error = str(exc)
             return
+        if msg.kind == "status" and msg.topic.startswith(DRIVER_STATUS):
+            if self.mirror:  # a driver's health and command outcomes, for viewers, taps, recorders
+                self.pub.send_raw(data)
+            return
         if msg.kind not in ("frame", "end", "hello"):
             self.malformed += 1
             self.last_error = (f"unexpected {msg.kind} message on '{msg.topic}' at the frame socket; only "
@@ -392,7 +414,8 @@ class EngineProcess:
         joint|segment|limb, performer?}; ``set_tolerance`` {value, performer?};
         ``set_event_weights`` {value: 4×4 type weights, rows/columns V, P, S, E, performer?};
         ``set_extremum_threshold`` {value (s), performer?}; ``set_joint`` {joint, enabled,
-        performer?}; ``reset_repetition`` {performer?}.
+        performer?}; ``reset_repetition`` {performer?}; ``reset_heading`` {segments?,
+        performer?} and ``recalibrate`` {performer?}, forwarded to the performers' drivers.
         """
         cmd = request.get("cmd") if isinstance(request, dict) else None
         handler = self._commands.get(cmd) if isinstance(cmd, str) else None
@@ -499,6 +522,46 @@ class EngineProcess:
                 done.append(perf.pid)
         return {"reset": done}
 
+    def _cmd_driver(self, req: dict, op: str) -> dict:
+        """Forward driver command ``op`` (its arguments from ``req``) to the drivers of the target
+        performers, as ``command/<id>`` on the output socket.
+
+        The command is checked first (``wire.check_command``, segment names against the body
+        model's); a performer whose driver said in its hello which ops it carries out, and not
+        this one, is left out (an error when that leaves none).  The answer lists the performers
+        ``forwarded`` to and those of them a driver ``listening`` for commands (subscribed to
+        their ``command/<id>``): a command to a performer without one reaches nobody.
+        """
+        command = wire.check_command({"op": op, **{k: v for k, v in req.items() if k not in ("cmd", "performer")}})
+        unknown = [s for s in command.get("segments", ()) if s not in SEGMENTS]
+        if unknown:
+            raise ValueError(f"unknown segment(s) {', '.join(map(repr, unknown))}; use one of {', '.join(SEGMENTS)}")
+        pid = req.get("performer")
+        if pid is not None and not isinstance(pid, str):
+            raise ValueError(f"performer must be a performer id such as 'p1', not {pid!r:.40}")
+        if pid is not None:
+            wire.command_topic(pid)  # a name the topic can carry, before a performer is made for it
+        targets = self._targets(req)
+        if not targets:
+            raise CoachLiveError(f"no performer streams to this engine yet; name one (\"performer\": \"p1\") "
+                                 f"to send {op} to its driver")
+        unsupported = [p.pid for p in targets if not _supports(p.hello, op)]
+        if len(unsupported) == len(targets):
+            perf = targets[0]
+            raise CoachLiveError(f"the driver of performer '{perf.pid}' ({perf.hello.get('source', 'unknown')} "
+                                 f"source) does not support {op}; it supports "
+                                 f"{', '.join(map(str, perf.hello['commands'])) or 'no commands'}")
+        subscribed = self.pub.poll_subscriptions()
+        forwarded = [p.pid for p in targets if p.pid not in unsupported]
+        for target in forwarded:
+            self.pub.send_raw(wire.encode_command(target, command, seq=self._next_command_seq(target)))
+        return {"op": op, "forwarded": forwarded, "unsupported": unsupported,
+                "listening": [target for target in forwarded if wire.command_topic(target) in subscribed]}
+
+    def _next_command_seq(self, pid: str) -> int:
+        self._command_seq[pid] = self._command_seq.get(pid, -1) + 1
+        return self._command_seq[pid]
+
     def _serve_control(self) -> None:
         parts = self.rep.recv_multipart()
         try:
@@ -597,6 +660,13 @@ def _apply(comp: Comparator, key: str, value: Any) -> None:
         comp.set_joint_enabled(key[6:], value)
     else:
         raise ValueError(f"unknown engine setting {key!r}")
+
+
+def _supports(hello: dict, op: str) -> bool:
+    """Whether a performer's driver carries out ``op``, as far as its hello says: a hello that
+    lists no ``commands`` (an older driver, a replay, none yet) is given the benefit of the doubt."""
+    ops = hello.get("commands")
+    return not isinstance(ops, list) or op in ops
 
 
 def _weight_table(value: Any) -> list[list[float]]:

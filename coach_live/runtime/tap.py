@@ -30,10 +30,15 @@ def describe(msg: wire.Message, now_ns: int) -> str:
     elif msg.kind == "event":
         what = f"rep {b.rep_id} {b.kind} t={b.time_s:.3f}s" + (f" score={b.score:.3f}" if b.score is not None else "")
     elif msg.kind == "status":
-        keys = ("fps", "latency_p50_ms", "latency_p99_ms", "lost", "malformed")
+        keys = ("fps", "latency_p50_ms", "latency_p99_ms", "lost", "malformed", "last_command")
         what = " ".join(f"{k}={b[k]}" for k in keys if k in b) or ",".join(sorted(b))[:80]
     elif msg.kind == "hello":
         what = f"joints={len(b.get('joints', []))} units={b.get('units')} rate={b.get('rate_hz')}"
+    elif msg.kind == "command":
+        b = b if isinstance(b, dict) else {}
+        segments = b.get("segments")
+        what = f"op={str(b.get('op'))[:40]}" + (
+            f" segments={','.join(map(str, segments))}" if isinstance(segments, list) and segments else "")
     else:
         what = "end of stream"
     lat = f" lat={(now_ns - msg.capture_ns) / 1e6:.3f}ms" if msg.capture_ns > 0 else ""

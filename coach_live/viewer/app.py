@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import CoachLiveError
 from .camera import OrbitCamera
-from .controls import Panel, handle_key
+from .controls import Panel, ask_driver, handle_key
 from .hud import HudInfo
 from .owntime import ExpertTime
 from .pacing import FramePacer
@@ -125,6 +125,8 @@ class ViewerApp:
             timeline.step(-1 if action == "step_back" else 1)
         elif timeline is not None and action in ("slower", "faster"):
             timeline.faster(0.5 if action == "slower" else 2.0)
+        else:
+            ask_driver(action, self.source, self.info)
         self._controls_changed(before)
 
     def _controls_changed(self, before: tuple[str, float]) -> None:
@@ -145,7 +147,8 @@ class ViewerApp:
         panel = Panel(*self.size())
         timeline = getattr(self.source, "timeline", None)
         if action == glfw.PRESS:
-            hit = panel.hit(x, y, timeline=timeline is not None and timeline.duration > 0)
+            hit = panel.hit(x, y, timeline=timeline is not None and timeline.duration > 0,
+                            driver=hasattr(self.source, "send_control"))
             before = (self.state.level, self.state.sensitivity)
             if hit == "timeline":
                 self._drag_timeline = True
@@ -157,6 +160,8 @@ class ViewerApp:
                 self.state.level = hit.split(":", 1)[1]
             elif hit == "expert_time":
                 self.state.toggle_expert_time()
+            elif hit and hit.startswith("driver:"):
+                ask_driver(hit.split(":", 1)[1], self.source, self.info)
             elif hit is None:
                 self._press = (x, y)
             self._controls_changed(before)

@@ -143,6 +143,7 @@ HELP_LINES = (
     "  F           follow on/off  V        stacked / side by side",
     "  G           ghost on/off   S        screenshot",
     "  E           expert in its own time / aligned",
+    "  H           reset heading  C        recalibrate (live, inertial)",
     "  , / .       step back / forward (recorded)",
     "  - / =       slower / faster (recorded)",
     "  ?           this help      Esc      quit",

@@ -17,7 +17,7 @@ import moderngl
 import numpy as np
 
 from .camera import OrbitCamera, Viewport, pick_sphere, pixel_ray, project
-from .controls import EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H, Panel
+from .controls import DRIVER_BUTTONS, EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H, Panel
 from .geometry import cone_mesh, cylinder_mesh, grid_lines, sphere_mesh
 from .hud import HELP_LINES, GlyphAtlas, HudInfo, QuadBatch, centred, status_lines
 from .owntime import ON_TIME_S
@@ -38,6 +38,9 @@ CUE_SCALE = 2.0
 BEHIND_RGBA = (0.50, 0.65, 1.0, 1.0)
 AHEAD_RGBA = (1.0, 0.50, 0.45, 1.0)
 INDICATOR_SCALE = 1.3
+NOTICE_RGBA = (0.6, 0.9, 1.0, 1.0)
+#: The driver command buttons (heading reset, recalibration; live only): dark amber, actions not toggles.
+DRIVER_BUTTON_RGBA = (0.45, 0.33, 0.12, 1.0)
 
 _MESH_VS = """
 #version 330
@@ -316,11 +319,21 @@ class Renderer:
         tw = len(text) * self.atlas.cell_w * INDICATOR_SCALE
         return max(x + 10.0, x + vw - tw - 10.0), y + 8.0 + 2 * (self.atlas.cell_h + 2) + 4
 
+    def notice_at(self, size: tuple[int, int], info: HudInfo, lines: list[str]) -> tuple[float, float, float]:
+        """(left x, top y, scale) of the notice: right-aligned beside the first status line, or
+        below the status lines where it would overlap that one; shrunk to fit the width."""
+        a, w = self.atlas, size[0]
+        width = len(info.notice) * a.cell_w
+        scale = min(1.0, (w - 20) / max(width, 1))
+        beside = 10 + len(lines[0]) * a.cell_w + 20 + width * scale + 10 <= w
+        return w - width * scale - 10, 8 + (0 if beside else len(lines) * (a.cell_h + 2)), scale
+
     def _hud(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch, cue: str) -> None:
         a = self.atlas
         w, h = size
         lh = a.cell_h + 2
-        for k, line in enumerate(status_lines(info)):
+        lines = status_lines(info)
+        for k, line in enumerate(lines):
             quads.text(a, 10, 8 + k * lh, line, WHITE)
         lvp = self.viewports(size, state)["learner"]
         if cue:  # between repetitions the cue replaces the per-joint directive
@@ -343,8 +356,14 @@ class Renderer:
             quads.rect(a, 0, by - 8, w, a.cell_h * scale + 16, (0.0, 0.0, 0.0, 0.65))
             quads.text(a, max(10, (w - tw) / 2), by, msg, (1.0, 0.75, 0.3, 1.0), scale)
         if info.notice:
-            quads.text(a, w - len(info.notice) * a.cell_w - 10, 8, info.notice, (0.6, 0.9, 1.0, 1.0))
+            nx, ny, scale = self.notice_at(size, info, lines)
+            quads.text(a, nx, ny, info.notice, NOTICE_RGBA, scale)
         self._panel(size, state, quads)
+        if info.mode == "live":  # only a live view has an engine to ask
+            for op, (x, y, bw, bh) in Panel(*size).driver_buttons().items():
+                quads.rect(a, x, y, bw, bh, DRIVER_BUTTON_RGBA)
+                label = DRIVER_BUTTONS[op]
+                quads.text(a, x + (bw - len(label) * a.cell_w) / 2, y + (bh - a.cell_h) / 2, label, WHITE)
         if info.mode != "live" and math.isfinite(info.duration_s) and info.duration_s > 0:
             tx, ty, tw, th = Panel(*size).timeline_track()
             quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 0.9))

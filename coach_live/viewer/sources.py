@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import CoachLiveError
 from ..model import Feedback, RepetitionEvent
+from ..wire import COMMAND_OPS
 from .hud import HudInfo
 
 if TYPE_CHECKING:
@@ -29,6 +30,8 @@ if TYPE_CHECKING:
 
 #: Seconds without feedback after which the picture is declared stale (and why).
 STALE_S = 1.5
+#: Seconds the answer to a driver command (heading reset, recalibration) stays on screen.
+ANSWER_S = 4.0
 
 
 class RepAnchors:
@@ -199,7 +202,9 @@ def _control_key(command: dict) -> tuple:
 
 class ControlClient:
     """Sends run-time controls (JSON) to the engine's REP socket from a background thread,
-    so a slow or absent engine never stalls the picture.  ``state`` says how the last went.
+    so a slow or absent engine never stalls the picture.  ``state`` says how the last went
+    (empty when it went well); :meth:`notice` adds, for a few seconds, the answer to a driver
+    command, which the user waits to see whether it went well or not.
 
     The requests go through :class:`coach_live.runtime.control.ControlClient` with ``keys``
     (a session's client keys when the engine's control socket is a CURVE server).  A
@@ -212,6 +217,7 @@ class ControlClient:
         self.endpoint = endpoint
         self.timeout_s = timeout_s
         self.state = ""
+        self.answer: tuple[str, float] = ("", -math.inf)  #: (driver command outcome, when it came)
         self._client = RequestClient(endpoint, keys=keys)  # used by the thread only from now on
         self._q: queue.Queue[dict | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="viewer-control", daemon=True)
@@ -221,7 +227,7 @@ class ControlClient:
         self._q.put(command)
 
     def _run(self) -> None:
-        from ..runtime.control import ControlError
+        from ..runtime.control import ControlError, driver_command_outcome
 
         pending: dict[tuple, dict] = {}
         try:
@@ -252,10 +258,20 @@ class ControlClient:
                     self.state = (f"engine control {self.endpoint} not answering"
                                   if "no control reply" in str(exc) else str(exc))
                     continue
+                if cmd.get("cmd") in COMMAND_OPS:  # answered: the outcome is news, not a lasting state
+                    self.state = ""
+                    self.answer = (driver_command_outcome(cmd["cmd"], reply)[1], time.monotonic())
+                    continue
                 ok, why = bool(reply.get("ok", True)), str(reply.get("error", ""))
                 self.state = "" if ok else f"engine refused {cmd.get('cmd')}: {why}"
         finally:
             self._client.close()
+
+    def notice(self, now: float) -> str:
+        """What the HUD should say about the controls now: the lasting state if there is one,
+        else the last driver command's answer while it is younger than :data:`ANSWER_S`."""
+        text, at = self.answer
+        return self.state or (text if now - at < ANSWER_S else "")
 
     def close(self) -> None:
         self._q.put(None)
@@ -290,6 +306,7 @@ class LiveSource:
         self._last_seq: int | None = None
         self.last_rep: tuple[int, float] | None = None
         self.anchors = RepAnchors()
+        self._control_notice = ""  # the control notice last put on the HUD
         self._poller = None  # over both subscribers; rebuilt when the feedback socket is reopened
 
     def _subscriber(self, topics: tuple[str, ...], conflate: bool):
@@ -373,8 +390,11 @@ class LiveSource:
         info.skipped = self.skipped
         info.last_rep = self.last_rep
         info.latency_ms = float(self.latencies_ms[-1]) if self.latencies_ms else float("nan")
-        if self.control is not None and self.control.state:
-            info.notice = self.control.state
+        if self.control is not None:
+            note = self.control.notice(now)
+            if note or info.notice == self._control_notice:  # ours, or gone: a screenshot's stays
+                info.notice = note
+            self._control_notice = note
 
     def send_control(self, command: dict) -> None:
         if self.control is not None:
