@@ -64,8 +64,23 @@ def _existing_reader(table: dict, path: Path, verb: str):
 
 
 def load_motion(path: str | Path, markerset: str | Path | None = None, up: str | None = None) -> Motion:
-    """Joint-centre motion (metres, Y up) from any supported file; FormatError/MarkerSetError if not."""
+    """Joint-centre motion (metres, Y up) from any supported file; FormatError/MarkerSetError if not.
+
+    A suit recording (a folder of MT Manager exports or Xsens DOT CSVs, an OpenSim orientation
+    ``.sto``: :func:`~coach_live.io.imu_files.is_imu_recording`) is solved to joint centres by
+    the inertial calibration stage (:func:`coach_live.inertial.recording.load_imu_motion`, with
+    the sensor mapping found beside it and the template body)."""
     p = Path(path)
+    from .imu_files import is_imu_recording
+    if is_imu_recording(p):
+        if markerset is not None or up is not None:
+            raise FormatError(f"cannot read '{p}' with a marker set or up axis: it is a suit recording "
+                              "(sensor orientations, Z up by definition)")
+        from ..inertial.recording import load_imu_motion  # the body model solves it
+        return load_imu_motion(p)
+    if p.is_dir():
+        raise FormatError(f"cannot read '{p}': a folder is read only when it holds one trial's MT Manager "
+                          "exports (.txt) or Xsens DOT CSVs; give a file or such a folder")
     return _existing_reader(READERS, p, "read")(p, markerset=markerset, up=up)
 
 

@@ -1,8 +1,10 @@
 """Virtual Xsens MTi(s) on ptys, streaming MTData2 from an IMU or optical recording.
 
 ``coach-live simulate xbus RECORDING [--link PATH] [--noise ...] [--bias ...] [--drift ...]``:
-a BROAD ``.hdf5`` or Xsens ``.txt`` export gives one device; an optical recording (C3D, TRC, …)
-gives one device per segment with signals synthesised from the joint centres.  Each device's
+a BROAD ``.hdf5`` or Xsens ``.txt`` export gives one device; a real suit recording (a folder of MT
+Manager exports or Xsens DOT CSVs, an OpenSim orientation ``.sto``) one device per sensor with
+the recorded orientations; an optical recording (C3D, TRC, …) one device per segment with
+signals synthesised from the joint centres.  Each device's
 port path is printed; ``--link PATH`` makes a symlink instead (``PATH-<segment>`` for several).
 """
 
@@ -25,7 +27,8 @@ def _floats(text: str, n: int, what: str) -> list[float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="IMU recording (.hdf5 BROAD, Xsens .txt) or optical recording")
+    parser.add_argument("recording", help="IMU recording (.hdf5 BROAD, Xsens .txt), suit recording (folder of MT "
+                        "Manager exports or DOT CSVs, orientation .sto) or optical recording")
     parser.add_argument("--link", default=None, help="symlink to create for the device path (PATH-<segment> per sensor when there are several)")
     parser.add_argument("--noise", default="0,0,0", metavar="ACC,GYR,MAG|realistic",
                         help="white-noise σ added to synthesised signals (m/s², rad/s, µT), or 'realistic' "
