@@ -234,6 +234,10 @@ class SuitFrames:
 
         self.suit = load_suit(suit_path)
         self.body = self.suit.body()
+        if self.body.sensor_ids != [sensor_id]:
+            raise ConfigError(f"suit '{suit_path}' places sensor(s) {', '.join(self.body.sensor_ids) or 'none'} "
+                              f"but this driver streams one sensor, '{sensor_id}'; give the suit a single "
+                              f"[sensors.<segment>] with id = \"{sensor_id}\" (or --sensor-id)")
         self.calibrator = SuitCalibrator.from_suit(self.suit, self.body)
         self.sensor_id = sensor_id
         self.performer_id = performer_id

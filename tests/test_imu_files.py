@@ -409,6 +409,10 @@ def test_mappings(shared, tmp_path):
     _one_line_error(data, "map.xml", "DTD", mapping=xml)
     xml.write_text("<OpenSimDocument><ExperimentalSensor")
     _one_line_error(data, "map.xml", "not well-formed", mapping=xml)
+    xml.write_text('<?xml version="1.0" encoding="x-unknown"?><x/>')          # LookupError in the parser
+    _one_line_error(data, "map.xml", "unknown encoding", mapping=xml)
+    xml.write_bytes('<?xml version="1.0" encoding="UTF-16"?><!DOCTYPE x [<!ENTITY a "b">]><x/>'.encode("utf-16"))
+    _one_line_error(data, "map.xml", "DTD", mapping=xml)                       # the guard reads UTF-16 too
     xml.write_text(_mapping_xml(_sensor("00B421E6", "calcn_l_imu")) + "<!--" + "x" * (1 << 20) + "-->")
     _one_line_error(data, "map.xml", "MB", mapping=xml)
     # one good mapping in the parent folder: found, and the unmapped sensor kept without a segment

@@ -191,5 +191,9 @@ def test_inspect_and_convert_a_suit_folder(mtw, tmp_path, capsys):
     back = load_motion(out)
     np.testing.assert_allclose(back.positions, m.positions, atol=1e-6)
     assert cli_main(["expert", "add", str(folder), "--name", "walk"]) == 0
+    diff = tmp_path / "diff.csv"
+    assert cli_main(["compare", "walk", str(folder), "-o", str(diff), "--summary", str(tmp_path / "s.json")]) == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames"] > 2000 and diff.stat().st_size > 0
     assert cli_main(["inspect", str(folder), "--markerset", "cmu41"]) == 2
     assert "marker files" in capsys.readouterr().err.strip().splitlines()[-1]

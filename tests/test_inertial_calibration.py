@@ -102,21 +102,21 @@ def test_mountings_do_not_change_the_solution(rec):
 # ------------------------------------------------------------------ heading sign, by hand
 
 def _hinge_leg(heading_deg: float, flexes_backwards: bool, sides: str = "r", bends: int = 4,
-               rate: float = 100.0):
+               rate: float = 100.0, peak_deg: float = 60.0):
     """Pelvis and thighs still, each shank flexing about the performer's right: 2.5 s still, then
-    ``bends`` knee bends of 60° (2 s each).  Sensors sit at random mountings.  Returns (times,
+    ``bends`` knee bends of ``peak_deg`` (2 s each).  Sensors sit at random mountings.  Returns (times,
     segment→(T,4) ENU quaternions)."""
     h = rot_y(math.radians(heading_deg))
     right, backwards = h @ [1.0, 0.0, 0.0], h @ [0.0, 0.0, 1.0]
     t = np.arange(round((2.5 + 2.0 * bends) * rate) + 1) / rate
-    flex = np.where(t < 2.5, 0.0, math.radians(30.0) * (1.0 - np.cos(np.pi * (t - 2.5))))
+    flex = np.where(t < 2.5, 0.0, math.radians(peak_deg / 2.0) * (1.0 - np.cos(np.pi * (t - 2.5))))
     sign = -1.0 if flexes_backwards else 1.0
     shank = np.array([h @ rotvec_to_matrix(np.array([sign * f, 0.0, 0.0])) for f in flex])
     # the sign pinned by geometry, not by the code under test: where does the ankle go?
     ankle = np.einsum("tij,j->ti", shank, [0.0, -0.42, 0.0])
     bent = int(np.argmax(flex))
     assert abs(ankle[bent] @ right) < 1e-12
-    assert (ankle[bent] @ backwards > 0.3) == flexes_backwards
+    assert (ankle[bent] @ backwards > 0.4 * math.sin(math.radians(peak_deg))) == flexes_backwards
     mounts = random_mounts(("pelvis", "thigh", "shank"), 99)
     still = lambda m: matrix_to_quat(np.tile(ENU_TO_YUP.T @ h @ m, (len(t), 1, 1)))  # noqa: E731
     quats = {"pelvis": still(mounts["pelvis"])}
@@ -204,6 +204,17 @@ def test_knees_that_bend_opposite_ways_give_no_heading():
     assert report["evidence"]["bends"] == 8
     assert report["evidence"]["knee_disagreement_deg"] == pytest.approx(180.0, abs=0.01)
     assert "180 deg apart" in report["note"] and "mapped" in report["note"]
+
+
+def test_a_knee_that_never_completes_a_bend_does_not_steer_the_heading():
+    """The right knee bends four times facing 30°; the left only flexes to 12° about another axis
+    (never a bend): the heading is the right knee's, not halfway to the left's."""
+    t, right = _hinge_leg(30.0, flexes_backwards=True, sides="r")
+    _, left = _hinge_leg(80.0, flexes_backwards=True, sides="l", peak_deg=12.0)
+    quats = {**right, "l_thigh": left["l_thigh"], "l_shank": left["l_shank"]}
+    _, report = solve_recording(t, quats, _leg_body("rl"))
+    assert report["phase"] == FINAL and report["evidence"]["knees"]["l_knee"]["bends"] == 0
+    assert abs(_wrap_deg(report["heading_deg"] - 30.0)) < 1.0
 
 
 # ------------------------------------------------------------------ still detection
@@ -454,3 +465,34 @@ def test_xbus_recalibrate_stops_frames_until_a_new_still_period(tmp_path):
     expected = find_still_window(t[cut:], q[cut:, None], 0.5).end_s
     assert after[0].time_s == pytest.approx(expected, abs=1e-3) and expected >= t[cut] + 0.5 - 1e-9
     assert driver.status()["calibration"]["epoch"] == 2
+
+
+def test_a_clock_that_restarts_while_waiting_finds_the_still_pose_on_the_new_clock():
+    """A reconnected device numbers time from 0 again: the still pose after it is found within
+    the still period of the new clock, not once the new clock passes the old one."""
+    det = StillDetector(min_still_s=1.0)
+    moving = [np.array([[math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)]]) for a in np.arange(1000) * 0.01]
+    for k, q in enumerate(moving):                     # 10 s turning at 1 rad/s
+        assert det.update(k / 100, q) is None
+    still = np.array([[1.0, 0.0, 0.0, 0.0]])
+    found = next(k for k in range(500) if det.update(k / 100, still) is not None)
+    assert found / 100 == pytest.approx(1.0, abs=0.02)
+
+
+def test_zero_or_nan_quaternions_are_never_still():
+    det = StillDetector(min_still_s=0.2)
+    for k in range(100):
+        assert det.update(k / 100, np.zeros((1, 4))) is None
+    for k in range(100, 200):
+        assert det.update(k / 100, np.full((1, 4), np.nan)) is None
+    assert det.longest_s == 0.0
+
+
+def test_a_hid_suit_that_places_other_sensors_is_refused(tmp_path):
+    from drivers.hid_imu import SuitFrames
+
+    suit = tmp_path / "two.toml"
+    suit.write_text('[suit]\nname = "two"\n\n[sensors.pelvis]\nhid_serial = "S"\nid = "jc"\n\n'
+                    '[sensors.r_thigh]\nport = "/dev/ttyUSB1"\n')
+    with pytest.raises(ConfigError, match="places sensor\\(s\\) jc, r_thigh but this driver streams one sensor, 'jc'"):
+        SuitFrames(str(suit), "jc", "p1")

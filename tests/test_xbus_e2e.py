@@ -279,3 +279,37 @@ def test_body_sensors_without_a_port_are_a_config_error():
     body = Body(template_offsets(), {"pelvis": "pelvis", "trunk": "trunk"})
     with pytest.raises(ConfigError, match="trunk"):
         XbusDriver([MtiDevice("/dev/null-x", "pelvis")], body)
+
+
+def test_a_sensor_unplugged_during_the_pose_does_not_count_as_still(tmp_path):
+    """Its held orientation is no measurement: the driver does not calibrate while one sensor of
+    the pose is away, and does once it is back and the performer holds still."""
+    n = 3000
+    still = ImuRecording("pelvis", np.arange(n) / 100.0, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)),
+                         np.tile([20.0, 0.0, -40.0], (n, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)))
+    thigh = ImuRecording("r_thigh", still.times, still.acc, still.gyr, still.mag, still.quat)
+    a = VirtualMti(still, link=str(tmp_path / "a"), speed=2.0)
+    b = VirtualMti(thigh, link=str(tmp_path / "b"), speed=2.0)
+    a.start()
+    b.start()
+    body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
+    driver = XbusDriver([MtiDevice(a.path, "pelvis", retry_s=0.05), MtiDevice(b.path, "r_thigh", retry_s=0.05)],
+                        body, calibration_s=1.0)
+    try:
+        driver.connect()
+        deadline = time.monotonic() + 10.0
+        while "r_thigh" not in {sid for sid, f in driver.filters.items() if f.q is not None}:
+            assert time.monotonic() < deadline
+            driver.read(0.05)
+        b.unplug()
+        away = _frames_for(driver, 1.5)           # 3 s of recording: longer than the still period
+        assert not driver.devices[1].connected and not away and not body.calibrated
+        b.replug()
+        deadline = time.monotonic() + 10.0
+        while not body.calibrated:
+            assert time.monotonic() < deadline, driver.status()["calibration"]
+            driver.read(0.05)
+    finally:
+        driver.close()
+        a.stop()
+        b.stop()

@@ -148,17 +148,21 @@ class StillDetector:
     def update(self, t: float, q: np.ndarray | None) -> StillWindow | None:
         """The still window once this frame completes one, else None."""
         k, self._k = self._k, self._k + 1
-        if q is None or not np.isfinite(q).all():
+        q = None if q is None else np.asarray(q, dtype=np.float64)
+        usable = q is not None and bool(np.isfinite(q).all()) and bool((np.linalg.norm(q, axis=-1) > 0.0).all())
+        if not usable or (self._history and not t > self._history[-1][1]):
+            # a missing sensor, a zero quaternion, or a clock that restarted (a reconnected
+            # device): the stretch breaks, and the old clock's history is no baseline
             self._history.clear()
             self._run = None
-            return None
-        q = np.asarray(q, dtype=np.float64)
+            if not usable:
+                return None
         q = q / np.linalg.norm(q, axis=-1, keepdims=True)
         base = self._base(t)
         self._history.append((k, t, q))
         if base is None:
             return None
-        if np.any(angular_speed(base[2], q, t - base[1]) >= self.still_rad_s):
+        if not np.all(angular_speed(base[2], q, t - base[1]) < self.still_rad_s):   # NaN is not still
             self._run = None
             return None
         if self._run is None:
@@ -293,8 +297,13 @@ class HeadingEvidence:
     def bends(self) -> int:
         return sum(k.bends for k in self.knees)
 
+    def _counted(self) -> list[KneeEvidence]:
+        """The knees that count: at least one complete bend (a knee that barely flexed once would
+        otherwise weigh as much as one that bent four times)."""
+        return [k for k in self.knees if k.bends >= 1 and k.weight > 0.0]
+
     def _directions(self) -> list[np.ndarray]:
-        return [k.sum / np.linalg.norm(k.sum) for k in self.knees if k.weight > 0.0]
+        return [k.sum / np.linalg.norm(k.sum) for k in self._counted()]
 
     @property
     def heading(self) -> float:
@@ -309,8 +318,8 @@ class HeadingEvidence:
     @property
     def knee_spread(self) -> float:
         """The largest spread of one knee's axes (rad): what acceptance looks at."""
-        return max((circular_spread(float(np.linalg.norm(k.sum)), k.weight) for k in self.knees
-                    if k.weight > 0.0), default=math.pi)
+        return max((circular_spread(float(np.linalg.norm(k.sum)), k.weight) for k in self._counted()),
+                   default=math.pi)
 
     @property
     def knee_disagreement(self) -> float:
@@ -456,6 +465,11 @@ class SuitCalibrator:
         name = {"npose": "N-pose", "tpose": "T-pose"}.get(self.pose, self.pose)
         if self.phase == WAITING:
             return f"stand still in the {name} for {self.min_still_s:g} s"
+        if self.phase == PROVISIONAL and self.evidence.bends >= self.bends_needed \
+                and self.evidence.knee_spread > MAX_SPREAD_RAD:
+            return (f"heading provisional (pelvis sensor's +x taken as the performer's right): the knees turned "
+                    f"about axes scattered {math.degrees(self.evidence.knee_spread):.0f} deg (at most "
+                    f"{math.degrees(MAX_SPREAD_RAD):.0f}); bend them straight forwards, without twisting")
         if self.phase == PROVISIONAL and self.evidence.bends >= self.bends_needed \
                 and self.evidence.knee_disagreement > MAX_KNEE_DISAGREEMENT_RAD:
             return (f"heading provisional (pelvis sensor's +x taken as the performer's right): the knees bend "

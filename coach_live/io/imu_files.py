@@ -394,13 +394,16 @@ def _read_mapping(p: Path) -> _Mapping:
     entities are refused before parsing (a mapping never needs them; entity expansion is a
     denial-of-service vector), and so are files over :data:`MAX_MAPPING_BYTES`."""
     data = read_bytes(p, MAX_MAPPING_BYTES)
-    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+    encoding = "utf-16" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8"
+    text = data.decode(encoding, errors="replace")      # the guard sees the characters, in any encoding
+    if "<!DOCTYPE" in text or "<!ENTITY" in text:
         raise FormatError(f"cannot read mapping '{p}': it declares a DTD or entities, which a sensor "
                           "mapping never needs; remove the <!DOCTYPE> part")
     try:
         root = ET.fromstring(data)
-    except ET.ParseError as exc:
-        raise FormatError(f"cannot read mapping '{p}': not well-formed XML ({exc}); fix the file") from None
+    except (ET.ParseError, ValueError, LookupError) as exc:  # LookupError: an unknown declared encoding
+        raise FormatError(f"cannot read mapping '{p}': not well-formed XML ({str(exc)[:120]}); "
+                          "fix the file") from None
     elements = root.findall(".//ExperimentalSensors/ExperimentalSensor")
     if not elements:
         raise FormatError(f"cannot read mapping '{p}': no <ExperimentalSensor> entries; give an OpenSense "
@@ -785,8 +788,8 @@ def _mapped_tracks(rec: ImuRecordingSet) -> list[SensorTrack]:
     """The tracks with a segment; FormatError when there are none, one is empty, or two share a segment."""
     mapped = [t for t in rec.tracks if t.segment is not None]
     if not mapped:
-        raise FormatError(f"cannot align '{rec.source}': no sensor is on a known segment; pass a sensor "
-                          "mapping (read_imu_recording(path, mapping=...))")
+        raise FormatError(f"cannot align '{rec.source}': no sensor is on a known segment; give a sensor "
+                          "mapping (--mapping XML, an OpenSense XsensDataReaderSettings file)")
     empty = next((t.sensor_id for t in mapped if len(t.times) == 0), None)
     if empty is not None:
         raise FormatError(f"cannot align '{rec.source}': sensor '{empty}' has no samples; remove it")

@@ -180,7 +180,9 @@ class XbusDriver(Driver):
         quats = {sid: f.q for sid, f in self.filters.items() if f.q is not None}
         if len(quats) < len(self.filters):
             return None
-        self.calibrator.update(t, quats)
+        # an unplugged sensor's held orientation is no measurement: it breaks a still stretch
+        # and adds no knee evidence (the solve below still holds it, marked estimated)
+        self.calibrator.update(t, {sid: q for sid, q in quats.items() if self._device_of[sid].connected})
         if not self.body.calibrated:
             return None
         pos = self.body.solve(quats)

@@ -106,7 +106,7 @@ def load_suit_recording(path: str | Path, mapping: str | Path | None = None) -> 
     is replayed; a partly non-finite quaternion is sent, as a broken device would).  Signals the file lacks are derived so the device can stream a full MTData2
     message: the angular rate (sensor frame) from successive orientations, the specific force
     from ``FreeAcc`` (DOT: world-frame, gravity removed) or as recorded (MT Manager ``Acc``),
-    zero where neither exists (a ``.sto``).  ``meta`` keeps the recording's gap counts.
+    gravity's reaction alone where neither exists (a ``.sto``: the sensor as if it did not accelerate).  ``meta`` keeps the recording's gap counts.
     """
     from coach_live.io.imu_files import align_tracks, read_imu_recording
 
