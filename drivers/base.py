@@ -120,6 +120,7 @@ class Driver(abc.ABC):
             getattr(self, op)(**checked)
         except Exception as exc:  # noqa: BLE001 - a refused or failed command is counted, the driver goes on
             why = str(exc) if isinstance(exc, (CoachLiveError, ValueError)) else f"{type(exc).__name__}: {exc}"
+            why = (why.splitlines() or [""])[0][:200]  # one short line: it travels in every status
             self.stats.command_errors += 1
             self.stats.last_command = f"{op or 'command'} refused: {why}"
             return {"ok": False, "op": op, "error": why}

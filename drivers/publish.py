@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Callable, TypeVar
 import zmq
 
 from coach_live import wire
-from coach_live.errors import DecodeError
+from coach_live.errors import ConfigError, DecodeError
 from coach_live.runtime.bus import Publisher, Subscriber
 
 from .base import Driver
@@ -38,6 +38,8 @@ if TYPE_CHECKING:
 T = TypeVar("T")
 #: Most commands served between two reads (a flood must not starve the frames).
 _COMMANDS_PER_READ = 8
+#: A command message is a small JSON object; anything larger is dropped by ZeroMQ unread.
+COMMAND_MAX_BYTES = 64 * 1024
 
 
 def add_publisher_arguments(parser: argparse.ArgumentParser, *, bind: bool = True) -> None:
@@ -69,7 +71,8 @@ class DriverPublisher(Publisher):
         super().__init__(endpoint, bind=bind, keys=keys)
         try:
             # no topic yet: publish_frames subscribes to its performer's commands
-            self.commands = None if commands is None else Subscriber(commands, (), keys=command_keys)
+            self.commands = None if commands is None else Subscriber(commands, (), keys=command_keys,
+                                                                     max_message_bytes=COMMAND_MAX_BYTES)
         except BaseException:
             super().close(0)
             raise
@@ -91,10 +94,27 @@ def open_frames_publisher(args: argparse.Namespace) -> DriverPublisher:
     cfg = load_session_config(getattr(args, "config", None))
     bind = bool(getattr(args, "bind", False))
     listen = not getattr(args, "no_commands", False)
-    return DriverPublisher(args.frames or cfg.endpoints["frames"], bind=bind,
-                           keys=cfg.server_keys() if bind else cfg.client_keys(),
-                           commands=(getattr(args, "commands", None) or cfg.endpoints["feedback"]) if listen else None,
-                           command_keys=cfg.client_keys() if listen else None)
+    frames = args.frames or cfg.endpoints["frames"]
+    commands = (getattr(args, "commands", None) or _engine_output(cfg.endpoints["feedback"], frames, bind)) \
+        if listen else None
+    return DriverPublisher(frames, bind=bind, keys=cfg.server_keys() if bind else cfg.client_keys(),
+                           commands=commands, command_keys=cfg.client_keys() if listen else None)
+
+
+def _engine_output(feedback: str, frames: str, frames_bound: bool) -> str:
+    """Where the engine's output is, seen from the driver: the session's feedback endpoint, whose
+    host is the engine's own bind address in a lab config (``tcp://0.0.0.0:5561``); then the host
+    the driver sends its frames to is the engine's, and the feedback port is taken there."""
+    scheme, _, rest = feedback.partition("://")
+    host, _, port = rest.rpartition(":")
+    if scheme != "tcp" or host.strip("[]") not in ("*", "0.0.0.0", "::"):
+        return feedback
+    fscheme, _, frest = frames.partition("://")
+    fhost = frest.rpartition(":")[0]
+    if frames_bound or fscheme != "tcp" or fhost.strip("[]") in ("*", "0.0.0.0", "::", ""):
+        raise ConfigError(f"the session's feedback endpoint {feedback} is the engine's bind address, not one to "
+                          "connect to; give the engine's output with --commands tcp://ENGINE:PORT, or --no-commands")
+    return f"tcp://{fhost}:{port}"
 
 
 def open_with_publisher(args: argparse.Namespace, open_device: Callable[[], T]) -> "tuple[DriverPublisher, T]":

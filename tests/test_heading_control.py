@@ -242,6 +242,7 @@ def test_a_heading_reset_from_the_engine_turns_the_xbus_body_back_to_the_calibra
                 assert before, "no frame of the calibration pose came through"
                 calibration, now = before[0], hips_heading(frames[-1])
                 assert abs(abs(angle(now, calibration)) - math.pi / 2) < math.radians(2)  # the performer turned
+                wait_for(lambda: "commands" in proc.performers["p1"].hello)   # it repeats with each status
                 assert proc.performers["p1"].hello["commands"] == driver.command_ops()
                 assert "reset_heading" in driver.command_ops()
 
@@ -336,6 +337,7 @@ def test_commands_run_on_the_reading_thread_and_a_recalibration_restarts_the_eng
     with engine(expert, eps) as proc, driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]):
         wait_for(lambda: performer_stats(eps).get("frames", 0) > 30)
         assert performer_stats(eps)["streams_ended"] == 0
+        wait_for(lambda: "commands" in proc.performers["p1"].hello)   # the first hello may be lost: it repeats
         assert proc.performers["p1"].hello["commands"] == ["reset_heading", "recalibrate"]
         reply = ask_until_listening(eps, {"cmd": "recalibrate", "performer": "p1"})
         assert reply["forwarded"] == ["p1"] and reply["listening"] == ["p1"]
@@ -395,8 +397,8 @@ def test_a_driver_without_an_engine_streams_on_and_off_loopback_commands_need_ke
 def test_an_op_the_driver_lacks_is_refused_by_the_engine_from_its_hello_and_by_the_driver_itself(expert, tmp_path):
     eps = endpoints(tmp_path)
     driver = CmuDriver()
-    with engine(expert, eps), driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]):
-        wait_for(lambda: performer_stats(eps).get("frames", 0) > 0)
+    with engine(expert, eps) as proc, driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]):
+        wait_for(lambda: performer_stats(eps).get("frames", 0) > 0 and "commands" in proc.performers["p1"].hello)
         reply = ask(eps, {"cmd": "recalibrate", "performer": "p1"})
         assert reply == {"ok": False, "error": "the driver of performer 'p1' (optical source) does not support "
                                                "recalibrate; it supports no commands"}
@@ -462,11 +464,11 @@ def test_the_engine_refuses_bad_driver_commands_in_one_line(expert, tmp_path):
         for _ in range(40):
             nested = [nested]
         assert "levels deep" in ask(eps, {"cmd": "reset_heading", "performer": "p1", "segments": nested})["error"]
-        # nobody listens for p1 yet: forwarded, and the answer says nobody heard it
-        assert ask(eps, {"cmd": "recalibrate", "performer": "p1"}) == \
-            {"ok": True, "op": "recalibrate", "forwarded": ["p1"], "unsupported": [], "listening": []}
-        assert proc.requests[-1] == {"cmd": "recalibrate", "performer": "p1"}
-        assert ask(eps, {"cmd": "stats"})["stats"]["control_errors"] == len(cases) + 2
+        # p1 does not stream yet: refused, and no performer is made for it
+        reply = ask(eps, {"cmd": "recalibrate", "performer": "p1"})
+        assert not reply["ok"] and "no performer 'p1' streams to this engine yet" in reply["error"]
+        assert "p1" not in proc.performers and proc.requests[-1] == {"cmd": "recalibrate", "performer": "p1"}
+        assert ask(eps, {"cmd": "stats"})["stats"]["control_errors"] == len(cases) + 3
 
 
 # ----------------------------------------------------------------------------- the CLI
@@ -474,8 +476,11 @@ def test_the_engine_refuses_bad_driver_commands_in_one_line(expert, tmp_path):
 def test_control_cli_sends_the_command_and_says_what_became_of_it(expert, tmp_path, capsys):
     eps = endpoints(tmp_path)
     driver = CommandedDriver()
-    with engine(expert, eps) as proc, driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]):
+    deaf = CmuDriver("p2")   # streams, but does not listen for commands
+    with engine(expert, eps) as proc, driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]), \
+            driving(deaf, "p2", "--frames", eps["frames"], "--no-commands"):
         ask_until_listening(eps, {"cmd": "reset_heading", "performer": "p1"})
+        wait_for(lambda: performer_stats(eps, "p2").get("frames", 0) > 0)
         wait_for(lambda: driver.calls)
         capsys.readouterr()
         assert cli_main(["control", "reset-heading", "--performer", "p1", "--segments", "r_thigh, l_thigh",
@@ -485,8 +490,8 @@ def test_control_cli_sends_the_command_and_says_what_became_of_it(expert, tmp_pa
                        "its status (status/drive-<name> on the engine's output)\n")
         assert proc.requests[-1] == {"cmd": "reset_heading", "performer": "p1", "segments": ["r_thigh", "l_thigh"]}
         wait_for(lambda: driver.calls[-1][1] == ["r_thigh", "l_thigh"])
-        assert cli_main(["control", "recalibrate", "--control", eps["control"]]) == 0  # every performer
-        assert proc.requests[-1] == {"cmd": "recalibrate"}
+        assert cli_main(["control", "recalibrate", "--performer", "p1", "--control", eps["control"]]) == 0
+        assert proc.requests[-1] == {"cmd": "recalibrate", "performer": "p1"}
         assert capsys.readouterr().out.startswith("recalibration sent to the driver of p1")
 
         for argv, error in (
@@ -494,6 +499,8 @@ def test_control_cli_sends_the_command_and_says_what_became_of_it(expert, tmp_pa
                  "heading reset refused: unknown segment(s) 'r_thig'"),
                 (["recalibrate", "--performer", "p2"], "recalibration reached no driver: no driver of p2 listens "
                                                        "for commands: is the driver running, with --commands"),
+                (["recalibrate", "--performer", "p3"], "recalibration refused: no performer 'p3' streams to this "
+                                                       "engine yet"),
                 ([], "name an action: reset-heading or recalibrate"),
                 (["recalibrate", "--timeout", "0"], "--timeout 0 is invalid")):
             assert cli_main(["control", *argv, "--control", eps["control"]] if argv else ["control"]) == 2, argv
@@ -642,3 +649,120 @@ def test_a_new_body_calibration_ends_the_stream_before_its_first_frame():
     finally:
         sub.close()
     assert got == [("hello", None), ("frame", 0), ("frame", 1), ("end", None), ("frame", 2), ("frame", 3)]
+
+
+# ----------------------------------------------------------------------------- review mends
+
+def _engine_only(expert: Path, tmp_path: Path) -> EngineProcess:
+    eps = endpoints(tmp_path)
+    return EngineProcess(str(expert), frames=eps["frames"], feedback=eps["feedback"], control=eps["control"])
+
+
+def test_a_first_hello_after_frames_is_not_a_driver_restart(expert, tmp_path):
+    """The engine started after the driver (or the first hello was lost): the hello that comes
+    with the driver's next status must not restart a stream that is running; a hello of another
+    session afterwards still does."""
+    proc = _engine_only(expert, tmp_path)
+    try:
+        m = cmu_learner(1)
+        for k in range(5):
+            proc.handle(wire.encode_frame(Frame("p1", k, k / RATE, 0, m.joints, m.positions[k], m.valid[k])))
+        proc.handle(wire.encode_hello("p1", m.joints, extra={"session": "aaaa"}))
+        assert proc.performers["p1"].driver_restarts == 0
+        proc.handle(wire.encode_hello("p1", m.joints, extra={"session": "aaaa"}))    # the same again
+        assert proc.performers["p1"].driver_restarts == 0
+        proc.handle(wire.encode_hello("p1", m.joints, extra={"session": "bbbb"}))    # a restarted driver
+        assert proc.performers["p1"].driver_restarts == 1
+    finally:
+        proc.close()
+
+
+def test_driver_commands_neither_take_their_op_from_the_request_nor_make_performers(expert, tmp_path):
+    eps = endpoints(tmp_path)
+    driver = CommandedDriver()
+    with engine(expert, eps) as proc, driving(driver, "p1", "--frames", eps["frames"], "--commands", eps["feedback"]):
+        ask_until_listening(eps, {"cmd": "reset_heading", "performer": "p1"})
+        wait_for(lambda: driver.calls)
+        calls = len(driver.calls)
+        reply = ask(eps, {"cmd": "reset_heading", "op": "recalibrate", "performer": "p1"})
+        assert reply["ok"] and reply["op"] == "reset_heading"
+        wait_for(lambda: len(driver.calls) > calls)
+        assert driver.calls[-1][0] == "reset_heading"          # the command is the cmd, not the "op" key
+        assert all(op != "recalibrate" for op, _, _ in driver.calls)
+        typo = ask(eps, {"cmd": "recalibrate", "performer": "p2"})
+        assert not typo["ok"] and "no performer 'p2' streams" in typo["error"]
+        assert "p2" not in proc.performers                     # a typo does not linger as a performer
+
+
+def test_driver_status_is_relayed_for_served_performers_only(expert, tmp_path):
+    proc = _engine_only(expert, tmp_path)
+    try:
+        sent: list[bytes] = []
+        proc.pub.send_raw = sent.append                       # what the engine would relay
+        m = cmu_learner(1)
+        proc.handle(wire.encode_frame(Frame("p1", 0, 0.0, 0, m.joints, m.positions[0], m.valid[0])))
+        sent.clear()
+        refused = proc.refused
+        proc.handle(wire.encode_status("drive-xbus", {"fps": 100, "performer": "p1"}))
+        proc.handle(wire.encode_status("drive-x7", {"fps": 100, "performer": "ghost"}))
+        proc.handle(wire.encode_status("drive-x8", {"fps": 100}))
+        assert [wire.decode(d).topic for d in sent] == ["status/drive-xbus"]
+        assert proc.refused == refused + 2
+    finally:
+        proc.close()
+
+
+def test_the_default_command_endpoint_is_not_the_engines_bind_address(tmp_path):
+    from drivers.publish import _engine_output
+    from coach_live.errors import ConfigError
+
+    assert _engine_output("tcp://127.0.0.1:5561", "tcp://127.0.0.1:5560", False) == "tcp://127.0.0.1:5561"
+    assert _engine_output("tcp://0.0.0.0:5561", "tcp://10.1.2.3:5560", False) == "tcp://10.1.2.3:5561"
+    assert _engine_output("tcp://*:5561", "tcp://lab-engine:5560", False) == "tcp://lab-engine:5561"
+    with pytest.raises(ConfigError, match="bind address, not one to connect to; give the engine's output"):
+        _engine_output("tcp://0.0.0.0:5561", "tcp://*:5560", True)
+    with pytest.raises(SecurityError, match=r"cannot connect to tcp://\*:5561: .*names no peer"):
+        generate_keys(tmp_path / "keys")   # client keys: the loopback rule lets it through to the connect
+        Subscriber("tcp://*:5561", ("command/",), keys=load_keys(tmp_path / "keys", "client"))
+
+
+def test_control_timeout_is_capped_and_viewer_needs_a_performer_on_screen(capsys):
+    from coach_live.viewer.controls import ask_driver
+    from coach_live.viewer.hud import HudInfo
+
+    assert cli_main(["control", "recalibrate", "--timeout", "1e300"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "at most 3600" in err[0]
+
+    class Live:
+        performer = None
+        sent: list = []
+
+        def send_control(self, request):
+            self.sent.append(request)
+    info, live = HudInfo(), Live()
+    assert not ask_driver("reset_heading", live, info) and live.sent == []
+    assert "no performer on screen yet" in info.notice
+
+
+def test_a_failing_commands_message_is_one_short_line():
+    class Noisy(CommandedDriver):
+        def recalibrate(self) -> None:
+            raise RuntimeError("first line\n" + "x" * 5000)
+    driver = Noisy()
+    reply = driver.command({"op": "recalibrate"})
+    assert reply["error"] == "RuntimeError: first line" and "\n" not in driver.stats.last_command
+
+
+def test_replay_never_republishes_driver_commands(tmp_path):
+    from coach_live.io.session import SessionWriter
+    from coach_live.runtime.replay import session_records
+
+    path = tmp_path / "s.session"
+    m = cmu_learner(1)
+    with SessionWriter(path) as w:
+        w.write(1, wire.encode_hello("p1", m.joints))
+        w.write(2, wire.encode_command("p1", {"op": "recalibrate"}))
+        w.write(3, wire.encode_frame(Frame("p1", 0, 0.0, 0, m.joints, m.positions[0], m.valid[0])))
+    kinds = [wire.decode(d).kind for _, d in session_records(path, topics=("",))]
+    assert kinds == ["hello", "frame"]

@@ -10,10 +10,11 @@ answer within ``--timeout``, or no driver of the performer listens for commands.
 from __future__ import annotations
 
 import argparse
-import math
 
 from ..errors import CoachLiveError
 
+#: The longest wait for the engine's answer (a larger number overflows the socket's timer).
+MAX_TIMEOUT_S = 3600.0
 #: Action name → (engine command, one-line help).
 ACTIONS: dict[str, tuple[str, str]] = {
     "reset-heading": ("reset_heading", "re-zero the heading: the performer faces the calibration direction"),
@@ -55,8 +56,9 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "action", None):
         raise CoachLiveError("name an action: reset-heading or recalibrate "
                              "(e.g. 'coach-live control reset-heading --performer p1')")
-    if not 0 < args.timeout < math.inf:
-        raise CoachLiveError(f"--timeout {args.timeout:g} is invalid; give a positive number of seconds")
+    if not 0 < args.timeout <= MAX_TIMEOUT_S:
+        raise CoachLiveError(f"--timeout {args.timeout:g} is invalid; give a positive number of seconds "
+                             f"(at most {MAX_TIMEOUT_S:g})")
     cfg = load_session_config(args.config)
     request: dict = {"cmd": args.cmd}
     if args.performer is not None:

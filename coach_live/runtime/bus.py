@@ -87,7 +87,12 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
                         "it? choose another endpoint with the command's flags") from None
             else:
                 security.check_connect(ep, keys)
-                sock.connect(ep)
+                try:
+                    sock.connect(ep)
+                except zmq.ZMQError as exc:
+                    raise security.SecurityError(
+                        f"cannot connect to {ep}: {exc.strerror}; name the peer's host or address (a "
+                        "wildcard such as * names no peer)") from None
     except BaseException:
         sock.close(0)
         raise

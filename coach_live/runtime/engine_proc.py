@@ -344,8 +344,14 @@ class EngineProcess:
             self.last_error = str(exc)
             return
         if msg.kind == "status" and msg.topic.startswith(DRIVER_STATUS):
-            if self.mirror:  # a driver's health and command outcomes, for viewers, taps, recorders
-                self.pub.send_raw(data)
+            # a driver's health and command outcomes, for viewers, taps, recorders: relayed for the
+            # performers this engine serves only, so a flood of made-up names is not amplified
+            performer = msg.body.get("performer") if isinstance(msg.body, dict) else None
+            if isinstance(performer, str) and performer in self.performers:
+                if self.mirror:
+                    self.pub.send_raw(data)
+            else:
+                self.refused += 1
             return
         if msg.kind not in ("frame", "end", "hello"):
             self.malformed += 1
@@ -378,7 +384,9 @@ class EngineProcess:
         old stream and forgets its sequence position, so frames numbered from 0 again are served."""
         session, before = hello.get("session"), perf.hello.get("session")
         perf.hello = hello
-        if session is not None and session != before and perf.seq.last is not None:
+        # the first hello may come after frames (it was lost, or the engine started after the
+        # driver: hellos repeat with the driver's status); only a different session is a restart
+        if session is not None and before is not None and session != before and perf.seq.last is not None:
             perf.driver_restarts += 1
             self._finish(perf)
             self._restart(perf)
@@ -532,7 +540,7 @@ class EngineProcess:
         ``forwarded`` to and those of them a driver ``listening`` for commands (subscribed to
         their ``command/<id>``): a command to a performer without one reaches nobody.
         """
-        command = wire.check_command({"op": op, **{k: v for k, v in req.items() if k not in ("cmd", "performer")}})
+        command = wire.check_command({**{k: v for k, v in req.items() if k not in ("cmd", "performer")}, "op": op})
         unknown = [s for s in command.get("segments", ()) if s not in SEGMENTS]
         if unknown:
             raise ValueError(f"unknown segment(s) {', '.join(map(repr, unknown))}; use one of {', '.join(SEGMENTS)}")
@@ -541,10 +549,11 @@ class EngineProcess:
             raise ValueError(f"performer must be a performer id such as 'p1', not {pid!r:.40}")
         if pid is not None:
             wire.command_topic(pid)  # a name the topic can carry, before a performer is made for it
-        targets = self._targets(req)
-        if not targets:
-            raise CoachLiveError(f"no performer streams to this engine yet; name one (\"performer\": \"p1\") "
-                                 f"to send {op} to its driver")
+        targets = list(self.performers.values()) if pid is None else \
+            [self.performers[pid]] if pid in self.performers else []
+        if not targets:  # a driver command never makes a performer (a typo would linger as one)
+            raise CoachLiveError(f"no performer {'streams' if pid is None else repr(pid) + ' streams'} to this "
+                                 f"engine yet; start its driver first, then send {op}")
         unsupported = [p.pid for p in targets if not _supports(p.hello, op)]
         if len(unsupported) == len(targets):
             perf = targets[0]
@@ -553,14 +562,13 @@ class EngineProcess:
                                  f"{', '.join(map(str, perf.hello['commands'])) or 'no commands'}")
         subscribed = self.pub.poll_subscriptions()
         forwarded = [p.pid for p in targets if p.pid not in unsupported]
-        for target in forwarded:
-            self.pub.send_raw(wire.encode_command(target, command, seq=self._next_command_seq(target)))
+        messages = [wire.encode_command(target, command, seq=self._command_seq.get(target, -1) + 1)
+                    for target in forwarded]          # every topic checked before anything goes out
+        for target, message in zip(forwarded, messages):
+            self._command_seq[target] = self._command_seq.get(target, -1) + 1
+            self.pub.send_raw(message)
         return {"op": op, "forwarded": forwarded, "unsupported": unsupported,
                 "listening": [target for target in forwarded if wire.command_topic(target) in subscribed]}
-
-    def _next_command_seq(self, pid: str) -> int:
-        self._command_seq[pid] = self._command_seq.get(pid, -1) + 1
-        return self._command_seq[pid]
 
     def _serve_control(self) -> None:
         parts = self.rep.recv_multipart()

@@ -25,12 +25,15 @@ DEFAULT_TOPICS = ("frame/", "hello/")
 
 
 def session_records(path: str | Path, topics: Sequence[str] = DEFAULT_TOPICS) -> list[tuple[int, bytes]]:
-    """(recorded time ns, bytes) of the session's messages whose topic starts with one of ``topics``."""
+    """(recorded time ns, bytes) of the session's messages whose topic starts with one of ``topics``;
+    driver commands (``command/``) never, whatever ``topics`` says."""
     out = []
     for t_ns, data in SessionReader.open(path).records():
         try:
-            topic, _kind, _seq, _flags = wire.peek(data)
+            topic, kind, _seq, _flags = wire.peek(data)
         except DecodeError:  # recorded as evidence, but never republished
+            continue
+        if kind == "command":  # an operator's past command must never reach a live driver again
             continue
         if topic.startswith(tuple(topics)):
             out.append((t_ns, data))

@@ -141,15 +141,20 @@ def driver_request(action: str | None, performer: str | None) -> dict | None:
 
 def ask_driver(action: str | None, source: object, info: HudInfo) -> bool:
     """Send a driver action to the engine through ``source`` (its ``send_control``, which never
-    blocks), for the performer it shows; True when one was sent.  The answer comes back as the
+    blocks), for the performer it shows (never to every performer: nothing is sent before one
+    is on screen); True when one was sent.  The answer comes back as the
     HUD notice (:meth:`~coach_live.viewer.sources.LiveSource.fill`); a source without an engine
     (a recording) says so there instead."""
-    request = driver_request(action, getattr(source, "performer", None))
+    performer = getattr(source, "performer", None)
+    request = driver_request(action, performer)
     if request is None:
         return False
     send = getattr(source, "send_control", None)
     if send is None:
         info.notice = "no engine to ask: heading reset and recalibration need a live view"
+        return False
+    if performer is None:  # the view follows the first performer it hears from: none yet
+        info.notice = "no performer on screen yet: wait for the first frames, then try again"
         return False
     send(request)
     return True
