@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from _natnet_util import V3
+from _runtime_util import wait_for
 from coach_live.io import load_motion
 from _bundled import dribble_shoot_path
 from conftest import shared_file
@@ -223,8 +224,16 @@ def test_network_pause_resumes_and_counts_loss(recording):
     with NatNetServer(rec, command_port=0, data_port=0, speed=1.0, loop=True).start() as server, \
             _driver(command_port=server.command_port) as driver:
         before = _collect(driver, 20)
+        collected = time.monotonic()
         server.faults.drop = 1.0                           # the network drops every frame ...
-        assert _collect(driver, 1000, timeout_s=1.5) == []
+        wait_for(lambda: server.stats.dropped > 0, timeout_s=10.0, every_s=0.001)  # from then on, all are
+        dropping = time.monotonic()
+        # frames sent before that were on their way: a busy machine may hand some over now, in
+        # order, no more than the simulator streamed meanwhile; nothing follows them
+        in_flight = _collect(driver, 1000, timeout_s=1.5)
+        assert len(in_flight) <= (dropping - collected) * rec.rate_hz + 5
+        assert [f.seq for f in in_flight] == list(range(before[-1].seq + 1, before[-1].seq + 1 + len(in_flight)))
+        assert driver.stats.lost == 0
         server.faults.drop = 0.0                           # ... and recovers
         after = _collect(driver, 20)
         dropped = server.stats.dropped
