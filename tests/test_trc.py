@@ -91,3 +91,16 @@ def test_both_paths_agree_on_mutated_real_files(shared, tmp_path):
         np.testing.assert_array_equal(parsed, ROWS_BY_LINE(lines, width, p))
         compared += 1
     assert compared > 50
+
+
+def test_a_huge_coordinate_next_to_a_gap_leaves_the_gap_unfilled(tmp_path):
+    """The 100,000-input fuzz found it: a cell of 1e308 beside a short gap made the gap filler's
+    spline raise (its slopes overflow); the gap now stays a missing sample and the file reads."""
+    from coach_live.io.gaps import fill_gaps
+
+    rows = [f"{k + 1}\t{k / 50}\t{1e308 if k == 1 else 0.001 * k}\t0\t0\t0.1\t0.2\t0.3" for k in range(6)]
+    rows[3] = "4\t0.06\t\t\t\t0.1\t0.2\t0.3"                     # a one-frame gap of the knee
+    d = read_trc(_write(tmp_path, rows))
+    pts, ok, filled = fill_gaps(d.points, d.valid, max_frames=5)
+    assert not ok[3, 0] and not filled.any() and ok[:, 1].all()
+    np.testing.assert_array_equal(pts[[0, 2, 4, 5], 0, 0], [0.0, 0.002, 0.004, 0.005])

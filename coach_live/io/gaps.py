@@ -31,12 +31,18 @@ def fill_gaps(points: np.ndarray, valid: np.ndarray, max_frames: int) -> tuple[n
         if not short.any():
             continue
         targets = np.concatenate([np.arange(a + 1, b) for a, b in zip(idx[:-1][short], idx[1:][short])])
-        if len(idx) == 2:  # two valid samples: a straight line is the only cubic they define
-            w = (targets - idx[0]) / (idx[1] - idx[0])
-            pts[targets, m] = points[idx[0], m] + w[:, None] * (points[idx[1], m] - points[idx[0], m])
-        else:
-            pts[targets, m] = CubicSpline(idx, points[idx, m], axis=0)(targets)
-        ok[targets, m] = True
-        filled[targets, m] = True
+        with np.errstate(over="ignore", invalid="ignore"):
+            if len(idx) == 2:  # two valid samples: a straight line is the only cubic they define
+                w = (targets - idx[0]) / (idx[1] - idx[0])
+                values = points[idx[0], m] + w[:, None] * (points[idx[1], m] - points[idx[0], m])
+            else:
+                try:
+                    values = CubicSpline(idx, points[idx, m], axis=0)(targets)
+                except ValueError:  # its slopes overflow (a corrupt 1e308 sample): nothing to bridge
+                    continue
+        good = np.isfinite(values).all(axis=1)        # a spline that overflowed fills nothing there
+        pts[targets[good], m] = values[good]
+        ok[targets[good], m] = True
+        filled[targets[good], m] = True
     return pts, ok, filled
 
