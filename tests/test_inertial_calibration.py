@@ -496,3 +496,12 @@ def test_a_hid_suit_that_places_other_sensors_is_refused(tmp_path):
                     '[sensors.r_thigh]\nport = "/dev/ttyUSB1"\n')
     with pytest.raises(ConfigError, match="places sensor\\(s\\) jc, r_thigh but this driver streams one sensor, 'jc'"):
         SuitFrames(str(suit), "jc", "p1")
+
+
+def test_turning_slowly_just_under_the_speed_limit_is_no_still_pose():
+    """0.15 rad/s passes the speed test at every step, but sweeps 17° in 2 s: the mountings would
+    be averaged over the sweep.  Such a stretch ends each time it has wandered 5°."""
+    det = StillDetector(min_still_s=2.0)
+    found = [det.update(k / 100, np.array([[math.cos(0.15 * k / 200), 0.0, 0.0, math.sin(0.15 * k / 200)]]))
+             for k in range(600)]
+    assert not any(found) and det.longest_s < 0.6

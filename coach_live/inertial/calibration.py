@@ -62,6 +62,10 @@ if TYPE_CHECKING:
 #: deliberate movement is far above 0.2 rad/s (a slow arm raise is about 0.5 rad/s, walking turns
 #: the shanks at 3–6 rad/s).  0.2 rad/s leaves a factor of two on each side.
 STILL_RAD_S = 0.2
+#: A still stretch may wander at most this far (rad, any sensor) from its first orientation:
+#: standing sway is a degree or two, while turning just under :data:`STILL_RAD_S` for 2 s would
+#: sweep 23° and average the mountings over the sweep.
+STILL_SPAN_RAD = math.radians(5.0)
 #: Baseline (s) over which angular speed is taken: the rotation between the orientations this
 #: far apart, divided by their time difference.  Successive samples at 100 Hz would amplify the
 #: orientation jitter tenfold; 0.1 s still resolves the start and end of a movement to 0.1 s.
@@ -133,7 +137,8 @@ class StillDetector:
     :meth:`update` takes each frame's (S,4) orientations (None, or a non-finite row, when a
     sensor is missing: that breaks the stretch).  A frame is still when every sensor turned
     slower than ``still_rad_s`` since the frame :data:`SPEED_LAG_S` earlier; the stretch then
-    covers that earlier frame too.
+    covers that earlier frame too, and lasts while no sensor has turned more than
+    :data:`STILL_SPAN_RAD` from the stretch's first frame.
     """
 
     def __init__(self, min_still_s: float, still_rad_s: float = STILL_RAD_S, lag_s: float = SPEED_LAG_S) -> None:
@@ -165,6 +170,8 @@ class StillDetector:
         if not np.all(angular_speed(base[2], q, t - base[1]) < self.still_rad_s):   # NaN is not still
             self._run = None
             return None
+        if self._run is not None and np.any(angular_speed(self._run[0][2], q, 1.0) > STILL_SPAN_RAD):
+            self._run = None   # crept away from where the stretch began: no pose, however slowly
         if self._run is None:
             self._run = [h for h in self._history if h[0] >= base[0]]
         else:
