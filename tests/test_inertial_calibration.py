@@ -505,3 +505,14 @@ def test_turning_slowly_just_under_the_speed_limit_is_no_still_pose():
     found = [det.update(k / 100, np.array([[math.cos(0.15 * k / 200), 0.0, 0.0, math.sin(0.15 * k / 200)]]))
              for k in range(600)]
     assert not any(found) and det.longest_s < 0.6
+
+
+def test_solve_many_in_chunks_equals_frame_by_frame():
+    t, quats = _hinge_leg(30.0, flexes_backwards=True, sides="rl")
+    body = _leg_body("rl")
+    body.calibrate(_frame(quats, 0))
+    q = np.stack([quats[s] for s in body.sensor_segments], axis=1)[::37]
+    chunked = body.solve_many(q, chunk=7)
+    assert chunked.shape == (len(q), len(body.joints), 3)
+    np.testing.assert_allclose(chunked, body.solve_many(q, chunk=10_000), atol=1e-12)
+    np.testing.assert_allclose(chunked, np.stack([body.solve_array(row) for row in q]), atol=1e-12)

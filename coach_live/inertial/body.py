@@ -343,11 +343,16 @@ class Body:
         links = np.einsum("kij,kj->ki", rots[self._link_seg], self._link_off)
         return self.root_position + self._ancestry @ links
 
-    def solve_many(self, q: np.ndarray) -> np.ndarray:
-        """(T,J,3) joint centres of (T,S,4) quaternions in :attr:`sensor_segments` order."""
-        rots = self._rotations(np.asarray(q, dtype=np.float64))
-        links = np.einsum("tkij,kj->tki", rots[:, self._link_seg], self._link_off)
-        return self.root_position + self._ancestry @ links
+    def solve_many(self, q: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """(T,J,3) joint centres of (T,S,4) quaternions in :attr:`sensor_segments` order, ``chunk``
+        frames at a time (the rotation stacks of an hour at 100 Hz would take gigabytes)."""
+        q = np.asarray(q, dtype=np.float64)
+        out = np.empty((len(q), len(self.joints), 3))
+        for start in range(0, len(q), chunk):
+            rots = self._rotations(q[start:start + chunk])
+            links = np.einsum("tkij,kj->tki", rots[:, self._link_seg], self._link_off)
+            out[start:start + chunk] = self.root_position + self._ancestry @ links
+        return out
 
     def reset_heading(self, quats_enu: Mapping[str, np.ndarray], segments: list[str] | None = None,
                       heading: float | None = None) -> None:
