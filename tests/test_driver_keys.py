@@ -98,7 +98,7 @@ def test_xbus_driver_publishes_with_the_session_keys(tmp_path):
     plain = start(*common, "--port", f"pelvis={sims[1].path}", "--frames", frames, "--performer", "plain")
     try:
         seen = _receive(sub, "frame/keyed", 50)
-        assert seen.get("hello/keyed") == 1
+        assert seen.get("hello/keyed", 0) >= 1   # announced (and again with each driver status)
         assert plain.poll() is None              # the plain driver runs, but nothing of it arrives
         assert not any(t.endswith("/plain") for t in seen)
     finally:
