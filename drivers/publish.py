@@ -2,9 +2,9 @@
 
 A driver process announces its joint names (``hello/<performer>``) at the start, whenever they
 change and again after each status (a subscriber that connected late, or an engine restarted
-after the driver, would otherwise never learn them), publishes every frame on ``frame/<performer>``, its health on ``status/drive-<name>``
-once a second (with its ``performer``), and ``end`` when it stops, so the engine can flush that
-performer's stream.
+after the driver, would otherwise never learn them), publishes every frame on
+``frame/<performer>``, its health on ``status/drive-<name>`` once a second (with its
+``performer``), and ``end`` when it stops, so the engine can flush that performer's stream.
 
 It also listens for operator commands (heading reset, recalibration): the engine publishes them
 as ``command/<performer>`` on its output socket, which the driver process subscribes to

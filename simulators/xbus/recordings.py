@@ -103,10 +103,12 @@ def load_suit_recording(path: str | Path, mapping: str | Path | None = None) -> 
 
     The orientations are the file's, unchanged (short packet losses bridged by slerp); a sample
     still missing after that is an all-NaN row, which the virtual MTi does not send (the loss
-    is replayed; a partly non-finite quaternion is sent, as a broken device would).  Signals the file lacks are derived so the device can stream a full MTData2
-    message: the angular rate (sensor frame) from successive orientations, the specific force
-    from ``FreeAcc`` (DOT: world-frame, gravity removed) or as recorded (MT Manager ``Acc``),
-    gravity's reaction alone where neither exists (a ``.sto``: the sensor as if it did not accelerate).  ``meta`` keeps the recording's gap counts.
+    is replayed; a partly non-finite quaternion is sent, as a broken device would).  Signals the
+    file lacks are derived so the device can stream a full MTData2 message: the angular rate
+    (sensor frame) from successive orientations, the specific force from ``FreeAcc`` (DOT:
+    world-frame, gravity removed) or as recorded (MT Manager ``Acc``), gravity's reaction alone
+    where neither exists (a ``.sto``: the sensor as if it did not accelerate).  ``meta`` keeps
+    the recording's gap counts.
     """
     from coach_live.io.imu_files import align_tracks, read_imu_recording
 
