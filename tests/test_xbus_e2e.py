@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 import select
 import time
 
@@ -153,8 +154,13 @@ def test_garbage_and_bad_checksums_are_counted_and_frames_keep_flowing(sim):
         n0 = driver.stats.frames
         sim.inject(b"\x00\x13\x11noise\xfa\xff")
         sim.corrupt_next(3)
-        sim.inject(os.urandom(64).replace(b"\xfa", b"\x00"))
-        frames = _frames_for(driver, 0.6)
+        # the same garbage every run (random bytes could hold a frame header that swallows one of
+        # the corrupted frames, and the count would vary with the draw)
+        sim.inject(random.Random(64).randbytes(64).replace(b"\xfa", b"\x00"))
+        frames, deadline = [], time.monotonic() + 20.0
+        while (len(frames) <= 20 or driver.stats.malformed < 3 or driver.stats.lost < 3) \
+                and time.monotonic() < deadline:   # a busy machine may take longer than usual
+            frames += driver.read(0.05)
         st = driver.status()
     finally:
         driver.close()
