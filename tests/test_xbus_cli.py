@@ -36,6 +36,20 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait()
 
 
+#: Hang guards, not timing claims: a simulator synthesises its sensors before it opens its ports,
+#: which on a loaded 2-core machine took more than 20 s in one of twenty suite runs.
+START_S = 120.0
+FRAMES_S = 60.0
+
+
+def _wait_for_paths(sim: subprocess.Popen, paths: list[Path]) -> None:
+    """Wait until the simulator has opened every link in ``paths`` (or has exited, or START_S)."""
+    deadline = time.monotonic() + START_S
+    while not all(p.exists() for p in paths) and sim.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert all(p.exists() for p in paths), sim.stderr.read() if sim.poll() is not None else "no links"
+
+
 def test_simulator_and_driver_processes_publish_frames(tmp_path):
     trc = shared_file(DRIBBLE)
     link = tmp_path / "mti"
@@ -45,14 +59,11 @@ def test_simulator_and_driver_processes_publish_frames(tmp_path):
     drv = None
     sub = Subscriber(f"ipc://{tmp_path}/frames", topics=("frame/",), bind=True)
     try:
-        deadline = time.monotonic() + 20
-        while not all(Path(f"{link}-{s}").exists() for s in segs) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert all(Path(f"{link}-{s}").exists() for s in segs), sim.stderr.read() if sim.poll() else ""
+        _wait_for_paths(sim, [Path(f"{link}-{s}") for s in segs])
         drv = _cli("drive", "xbus", *[a for s in segs for a in ("--port", f"{s}={link}-{s}")],
                    "--performer", "ath1", "--frames", f"ipc://{tmp_path}/frames")
         frames = []
-        deadline = time.monotonic() + 25
+        deadline = time.monotonic() + FRAMES_S
         while len(frames) < 20 and time.monotonic() < deadline:
             msg = sub.recv(0.5)
             if msg is not None and msg.kind == "frame":
@@ -76,13 +87,10 @@ def test_bus_simulator_and_driver_processes(tmp_path):
     drv = None
     sub = Subscriber(f"ipc://{tmp_path}/frames", topics=("frame/",), bind=True)
     try:
-        deadline = time.monotonic() + 20
-        while not link.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert link.exists(), sim.stderr.read() if sim.poll() else ""
+        _wait_for_paths(sim, [link])
         drv = _cli("drive", "xbus", "--bus", f"{link}={segs}", "--frames", f"ipc://{tmp_path}/frames")
         got = None
-        deadline = time.monotonic() + 25
+        deadline = time.monotonic() + FRAMES_S
         while got is None and time.monotonic() < deadline:
             msg = sub.recv(0.5)
             if msg is not None and msg.kind == "frame":
