@@ -7,6 +7,7 @@ joint centres the driver computes are checked against ``load_motion`` of the sam
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
@@ -39,6 +40,20 @@ def _collect(driver: NatNetDriver, n: int, timeout_s: float = 20.0, until=None) 
     while len(frames) < n and time.monotonic() < deadline:
         frames += driver.read(0.05)
         if until is not None and until():
+            break
+    return frames
+
+
+def _drain(driver: NatNetDriver, timeout_s: float = 120.0) -> list:
+    """Read what the driver's socket still holds once the simulator has finished: until a read
+    brings nothing and nothing is waiting.  (A fixed 0.3 s was too short on a loaded machine,
+    where the backlog behind a 4x stream took seconds to decode; ``timeout_s`` is a hang guard.)"""
+    frames: list = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = driver.read(0.05)
+        frames += got
+        if not got and not select.select([driver.client._sock], [], [], 0)[0]:
             break
     return frames
 
@@ -170,7 +185,7 @@ def test_corrupted_stream_keeps_flowing(recording):
     with _server(rec, faults=Faults(corrupt=0.2, seed=3)) as server, \
             _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, len(rec.times), until=lambda: server.finished.is_set())
-        frames += _collect(driver, len(rec.times), timeout_s=0.3)
+        frames += _drain(driver)
         corrupted = server.stats.corrupted
     assert corrupted > 20
     assert 0 < driver.stats.malformed <= corrupted
@@ -184,7 +199,7 @@ def test_loss_and_late_counting(recording, fault):
     with _server(rec, faults=Faults(**{fault: 0.1}, seed=11)) as server, \
             _driver(command_port=server.command_port) as driver:
         frames = _collect(driver, 10 * len(rec.times), until=lambda: server.finished.is_set())
-        frames += _collect(driver, 10 * len(rec.times), timeout_s=0.3)
+        frames += _drain(driver)
         st = server.stats
     times = [f.time_s for f in frames]
     assert times == sorted(times) and len(set(times)) == len(times)      # only in-order, unique frames
