@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Callable
 if TYPE_CHECKING:
     from drivers.base import Driver
     from simulators.joycon.hidsim import SimulatedHidDevice
+    from simulators.joycon.recording import ImuRecording
 
 SharedFile = Callable[[str], Path]
 
@@ -46,6 +47,22 @@ def one_sensor_suit(tmp_dir: Path, serial: str, sensor_id: str) -> Path:
     path.write_text(f'[suit]\nname = "conformance"\ncalibration_s = 0.3\n\n'
                     f'[sensors.pelvis]\nhid_serial = "{serial}"\nid = "{sensor_id}"\n')
     return path
+
+
+#: The scikit-kinematics Xsens recording's first still stretch long enough for the one-sensor
+#: suit's 0.3 s calibration starts at 8.98 s (the calibrator's own report): the HID rigs play it
+#: from just before, so each conformance test waits 0.4 s for frames, not 9.3 s.
+HID_RECORDING = "imu/scikit-kinematics/data_xsens.txt"
+HID_START_S = 8.9
+
+
+def _hid_recording(shared_file: SharedFile) -> "ImuRecording":
+    """:data:`HID_RECORDING` from :data:`HID_START_S` on."""
+    from simulators.joycon.recording import ImuRecording, load_imu_recording
+
+    rec = load_imu_recording(shared_file(HID_RECORDING))
+    keep = rec.times >= rec.times[0] + HID_START_S
+    return ImuRecording(rec.times[keep], rec.acc[keep], rec.gyr[keep], f"{rec.source} from {HID_START_S} s")
 
 
 def _hid_rig(make_device: "Callable[[], SimulatedHidDevice]",
@@ -119,9 +136,8 @@ def joycon_rig(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
     from drivers.hid_socket import SocketTransport
     from drivers.joycon.driver import JoyConDriver
     from simulators.joycon.device import SimulatedJoyCon
-    from simulators.joycon.recording import load_imu_recording
 
-    recording = load_imu_recording(shared_file("imu/scikit-kinematics/data_xsens.txt"))
+    recording = _hid_recording(shared_file)
     suit = one_sensor_suit(tmp_dir, "SIM-JC-0001", "jc")
     return _hid_rig(lambda: SimulatedJoyCon(recording, realtime=True),
                     lambda ep: JoyConDriver(lambda: SocketTransport(ep), sensor_id="jc",
@@ -135,9 +151,8 @@ def dualsense_rig(shared_file: SharedFile, tmp_dir: Path) -> ConformanceRig:
     from drivers.hid_imu import SuitFrames
     from drivers.hid_socket import SocketTransport
     from simulators.dualsense.device import SimulatedDualSense
-    from simulators.joycon.recording import load_imu_recording
 
-    recording = load_imu_recording(shared_file("imu/scikit-kinematics/data_xsens.txt"))
+    recording = _hid_recording(shared_file)
     suit = one_sensor_suit(tmp_dir, "SIM-DS-0001", "ds")
     return _hid_rig(lambda: SimulatedDualSense(recording, realtime=True),
                     lambda ep: DualSenseDriver(lambda: SocketTransport(ep), sensor_id="ds",
