@@ -1,7 +1,7 @@
 """Viewer benchmark: frames per second and feedback-arrival → frame-shown latency.
 
-Scene: two mannequins, the expert ghost and 21 per-joint arrows at 1280x720, rendered
-offscreen (Mesa llvmpipe through EGL on a machine without a GPU).  Latency: a publisher
+Scene: two mannequins side by side, the expert ghost, 21 per-joint arrows, the expert's limb
+path, the legend and the HUD at 1280x720, each frame fitted to its panels, rendered offscreen (Mesa llvmpipe through EGL on a machine without a GPU).  Latency: a publisher
 *process* (as the engine is; a thread would share the viewer's GIL) sends Feedback over a real
 ZeroMQ socket (loopback TCP) stamped with ``time.monotonic_ns()`` at 120 Hz (more than the
 frame rate) and at 30 Hz (less); the viewer's own paced loop (``OffscreenViewer.run``, the
@@ -27,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from _viewer_util import feedback, real_pose  # noqa: E402
+from coach_live.viewer.recent import KEEP_S  # noqa: E402
 
 
 def _scene_feedback(seq: int = 0):
@@ -37,25 +38,46 @@ def _scene_feedback(seq: int = 0):
 
 
 def bench_fps(viewer, seconds: float) -> dict:
-    from coach_live.viewer.hud import HudInfo
-    from coach_live.viewer.scene import build_scene
+    """Back-to-back frames of the whole per-frame work at joint level with every arrow (the most
+    drawing): a new Feedback each frame through the frame composition (history, expert path,
+    stillness, angle readout) and the renderer (view choice, fit to panel, legend, length label,
+    HUD), after :data:`KEEP_S` of frames have filled the viewer's memory.  No freeze-frame strip
+    and no club: they need a recorded source (an expert clip, implement markers) that this
+    synthetic live stream does not have; the strip is drawn into its texture only when its
+    moments change and copied into the window each frame."""
+    from dataclasses import replace
 
-    fb = _scene_feedback()
-    viewer.state.sensitivity = 0.0
-    scene = build_scene(fb, viewer.state)
-    assert len(scene.learner_arrows) == 21, len(scene.learner_arrows)
+    from coach_live.viewer.hud import HudInfo
+
+    template = _scene_feedback()
+    viewer.state.sensitivity, viewer.state.level, viewer.state.top_arrows = 0.0, "joint", 0
     info = HudInfo(fps=60.0, latency_ms=1.0, directive="move your right hand up 12 cm")
+    wobble = np.random.default_rng(1).normal(0.0, 0.01, (64,) + template.learner.shape)
+
+    def frame(n: int):
+        fb = replace(template, seq=n, frame=n, time_s=n / 120.0, learner=template.learner + wobble[n % 64])
+        scene = viewer.expert_time.scene(fb, viewer.state, info, None, viewer.recent)
+        viewer.renderer.render(viewer.size, scene, viewer.state, viewer.camera, info)
+        return scene
+
     viewer.fbo.use()
-    for _ in range(5):
-        viewer.renderer.render(viewer.size, build_scene(fb, viewer.state), viewer.state, viewer.camera, info)
+    fill = int(KEEP_S * 120.0) + 1    # the memory full (steady state): the frames' history is timed too
+    for n in range(fill):
+        fb = replace(template, seq=n, frame=n, time_s=n / 120.0, learner=template.learner + wobble[n % 64])
+        viewer.expert_time.scene(fb, viewer.state, info, None, viewer.recent)
+    for n in range(fill, fill + 5):
+        scene = frame(n)
+    assert len(scene.learner_arrows) == 21 and scene.expert_path is not None, len(scene.learner_arrows)
+    assert viewer.recent.frames[-1].time_s - viewer.recent.frames[0].time_s >= KEEP_S - 0.01
     viewer.ctx.finish()
-    n, t0 = 0, time.perf_counter()
+    n0 = n = fill + 5
+    t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        viewer.renderer.render(viewer.size, build_scene(fb, viewer.state), viewer.state, viewer.camera, info)
+        frame(n)
         viewer.ctx.finish()
         n += 1
     dt = time.perf_counter() - t0
-    return {"fps": n / dt, "frames": n, "frame_ms_mean": 1000 * dt / n}
+    return {"fps": (n - n0) / dt, "frames": n - n0, "frame_ms_mean": 1000 * dt / (n - n0)}
 
 
 def publish(endpoint: str, rate_hz: float, seconds: float) -> int:

@@ -12,6 +12,10 @@ A set (``configs/markersets/<name>.toml``) has a ``name``, a ``description``, a
   (virtual markers only).
 
 ``optional = ["r_hand", ...]`` lists joints dropped (not an error) when their markers are absent.
+An optional ``[implement]`` table names a held implement (a club, a bat) and its two ends, each
+defined like a joint: ``name = "club"``, ``grip`` (the end the hands hold, or the markers nearest
+it) and ``tip`` (the far end).  It never changes the joints; :meth:`MarkerSet.implement_track`
+gives its end points where a file has its markers (the viewer draws it as a shaft).
 ``up = "Y"`` names the vertical axis of the lab that uses the set, for files that state none and
 whose pose cannot tell it (upper-body-only sets: a racing wheelchair athlete lies nearly flat).
 A set label matches a file label exactly, case-insensitively, or as the part after a subject
@@ -37,7 +41,10 @@ from .errors import ConfigError, MarkerSetError
 from .model import JOINTS
 from .paths import configs_dir
 
-_TOP_KEYS = frozenset({"name", "description", "hip_joint_centres", "source", "virtual", "joints", "optional", "up"})
+_TOP_KEYS = frozenset({"name", "description", "hip_joint_centres", "source", "virtual", "joints", "optional", "up",
+                       "implement"})
+#: The ends of an ``[implement]``, in the order :meth:`MarkerSet.implement_track` returns them.
+IMPLEMENT_ENDS = ("grip", "tip")
 _UNNAMED = re.compile(r"^(\*\d+|marker[_ ]?\d+|unlabeled.*|unlabelled.*|uname\*?\d+|\d+|m\d+)$", re.I)
 
 
@@ -188,6 +195,8 @@ class MarkerSet:
     hip_joint_centres: str = ""
     up: str | None = None
     path: Path | None = None
+    #: (name, {end: definition}) of the held implement, or None (see the module docstring)
+    implement: tuple[str, dict[str, tuple[str, Any]]] | None = None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str, path: Path | None = None) -> "MarkerSet":
@@ -219,7 +228,45 @@ class MarkerSet:
         return cls(name=data["name"], description=str(data.get("description", "")), joints=joints,
                    virtual=virtual, optional=frozenset(optional),
                    hip_joint_centres=str(data.get("hip_joint_centres", "")),
-                   up=str(up) if up is not None else None, path=path)
+                   up=str(up) if up is not None else None, path=path,
+                   implement=cls._implement(data.get("implement"), f"{where} [implement]"))
+
+    @staticmethod
+    def _implement(table: Any, where: str) -> tuple[str, dict[str, tuple[str, Any]]] | None:
+        """The checked ``[implement]`` table, or None without one."""
+        if table is None:
+            return None
+        if not isinstance(table, dict):
+            raise MarkerSetError(f"{where}: must be a table with name, grip and tip")
+        try:
+            check_keys(table, {"name", *IMPLEMENT_ENDS}, where)
+        except ConfigError as exc:
+            raise MarkerSetError(str(exc)) from None
+        if not isinstance(table.get("name"), str) or not all(e in table for e in IMPLEMENT_ENDS):
+            raise MarkerSetError(f"{where}: needs a name and the markers of both ends, grip and tip")
+        return table["name"], {e: _norm_spec(table[e], f"{where} {e}", False) for e in IMPLEMENT_ENDS}
+
+    def implement_track(self, labels: Sequence[str], points: np.ndarray,
+                        valid: np.ndarray) -> tuple[str, np.ndarray, np.ndarray] | None:
+        """(name, (T, 2, 3) grip and tip, (T, 2) valid) of the set's implement from markers
+        ``points`` (T, M, 3) with ``valid`` (T, M) labelled ``labels``; None when the set has no
+        implement or the file lacks (or doubles) one of its markers.  An end is valid where all
+        its markers are."""
+        if self.implement is None:
+            return None
+        lower, tails = _label_keys(labels)
+        name, ends = self.implement
+        pts = np.zeros((len(points), len(IMPLEMENT_ENDS), 3))
+        ok = np.ones((len(points), len(IMPLEMENT_ENDS)), dtype=bool)
+        for e, end in enumerate(IMPLEMENT_ENDS):
+            for label, weight in ends[end][1].items():
+                hits = _resolve(label, labels, lower, tails)
+                if len(hits) != 1:
+                    return None
+                pts[:, e] += weight * points[:, hits[0]]
+                ok[:, e] &= valid[:, hits[0]]
+        pts[~ok] = np.nan
+        return name, pts, ok
 
     def _markers_of(self, spec: tuple[str, Any]) -> list[str]:
         out: list[str] = []

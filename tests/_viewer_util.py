@@ -81,3 +81,39 @@ def offscreen_viewer(size: tuple[int, int] = SIZE):
         return OffscreenViewer(size)
     except HeadlessError as exc:
         pytest.skip(str(exc))
+
+
+def without_overlays(mask: np.ndarray, description: dict) -> np.ndarray:
+    """``mask`` with the legend's swatches and the arrow length labels (coloured like the
+    arrows on purpose) cleared, from the frame's scene description."""
+    out = mask.copy()
+    rects = [e["rect"] for e in description["legend"]]
+    rects += [a["label_rect"] for a in description["arrows"] if "label_rect" in a]
+    for x, y, w, h in rects:
+        out[max(0, int(y) - 2):int(y + h) + 3, max(0, int(x) - 3):int(x + w) + 4] = False
+    return out
+
+
+def draw_recorded_at(viewer, timeline, seconds: float):
+    """Draw a recording (a ``sources.Timeline``) paused at ``seconds`` as the window would, its
+    HUD filled from it: (feedback shown, pixels, scene description)."""
+    from coach_live.viewer.hud import HudInfo
+
+    timeline.scrub(seconds)
+    fb = timeline.poll(0.0)
+    info = HudInfo()
+    timeline.fill(info)
+    img = viewer.draw(fb, info, timeline)
+    return fb, img, viewer.describe()
+
+
+def write_session(path, expert_file, feedbacks) -> None:
+    """A session file as the recorder writes one: the engine's status naming ``expert_file``
+    (a stored expert) for performer p1, then every Feedback of ``feedbacks`` in order."""
+    from coach_live import wire
+    from coach_live.io.session import SessionWriter
+
+    with SessionWriter(path) as w:
+        w.write(1, wire.encode_status("engine", {"performers": {"p1": {"expert": str(expert_file)}}}))
+        for k, fb in enumerate(feedbacks):
+            w.write(10 + k, wire.encode_feedback(fb))

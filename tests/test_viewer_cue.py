@@ -97,5 +97,5 @@ def test_a_cue_from_the_wire_shows_in_the_view_cli(gl, tmp_path):
     assert view.run(parser.parse_args(["--session", str(path), "--headless", "--snapshot", str(out),
                                        "--size", f"{SIZE[0]}x{SIZE[1]}"])) == 0
     img = np.asarray(Image.open(out).convert("RGB"))
-    band, _, _ = gl.renderer.cue_banner(SIZE, ViewState(), CUE)
+    band, _, _ = gl.renderer.cue_banner(SIZE, ViewState.coach(), CUE)   # the CLI's default layout
     assert _cue_pixels(img, band) > 200

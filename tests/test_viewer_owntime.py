@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, real_pose, rgb_at, SIZE
+from _viewer_util import SIZE, feedback, real_pose, rgb_at, write_session
 from coach_live.model import RepetitionEvent
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.controls import Panel, handle_key
@@ -221,18 +221,13 @@ def test_view_cli_plays_a_recorded_session_in_own_time(strike, tmp_path):
     learner behind, and the learner half equals the aligned snapshot's."""
     from PIL import Image
 
-    from coach_live import wire
     from coach_live.cli import view
-    from coach_live.io.session import SessionWriter
     from coach_live.viewer.renderer import BEHIND_RGBA, Renderer
 
     expert_file = strike[2].save(tmp_path / "strike.npz")
     fbs = _stretched(strike, 1.6)
     path = tmp_path / "slow.session"
-    with SessionWriter(path) as w:
-        w.write(1, wire.encode_status("engine", {"performers": {"p1": {"expert": str(expert_file)}}}))
-        for k, fb in enumerate(fbs):
-            w.write(10 + k, wire.encode_feedback(fb))
+    write_session(path, expert_file, fbs)
     tl = Timeline(fbs, "compare")
     mid = next(fb for fb in fbs if (a := tl.rep_anchor(fb)) is not None and fb.time_s - a[0] > 1.0)  # 1 s in
     parser = argparse.ArgumentParser()
@@ -245,10 +240,11 @@ def test_view_cli_plays_a_recorded_session_in_own_time(strike, tmp_path):
                                   "--expert-time", mode])
         assert view.run(args) == 0
         shots[mode] = np.asarray(Image.open(out).convert("RGB"))
-    vps = Renderer.viewports(SIZE, ViewState())
+    vps = Renderer.viewports(SIZE, ViewState.coach())   # the CLI's default layout
     lx, ly, lw, lh = vps["learner"]
     assert np.array_equal(shots["aligned"][ly:ly + lh, lx:lx + lw], shots["own"][ly:ly + lh, lx:lx + lw])
     ex, ey, ew, eh = vps["expert"]
+    eh //= 3   # the indicator's part of the expert view (the timeline's repetition marks run along its bottom)
     blue = [(np.linalg.norm(shots[m][ey:ey + eh, ex:ex + ew].astype(float) / 255 - np.array(BEHIND_RGBA[:3]),
                             axis=2) < 0.2).sum() for m in ("aligned", "own")]
     assert blue[0] == 0 and blue[1] > 40, blue
@@ -297,3 +293,27 @@ def test_live_source_anchors_from_the_event_socket_and_names_the_engines_expert(
     finally:
         src.close()
         pub.close()
+
+
+def test_own_time_the_expert_view_path_ends_at_the_frame_it_shows(clip):
+    """Own time at 2.5 s shows expert frame 60 while the ghost is at aligned frame 40: the
+    expert view's limb path runs PATH_SECONDS (0.6 s: 60 frames) of the clip up to frame 60,
+    the learner view's up to frame 40 (where the ghost and the arrows are)."""
+    from coach_live.viewer.recent import Recent
+
+    fbs = _slow_repetition(clip)
+    tl = Timeline(fbs, "recorded")
+    own, _ = ExpertTime(clip).choose(fbs[1], tl)
+    learner = clip.positions[40].copy()
+    learner[clip.joints.index("r_wrist")] += [0.0, -0.3, 0.0]    # one arrow: the right arm's path
+    fb = replace(fbs[1], learner=learner, diff=clip.positions[40] - learner,
+                 distance=np.linalg.norm(clip.positions[40] - learner, axis=1))
+    scene = build_scene(fb, ViewState(), own.pose, Recent(clip))
+    from coach_live.model import Skeleton
+
+    members = [clip.joints.index(j) for j in Skeleton(clip.joints).groups("limb")["r_arm"]]
+    assert scene.path_name == "r_arm"
+    for view, last in (("expert", 60), ("learner", 40)):
+        want = clip.positions[max(0, last - 60):last + 1][:, members].mean(axis=1)
+        np.testing.assert_allclose(scene.path_in(view), want)
+    assert len(scene.path_in("expert")) == 61 and len(scene.path_in("learner")) == 41

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, SIZE
+from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, without_overlays, SIZE
 from coach_live.model import TIMING_FAST, TIMING_SLOW
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.hud import HudInfo
@@ -65,9 +65,11 @@ def test_green_arrow_starts_at_displaced_joint_and_points_along_it(viewer, pose)
         assert is_green(rgb_at(img, start + f * (end - start))), f
     behind = lv.project(learner[w] - 0.6 * (expert[w] - learner[w]))[0]
     assert not is_green(rgb_at(img, behind, r=2))
-    assert not in_viewport(green_mask(img), viewer.renderer.views["expert"].viewport).any()
-    # the arrow is the only green: its pixels lie near the projected segment
-    ys, xs = np.nonzero(in_viewport(green_mask(img), lv.viewport))
+    greens = without_overlays(green_mask(img), viewer.describe())
+    assert not in_viewport(greens, viewer.renderer.views["expert"].viewport).any()
+    # the arrow is the only green (but for its legend swatch and length label): its pixels lie
+    # near the projected segment
+    ys, xs = np.nonzero(in_viewport(greens, lv.viewport))
     pts = np.stack([xs + lv.viewport[0], ys + lv.viewport[1]], axis=1).astype(float)
     d = end - start
     t = np.clip(((pts - start) @ d) / (d @ d), 0, 1)
@@ -107,10 +109,11 @@ def test_raising_sensitivity_above_arrow_length_removes_it(viewer, pose):
     learner[joints.index("l_wrist")] += np.array([0.2, 0.0, 0.0])
     fb = feedback(joints, expert, learner)
     vp = lambda: viewer.renderer.views["learner"].viewport  # noqa: E731
+    greens = lambda: in_viewport(without_overlays(green_mask(viewer.draw(fb)), viewer.describe()), vp()).sum()  # noqa: E731
     viewer.state.sensitivity = 0.15
-    assert in_viewport(green_mask(viewer.draw(fb)), vp()).sum() > 50
+    assert greens() > 50
     viewer.state.sensitivity = 0.25
-    assert in_viewport(green_mask(viewer.draw(fb)), vp()).sum() == 0
+    assert greens() == 0
 
 
 def test_aggregation_turns_joint_arrows_into_one_limb_arrow(viewer, pose):
@@ -148,9 +151,10 @@ def test_pick_on_projected_joint_toggles_its_arrow(viewer, pose):
     px = lv.project(learner[e])[0]
     assert viewer.renderer.pick(*px) == ("learner", "r_elbow")
     assert viewer.state.toggle_joint("r_elbow", joints) == "r_elbow"
-    assert in_viewport(green_mask(viewer.draw(fb)), lv.viewport).sum() == 0
+    greens = lambda: in_viewport(without_overlays(green_mask(viewer.draw(fb)), viewer.describe()), lv.viewport).sum()  # noqa: E731
+    assert greens() == 0
     viewer.state.toggle_joint("r_elbow", joints)
-    assert in_viewport(green_mask(viewer.draw(fb)), lv.viewport).sum() > 50
+    assert greens() > 50
 
 
 def test_no_data_shows_the_reason(viewer):

@@ -50,7 +50,8 @@ def test_timeline_pause_step_scrub_speed_and_loop():
     tl.paused = True
     assert tl.poll(200.0) is fbs[7]
     tl.fill(info)
-    assert info.last_rep == (0, 77.5) and "last rep 0: 77.5" in status_lines(info)[0]
+    assert info.last_rep == (0, 77.5) and info.rep_scores == [(0, 77.5)]
+    assert "last 78" in status_lines(info)[0]                 # a whole number
     tl.step(-2)
     assert tl.poll(201.0) is fbs[5]
     tl.scrub(10.0 / 120)

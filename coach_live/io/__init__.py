@@ -166,7 +166,9 @@ def load_markers(path: str | Path, up: str | None = None, max_gap_s: float = DEF
 
 
 def motion_from_markers(data: MarkerData, markerset: str | Path | None = None) -> Motion:
-    """Apply a marker set (given, or auto-selected from the labels) to loaded markers."""
+    """Apply a marker set (given, or auto-selected from the labels) to loaded markers.  When the
+    set names an implement whose markers the file has, ``meta["implement"]`` holds its ``name``
+    and its ends by time: ``times`` (T,), ``points`` (T, 2, 3) grip and tip, ``valid`` (T, 2)."""
     ms = load_markerset(markerset) if markerset is not None else select_markerset(data.labels)
     compiled = ms.compile(data.labels)
     pos, ok = compiled.apply(data.points, data.valid)
@@ -179,6 +181,10 @@ def motion_from_markers(data: MarkerData, markerset: str | Path | None = None) -
                           f"of marker set '{ms.name}' is ever valid)")
     meta.update(markerset=ms.name, performer_id=meta.get("performer_id", "p1"),
                 joint_gaps_left=int((~ok).sum()))
+    implement = ms.implement_track(data.labels, data.points, data.valid)
+    if implement is not None:  # the set's held implement, by time (a slice of the motion keeps it whole)
+        meta["implement"] = {"name": implement[0], "times": data.times, "points": implement[1],
+                             "valid": implement[2]}
     return Motion(times=data.times, positions=pos, valid=ok, joints=compiled.joints,
                   rate_hz=data.rate_hz, meta=meta)
 

@@ -14,10 +14,11 @@ import numpy as np
 
 from ..errors import CoachLiveError
 from .camera import OrbitCamera
-from .controls import Panel, ask_driver, handle_key
+from .controls import Panel, ask_capture, ask_driver, handle_key
 from .hud import HudInfo
 from .owntime import ExpertTime
 from .pacing import FramePacer
+from .recent import Recent
 from .scene import ViewState
 from .sources import next_feedback
 
@@ -56,9 +57,10 @@ class ViewerApp:
 
         self.renderer = Renderer(self.ctx)
         self.source = source
-        self.state = ViewState()
+        self.state = ViewState.coach()
         self.camera = OrbitCamera()
         self.expert_time = ExpertTime()  # the CLI gives it the expert's motion for own time
+        self.recent = Recent()  # the frames drawn before: paths, stillness, the default view
         self.info = HudInfo()
         self.screenshot_dir = Path(screenshot_dir)
         self.feedback = None
@@ -94,7 +96,7 @@ class ViewerApp:
     def on_char(self, _win, codepoint: int) -> None:
         self._redraw = True
         ch = chr(codepoint)
-        if ch in "?/[],.-=":
+        if ch in "?/[],.-=0123":
             self._action(ch)
         elif ch.isalpha():
             self._action(ch.upper())
@@ -125,6 +127,8 @@ class ViewerApp:
             timeline.step(-1 if action == "step_back" else 1)
         elif timeline is not None and action in ("slower", "faster"):
             timeline.faster(0.5 if action == "slower" else 2.0)
+        elif action == "capture_expert":
+            ask_capture(self.source, self.info)
         else:
             ask_driver(action, self.source, self.info)
         self._controls_changed(before)
@@ -144,7 +148,7 @@ class ViewerApp:
             return
         self._redraw = True
         x, y = self._cursor
-        panel = Panel(*self.size())
+        panel = Panel(*self.size(), layout=self.state.layout)
         timeline = getattr(self.source, "timeline", None)
         if action == glfw.PRESS:
             hit = panel.hit(x, y, timeline=timeline is not None and timeline.duration > 0,
@@ -162,6 +166,10 @@ class ViewerApp:
                 self.state.toggle_expert_time()
             elif hit and hit.startswith("driver:"):
                 ask_driver(hit.split(":", 1)[1], self.source, self.info)
+            elif hit == "capture":
+                ask_capture(self.source, self.info)
+            elif hit and hit.startswith("view:"):
+                self.camera.view = hit.split(":", 1)[1]
             elif hit is None:
                 self._press = (x, y)
             self._controls_changed(before)
@@ -221,7 +229,7 @@ class ViewerApp:
         """Poll the source, render, swap: when ``swap_buffers`` returns the frame is shown."""
         now = time.monotonic()
         self.feedback = next_feedback(self.source, self.info, self.feedback, now)
-        scene = self.expert_time.scene(self.feedback, self.state, self.info, self.source)
+        scene = self.expert_time.scene(self.feedback, self.state, self.info, self.source, self.recent)
         self.ctx.screen.use()
         self.renderer.render(self.size(), scene, self.state, self.camera, self.info)
         self.glfw.swap_buffers(self.window)

@@ -1,8 +1,10 @@
 """Orbit camera shared by both views, projection to pixels, and ray picking on joint spheres.
 
-The camera orbits a target point (yaw about +Y, pitch above the floor, distance); with
-``follow`` on, each view centres it on its own performer so a travelling athlete stays in
-frame.  Pixel coordinates everywhere in the viewer are window pixels with the origin at the
+The camera orbits a target point (yaw about +Y, pitch above the floor, distance).  Its
+direction is a named ``view`` (``auto``, ``front``, ``side``, ``top``: ``framing.py`` turns it
+into yaw and pitch each frame) until an orbit drag makes it ``free``.  With ``follow`` on, each
+view fits its own bodies and arrows into its panel (``framing.PanelFit``) so a travelling or
+jumping athlete stays in frame; the wheel zoom then scales the fitted distance.  Pixel coordinates everywhere in the viewer are window pixels with the origin at the
 top-left corner, as GLFW reports the cursor.
 """
 
@@ -13,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 Viewport = tuple[int, int, int, int]  # x, y (from the top-left), width, height in pixels
+#: The camera's distance (m) when nothing is fitted; with fitting, the zoom is relative to it.
+DEFAULT_DISTANCE = 3.6
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
@@ -45,18 +49,21 @@ class OrbitCamera:
 
     yaw: float = np.radians(30.0)
     pitch: float = np.radians(15.0)
-    distance: float = 3.6
+    distance: float = DEFAULT_DISTANCE
     target: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     fov_y: float = np.radians(40.0)
     follow: bool = True
+    view: str = "auto"  # a name of framing.VIEW_NAMES, or "free" after an orbit drag
 
     def reset(self) -> None:
         """Back to the default view."""
         fresh = OrbitCamera()
         self.yaw, self.pitch, self.distance, self.target = fresh.yaw, fresh.pitch, fresh.distance, fresh.target
-        self.follow = True
+        self.follow, self.view = True, "auto"
 
     def orbit(self, d_yaw: float, d_pitch: float) -> None:
+        """Turn the camera by hand: it leaves the named view it was in."""
+        self.view = "free"
         self.yaw += d_yaw
         self.pitch = float(np.clip(self.pitch + d_pitch, np.radians(-80.0), np.radians(85.0)))
 
@@ -68,10 +75,26 @@ class OrbitCamera:
         offset = np.array([cp * np.sin(self.yaw), np.sin(self.pitch), cp * np.cos(self.yaw)])
         return target + self.distance * offset
 
-    def matrices(self, aspect: float, target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(view, projection) for a viewport of the given aspect, centred on ``target``."""
+    @property
+    def zoom_scale(self) -> float:
+        """The wheel zoom as a factor on a fitted distance (1 at the default distance)."""
+        return self.distance / DEFAULT_DISTANCE
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(right, up, toward the viewer) unit vectors of the current direction, as the view
+        matrix of :meth:`matrices` has them."""
+        toward = self.eye(np.zeros(3)) / self.distance
+        right = np.cross(-toward, np.array([0.0, 1.0, 0.0]))
+        right /= np.linalg.norm(right)
+        return right, np.cross(right, -toward), toward
+
+    def matrices(self, aspect: float, target: np.ndarray | None = None,
+                 distance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(view, projection) for a viewport of the given aspect, centred on ``target`` from
+        ``distance`` (default: the camera's own)."""
         tgt = self.target if target is None else target
-        view = look_at(self.eye(tgt), tgt)
+        d = self.distance if distance is None else distance
+        view = look_at(tgt + d * (self.eye(tgt) - tgt) / self.distance, tgt)
         proj = perspective(self.fov_y, aspect, 0.05, 100.0)
         return view, proj
 

@@ -1,5 +1,7 @@
 """User input: the on-screen control panel (level buttons, sensitivity slider, expert-time
-button), the driver buttons above it (live only: heading reset, recalibration) and the keys.
+button), the view buttons (auto / front / side / top, bottom right of the expert view), the
+driver buttons above the panel (live only: heading reset, recalibration) with the live expert
+capture button beside them, and the keys.  Also where the views go (:func:`viewports`).
 
 Window-system independent: the glfw loop (``app.py``) translates its events into calls here,
 and tests can call the same functions with synthetic positions.
@@ -7,7 +9,10 @@ and tests can call the same functions with synthetic positions.
 
 from __future__ import annotations
 
+import re
+import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..model import GROUP_LEVELS
@@ -31,6 +36,24 @@ _EXPERT_BLOCK_W = 9.0 * len(EXPERT_TIME_CAPTION) + 8 + _EXPERT_BUTTON_W + 10
 #: Driver commands (engine control commands the engine forwards to the performer's driver) →
 #: their button labels, right to left from the window's right edge, just above the panel.
 DRIVER_BUTTONS = {"recalibrate": "recalibrate", "reset_heading": "reset heading"}
+#: The camera view buttons (``camera.view`` names → labels), left to right.
+VIEW_BUTTONS = {"auto": "auto", "front": "front", "side": "side", "top": "top"}
+#: The live expert capture button's label (key X): the engine stores the last repetition as an expert.
+CAPTURE_LABEL = "capture expert"
+_BUTTON_H = 24.0
+
+
+def _button_w(label: str) -> float:
+    return 12.0 + 9.0 * len(label)
+
+
+def viewports(size: tuple[int, int], layout: str) -> dict[str, tuple[int, int, int, int]]:
+    """Expert above learner (``stacked``) or left of it (``side``), both above the control panel."""
+    w, h = size
+    usable = max(2, h - PANEL_H)
+    if layout == "side":
+        return {"expert": (0, 0, w // 2, usable), "learner": (w // 2, 0, w - w // 2, usable)}
+    return {"expert": (0, 0, w, usable // 2), "learner": (0, usable // 2, w, usable - usable // 2)}
 
 
 def _inside(r: Rect, x: float, y: float) -> bool:
@@ -43,6 +66,7 @@ class Panel:
 
     width: int
     height: int
+    layout: str = "stacked"
 
     @property
     def area(self) -> Rect:
@@ -90,6 +114,27 @@ class Panel:
             x -= 6
         return out
 
+    def capture_button(self) -> Rect:
+        """The live expert capture button: left of the driver buttons on their row, or above
+        their right end where that row would reach out of the learner view."""
+        w, row = _button_w(CAPTURE_LABEL), float(self.height - PANEL_H - 8 - _BUTTON_H)
+        x = min(r[0] for r in self.driver_buttons().values()) - 6 - w
+        if x < viewports((self.width, self.height), self.layout)["learner"][0] + 10:
+            return (self.width - 10 - w, row - _BUTTON_H - 6, w, _BUTTON_H)
+        return (x, row, w, _BUTTON_H)
+
+    def view_buttons(self) -> dict[str, Rect]:
+        """The camera view buttons, at the bottom right of the expert view (above the timeline)."""
+        x, y, w, h = viewports((self.width, self.height), self.layout)["expert"]
+        right, top = float(x + w - 10), float(y + h - 16 - _BUTTON_H)
+        widths = [_button_w(label) for label in VIEW_BUTTONS.values()]
+        left = right - sum(widths) - 6 * (len(widths) - 1)
+        out = {}
+        for name, bw in zip(VIEW_BUTTONS, widths):
+            out[name] = (left, top, bw, _BUTTON_H)
+            left += bw + 6
+        return out
+
     def timeline_track(self) -> Rect:
         """The scrub bar of recorded sources, just above the panel."""
         return (10.0, float(self.height - PANEL_H - 12), float(self.width - 20), 6.0)
@@ -100,12 +145,17 @@ class Panel:
 
     def hit(self, x: float, y: float, timeline: bool = False, driver: bool = False) -> str | None:
         """What a click at (x, y) lands on: ``"slider"``, ``"level:<name>"``, ``"expert_time"``,
-        ``"timeline"`` (recorded sources only), ``"driver:<command>"`` (live sources only),
-        ``"panel"`` or None."""
+        ``"view:<name>"``, ``"timeline"`` (recorded sources only), ``"driver:<command>"`` and
+        ``"capture"`` (live sources only), ``"panel"`` or None."""
         if driver:
             for op, r in self.driver_buttons().items():
                 if _inside(r, x, y):
                     return f"driver:{op}"
+            if _inside(self.capture_button(), x, y):
+                return "capture"
+        for name, r in self.view_buttons().items():
+            if _inside(r, x, y):
+                return f"view:{name}"
         if timeline:
             tx, ty, tw, th = self.timeline_track()
             if _inside((tx - 4, ty - 6, tw + 8, th + 12), x, y):
@@ -127,8 +177,40 @@ KEYMAP = {
     "L": "level", "[": "sens_down", "]": "sens_up", "SPACE": "pause", "R": "reset_view",
     "S": "screenshot", "?": "help", "/": "help", "F": "follow", "V": "layout", "G": "ghost",
     ",": "step_back", ".": "step_forward", "-": "slower", "=": "faster", "E": "expert_time", "ESCAPE": "quit",
-    "H": "reset_heading", "C": "recalibrate",
+    "H": "reset_heading", "C": "recalibrate", "X": "capture_expert", "K": "key_frames",
+    "A": "angle",
+    "0": "view:auto", "1": "view:front", "2": "view:side", "3": "view:top",
 }
+
+
+def capture_name(expert: str | None, performer: str, now: time.struct_time | None = None) -> str:
+    """``<expert>_<performer>_<HHMMSS>``: the name a live capture stores the take under (the
+    expert's stored name, or its file's stem, in lower-case letters, digits and ``_``)."""
+    stem = re.sub(r"[^a-z0-9_]+", "_", Path(expert).stem.lower()).strip("_") if expert else ""
+    who = re.sub(r"[^a-z0-9_]+", "_", performer.lower()).strip("_") or "performer"
+    return f"{stem or 'expert'}_{who}_{time.strftime('%H%M%S', now or time.localtime())}"
+
+
+def ask_capture(source: object, info: HudInfo, now: time.struct_time | None = None) -> dict | None:
+    """Ask the engine (through ``source.send_control``, which never blocks) to store the shown
+    performer's last repetition as a new expert: ``{"cmd": "capture_expert", "performer": PID,
+    "name": NAME, "rep": -1}`` (-1: the last finished one).  The HUD notice names it at once and
+    the engine's answer replaces it (``sources.ControlClient``).  Returns the request, or None
+    when nothing was sent (a recording, or no performer on screen yet: the notice says so)."""
+    send = getattr(source, "send_control", None)
+    performer = getattr(source, "performer", None)
+    if send is None:
+        info.notice = "no engine to ask: capturing an expert needs a live view"
+        return None
+    if performer is None:
+        info.notice = "no performer on screen yet: wait for the first frames, then try again"
+        return None
+    spec = getattr(source, "expert_spec", None)
+    name = capture_name(spec() if spec is not None else None, performer, now)
+    request = {"cmd": "capture_expert", "performer": performer, "name": name, "rep": -1}
+    send(request)
+    info.notice = f"capturing expert {name} ..."
+    return request
 
 
 def driver_request(action: str | None, performer: str | None) -> dict | None:
@@ -162,8 +244,8 @@ def ask_driver(action: str | None, source: object, info: HudInfo) -> bool:
 
 def handle_key(key: str, state: ViewState, camera: OrbitCamera) -> str | None:
     """Apply a key to the view state and camera; returns the action name (the caller handles
-    the ones that reach outside: pause, screenshot, stepping, speed, quit, and the driver
-    commands, see :func:`driver_request`), or None."""
+    the ones that reach outside: pause, screenshot, stepping, speed, quit, the driver
+    commands, see :func:`driver_request`, and the expert capture, :func:`ask_capture`), or None."""
     action = KEYMAP.get(key)
     if action == "level":
         state.cycle_level()
@@ -181,6 +263,12 @@ def handle_key(key: str, state: ViewState, camera: OrbitCamera) -> str | None:
         state.layout = "side" if state.layout == "stacked" else "stacked"
     elif action == "ghost":
         state.show_ghost = not state.show_ghost
+    elif action == "key_frames":
+        state.show_key_frames = not state.show_key_frames
+    elif action == "angle":
+        state.cycle_angle()
     elif action == "expert_time":
         state.toggle_expert_time()
+    elif action is not None and action.startswith("view:"):
+        camera.view = action.split(":", 1)[1]
     return action

@@ -6,6 +6,7 @@ EGL standalone context with a GLX window context in one process (see docs/viewer
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Callable
@@ -20,6 +21,7 @@ from .camera import OrbitCamera
 from .hud import HudInfo
 from .owntime import ExpertTime
 from .pacing import FramePacer
+from .recent import Recent
 from .renderer import Renderer
 from .scene import ViewState
 from .sources import next_feedback
@@ -43,15 +45,20 @@ class OffscreenViewer:
         self.fbo = self.ctx.simple_framebuffer(size, samples=samples)
         self.resolve = self.ctx.simple_framebuffer(size) if samples else self.fbo
         self.renderer = Renderer(self.ctx)
-        self.state = ViewState()
+        self.state = ViewState.coach()
         self.camera = OrbitCamera()
         self.expert_time = ExpertTime()  # the CLI gives it the expert's motion for own time
+        self.recent = Recent()  # the frames drawn before: paths, stillness, the default view
 
     def _render(self, feedback: Feedback | None, info: HudInfo, source: object = None) -> None:
         """Draw one frame into the offscreen framebuffer (the window's draw, minus the swap)."""
         self.fbo.use()
-        scene = self.expert_time.scene(feedback, self.state, info, source)
+        scene = self.expert_time.scene(feedback, self.state, info, source, self.recent)
         self.renderer.render(self.size, scene, self.state, self.camera, info)
+
+    def describe(self) -> dict:
+        """What the last frame drew (``Renderer.describe``): the ``--scene`` JSON."""
+        return self.renderer.describe()
 
     def draw(self, feedback: Feedback | None, info: HudInfo | None = None, source: object = None) -> np.ndarray:
         """Render one frame and read it back as (H, W, 3) uint8, row 0 at the top; ``source``
@@ -90,9 +97,38 @@ class OffscreenViewer:
         self.ctx.release()
 
 
+def writable(path: str | Path, what: str) -> Path:
+    """``path`` as a Path once its folder exists (made here) and the file can be written there;
+    else a one-line :class:`CoachLiveError` naming ``what`` (checked before rendering, so a bad
+    path costs nothing and leaves nothing half written)."""
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        existed = p.exists()
+        with open(p, "ab"):
+            pass
+        if not existed:
+            p.unlink()
+    except OSError as exc:
+        raise CoachLiveError(f"cannot write {what} {str(p)!r}: {exc.strerror or exc}") from None
+    return p
+
+
+def save_scene(description: dict, path: str | Path) -> Path:
+    """Write a frame's description (:meth:`OffscreenViewer.describe`) as JSON, creating the folder."""
+    p = writable(path, "the scene")
+    try:
+        p.write_text(json.dumps(description, indent=1) + "\n")
+    except OSError as exc:
+        raise CoachLiveError(f"cannot write the scene {str(p)!r}: {exc.strerror or exc}") from None
+    return p
+
+
 def save_png(pixels: np.ndarray, path: str | Path) -> Path:
     """Write (H, W, 3) uint8 pixels as PNG, creating the parent folder."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(pixels).save(p)
+    p = writable(path, "the snapshot")
+    try:
+        Image.fromarray(pixels).save(p, format="PNG")
+    except OSError as exc:
+        raise CoachLiveError(f"cannot write the snapshot {str(p)!r}: {exc.strerror or exc}") from None
     return p

@@ -13,7 +13,13 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 FIRST, LAST = 32, 126
-SOLID = LAST + 1  # atlas cell filled white, for rectangles
+#: Characters beyond printable ASCII the HUD uses (the en dash of a score not yet known, degrees).
+EXTRA = "\u2013\u00b0"
+SOLID = LAST + 1 + len(EXTRA)  # atlas cell filled white, for rectangles (a code no text uses)
+#: A score is shown once its repetition has covered this much of the expert (Feedback.progress).
+MIN_SCORE_PROGRESS = 0.1
+#: How many finished repetitions' scores the HUD lists.
+LAST_SCORES = 5
 
 _FONT_CANDIDATES = ("DejaVuSansMono.ttf", "/usr/share/fonts/truetype/dejavu/DejaVuSansMono.ttf",
                     "LiberationMono-Regular.ttf", "Courier New.ttf")
@@ -51,9 +57,8 @@ class GlyphAtlas:
         pw, ph = cell_w + cls.PAD, cell_h + cls.PAD
         img = Image.new("L", (cols * pw, rows * ph), 0)
         draw = ImageDraw.Draw(img)
-        for code in range(FIRST, LAST + 1):
-            k = code - FIRST
-            draw.text(((k % cols) * pw, (k // cols) * ph), chr(code), fill=255, font=font)
+        for k, ch in enumerate([chr(c) for c in range(FIRST, LAST + 1)] + list(EXTRA)):
+            draw.text(((k % cols) * pw, (k // cols) * ph), ch, fill=255, font=font)
         k = SOLID - FIRST
         draw.rectangle([(k % cols) * pw, (k // cols) * ph,
                         (k % cols) * pw + cell_w - 1, (k // cols) * ph + cell_h - 1], fill=255)
@@ -61,31 +66,52 @@ class GlyphAtlas:
 
     def uv(self, code: int) -> tuple[float, float, float, float]:
         """(u0, v0, u1, v1) of a character cell, v measured from the image top."""
-        k = (code if FIRST <= code <= SOLID else ord("?")) - FIRST
+        if FIRST <= code <= LAST or code == SOLID:
+            k = code - FIRST
+        else:
+            k = LAST + 1 - FIRST + EXTRA.index(chr(code)) if chr(code) in EXTRA else ord("?") - FIRST
         h, w = self.image.shape
         pw, ph = self.cell_w + self.PAD, self.cell_h + self.PAD
         u0, v0 = (k % self.cols) * pw / w, (k // self.cols) * ph / h
         return u0, v0, u0 + self.cell_w / w, v0 + self.cell_h / h
 
 
+#: What an overlay item is, for the layout: ``hud`` text and boxes the bodies keep clear of,
+#: ``overlay`` (the help box, the no-data banner: drawn over everything on purpose), ``panel``
+#: (the control panel below the views) and ``label`` (an arrow's length, at its tip).
+KINDS = ("hud", "overlay", "panel", "label")
+
+
 @dataclass
 class QuadBatch:
-    """Overlay quads in window pixels: rect (x, y, w, h), atlas uv rect, RGBA."""
+    """Overlay quads in window pixels: rect (x, y, w, h), atlas uv rect, RGBA.  ``texts`` and
+    ``boxes`` keep every line of text and every flat rectangle added, (text, rect, kind) and
+    (rect, kind), for the layout and the scene description."""
 
     rows: list[tuple[float, ...]] = field(default_factory=list)
+    texts: list[tuple[str, tuple[float, float, float, float], str]] = field(default_factory=list)
+    boxes: list[tuple[tuple[float, float, float, float], str]] = field(default_factory=list)
 
-    def rect(self, atlas: GlyphAtlas, x: float, y: float, w: float, h: float, rgba: tuple[float, ...]) -> None:
+    def rect(self, atlas: GlyphAtlas, x: float, y: float, w: float, h: float, rgba: tuple[float, ...],
+             kind: str = "hud") -> None:
         u0, v0, u1, v1 = atlas.uv(SOLID)
         du, dv = (u1 - u0) * 0.25, (v1 - v0) * 0.25  # sample the cell's interior only
         self.rows.append((x, y, w, h, u0 + du, v0 + dv, u1 - du, v1 - dv, *rgba))
+        self.boxes.append(((float(x), float(y), float(w), float(h)), kind))
 
-    def text(self, atlas: GlyphAtlas, x: float, y: float, text: str, rgba: tuple[float, ...], scale: float = 1.0) -> float:
+    def text(self, atlas: GlyphAtlas, x: float, y: float, text: str, rgba: tuple[float, ...], scale: float = 1.0,
+             kind: str = "hud") -> float:
         """Add a line of text with its top-left at (x, y); returns its width in pixels."""
         cw, ch = atlas.cell_w * scale, atlas.cell_h * scale
         for k, c in enumerate(text):
             if c != " ":
                 self.rows.append((x + k * cw, y, cw, ch, *atlas.uv(ord(c)), *rgba))
+        self.texts.append((text, (float(x), float(y), len(text) * cw, ch), kind))
         return len(text) * cw
+
+    def items(self, kinds: tuple[str, ...] = ("hud",)) -> list[tuple[float, float, float, float]]:
+        """The rects of every text and box of ``kinds``."""
+        return [r for _, r, k in self.texts if k in kinds] + [r for r, k in self.boxes if k in kinds]
 
     def array(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=np.float32).reshape(-1, 12)
@@ -110,6 +136,10 @@ class HudInfo:
     mode: str = "live"
     notice: str = ""
     last_rep: tuple[int, float] | None = None  # (rep id, score) of the last finished repetition
+    rep_scores: list[tuple[int, float]] = field(default_factory=list)  # finished repetitions, oldest first
+    progress: float = float("nan")  # how much of the expert the shown repetition has covered (0..1)
+    #: Recorded sources: (start, end, score) of each repetition, seconds from the recording's start.
+    rep_marks: list[tuple[float, float, float]] = field(default_factory=list)
     expert_time: str = ""          # the own-time indicator, e.g. "own time: learner 0.3 s behind"; "" when aligned
     expert_lag_s: float = float("nan")  # the learner's lag behind the expert's own clock (s, < 0: ahead)
 
@@ -118,13 +148,33 @@ def _fmt(x: float, spec: str, none: str = "-") -> str:
     return format(x, spec) if isinstance(x, (int, float)) and math.isfinite(x) else none
 
 
+DASH = "\u2013"
+
+
+def score_text(info: HudInfo) -> str:
+    """The running score as a whole number, or an en dash while no repetition is under way or it
+    has covered less than :data:`MIN_SCORE_PROGRESS` of the expert (too few frames to mean much)."""
+    early = math.isfinite(info.progress) and info.progress < MIN_SCORE_PROGRESS
+    return DASH if info.rep_id < 0 or early else _fmt(info.score, ".0f", DASH)
+
+
+def last_scores(info: HudInfo) -> list[tuple[int, float]]:
+    """The finished repetitions to list (at most :data:`LAST_SCORES`, oldest first)."""
+    done = list(info.rep_scores) or ([info.last_rep] if info.last_rep else [])
+    return done[-LAST_SCORES:]
+
+
 def status_lines(info: HudInfo) -> list[str]:
-    """The top-left status block, one string per line."""
-    rep = f"rep {info.rep_id}" if info.rep_id >= 0 else "rep -"
-    last = f"   last rep {info.last_rep[0]}: {_fmt(info.last_rep[1], '.1f')}" if info.last_rep else ""
-    lines = [f"{rep}   score {_fmt(info.score, '.2f')}{last}   fps {_fmt(info.fps, '.0f')}   "
-             f"latency {_fmt(info.latency_ms, '.1f')} ms   dropped {info.dropped}"
-             + (f"   skipped {info.skipped}" if info.skipped else "")]
+    """The top-left status block, one string per line: repetition, score and the last
+    repetitions' scores; fps, latency and drops only live (a recording has none of its own)."""
+    rep = f"rep {info.rep_id}" if info.rep_id >= 0 else f"rep {DASH}"
+    done = last_scores(info)
+    last = ("   last " + " ".join(f"{_fmt(s, '.0f', DASH)}" for _, s in done)) if done else ""
+    line = f"{rep}   score {score_text(info)}{last}"
+    if info.mode == "live":
+        line += (f"   fps {_fmt(info.fps, '.0f')}   latency {_fmt(info.latency_ms, '.1f')} ms   dropped {info.dropped}"
+                 + (f"   skipped {info.skipped}" if info.skipped else ""))
+    lines = [line]
     if info.mode != "live":
         t = f"{_fmt(info.time_s, '.2f')} / {_fmt(info.duration_s, '.2f')} s"
         lines.append(f"{info.mode}  {t}  x{info.speed:g}{'  PAUSED' if info.paused else ''}")
@@ -140,10 +190,14 @@ HELP_LINES = (
     "  L           aggregation level (joint / segment / limb)",
     "  [ / ]       sensitivity down / up (or drag the slider)",
     "  space       pause          R        reset view",
-    "  F           follow on/off  V        stacked / side by side",
+    "  F           fit to panel   V        side by side / stacked",
+    "  0 1 2 3     view: auto (plane of motion) / front / side / top",
     "  G           ghost on/off   S        screenshot",
     "  E           expert in its own time / aligned",
+    "  K           key moments as freeze frames (recorded)",
+    "  A           joint angle read out: knee, hip, elbow, trunk / the arrows'",
     "  H           reset heading  C        recalibrate (live, inertial)",
+    "  X           capture the last repetition as an expert (live)",
     "  , / .       step back / forward (recorded)",
     "  - / =       slower / faster (recorded)",
     "  ?           this help      Esc      quit",

@@ -23,7 +23,7 @@ from the expert name the engine reports.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -31,6 +31,8 @@ import numpy as np
 from ..errors import CoachLiveError
 from ..model import Feedback
 from .hud import HudInfo
+from .moments import FreezeFrames
+from .recent import Recent
 from .scene import ExpertPose, Scene, ViewState, build_scene
 
 #: A lag smaller than this (s) reads "on time".
@@ -41,12 +43,14 @@ ON_TIME_S = 0.05
 class ExpertClip:
     """The expert's canonical motion, as the engine compares with it: ``positions`` and
     ``velocity`` (K, J, 3, metres and m/s, NaN read as 0 like the engine does) in ``joints``
-    order at ``rate_hz``."""
+    order at ``rate_hz``; ``profile``, when known, its extremum events (``Expert.profile``), from
+    which the key moments are named (``moments.py``; found again from the motion otherwise)."""
 
     joints: tuple[str, ...]
     positions: np.ndarray
     velocity: np.ndarray
     rate_hz: float
+    profile: dict | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         k = len(self.positions)
@@ -87,7 +91,7 @@ def own_time(fb: Feedback, clip: ExpertClip, anchor: tuple[float, int]) -> OwnTi
     elapsed = fb.time_s - t0
     frame = clip.frame_at(f0, elapsed)
     lag = elapsed - (fb.expert_frame - f0) / clip.rate_hz
-    return OwnTime(frame, ExpertPose(clip.positions[frame], clip.velocity[frame]), lag)
+    return OwnTime(frame, ExpertPose(clip.positions[frame], clip.velocity[frame], frame), lag)
 
 
 def lag_text(lag_s: float) -> str:
@@ -123,6 +127,7 @@ class ExpertTime:
         self.resolve = resolve
         self._spec: str | None = None     # the name the resolved clip (or failure) belongs to
         self._problem = ""
+        self.freeze = FreezeFrames()
 
     def _clip_for(self, source: object) -> ExpertClip | None:
         spec_of = getattr(source, "expert_spec", None)
@@ -151,15 +156,38 @@ class ExpertTime:
         own = own_time(fb, clip, anchor)
         return own, lag_text(own.lag_s)
 
-    def scene(self, fb: Feedback | None, state: ViewState, info: HudInfo, source: object = None) -> Scene | None:
-        """The scene to draw for ``fb`` (None: nothing to show) and the indicator in ``info``."""
+    def scene(self, fb: Feedback | None, state: ViewState, info: HudInfo, source: object = None,
+              recent: Recent | None = None) -> Scene | None:
+        """The scene to draw for ``fb`` (None: nothing to show) and the indicator in ``info``;
+        ``recent`` (the frames drawn before) adds the expert's path, the learner's stillness
+        and the expert motion the default view is chosen from; a recorded source adds the
+        repetition's freeze frames (``moments.py``) when the view state shows them, and the
+        held implements it knows (``source.implements``, ``implement.py``)."""
         info.expert_time, info.expert_lag_s = "", float("nan")
         if fb is None:
             return None
-        if state.expert_time != "own":
-            return build_scene(fb, state)
-        own, info.expert_time = self.choose(fb, source)
-        if own is None:
-            return build_scene(fb, state)
-        info.expert_lag_s = own.lag_s
-        return build_scene(fb, state, own.pose)
+        pose, frame = None, fb.expert_frame
+        if state.expert_time == "own":
+            own, info.expert_time = self.choose(fb, source)
+            if own is not None:
+                info.expert_lag_s, pose, frame = own.lag_s, own.pose, own.frame
+        clip = self._clip_for(source)
+        if recent is None:
+            scene = build_scene(fb, state, pose)
+        else:
+            recent.clip = clip if clip is not None and clip.joints == tuple(fb.joints) else None
+            recent.observe(fb)
+            scene = build_scene(fb, state, pose, recent)
+        if state.show_key_frames:
+            scene.key_frames = self.freeze.frames(fb, source, clip)
+        implements = getattr(source, "implements", None)
+        if implements is not None:
+            scene.implements = implements.shafts(fb.time_s, tuple(fb.joints), fb.learner, frame, scene.expert.centres)
+        if recent is None:
+            return scene
+        clip = recent.clip
+        if clip is not None:
+            scene.expert_motion, scene.motion_key = (lambda: clip.positions), ("clip", id(clip))
+        else:
+            scene.expert_motion, scene.motion_key = recent.expert_poses, ("recent", fb.performer_id, fb.rep_id)
+        return scene

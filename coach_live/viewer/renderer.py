@@ -1,11 +1,16 @@
 """The one renderer used by the window and by headless snapshots.
 
 It draws into whatever framebuffer is bound (the window's, or an offscreen one): two views
-(expert, learner) that share one orbit camera, each with a floor grid and a shaded mannequin;
-the learner view adds the translucent expert ghost; arrows go last with the depth test off so
-the body never hides them; then the HUD (with the between-repetitions cue as a banner over the
-learner view, and the own-time indicator in the expert view) and the control panel.  Each primitive type (spheres,
-capsule bodies, arrow shafts, arrow heads, HUD quads) is one instanced draw call per view.
+(expert, learner) that share one camera direction (a named view, ``framing.py``), each fitted to
+its own bodies and arrows, with a floor grid and a shaded mannequin; the learner view adds the
+translucent expert ghost; the expert's recent limb path and the arrows go last with the depth
+test off so the body never hides them, the longest difference arrow labelled with its length;
+then the HUD (laid out first, so the bodies are fitted clear of it: the cue banner or the
+directive over the learner view, the own-time indicator in the expert view, each view's title
+and colour legend, the view buttons), the timeline with its repetitions, and the control
+panel.  Each primitive type (spheres, capsule bodies, arrow shafts, arrow heads, HUD quads) is
+one instanced draw call per view.  :meth:`Renderer.describe` says what the last frame drew
+(the ``--scene`` JSON), from the same projection the frame used.
 """
 
 from __future__ import annotations
@@ -16,18 +21,50 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
+from ..engine.directive import pretty_name
+from .angles import ANGLES
 from .camera import OrbitCamera, Viewport, pick_sphere, pixel_ray, project
-from .controls import DRIVER_BUTTONS, EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H, Panel
+from .controls import (CAPTURE_LABEL, DRIVER_BUTTONS, EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H,
+                       VIEW_BUTTONS, Panel, viewports)
+from .framing import PanelFit, ViewChooser
 from .geometry import cone_mesh, cylinder_mesh, grid_lines, sphere_mesh
 from .hud import HELP_LINES, GlyphAtlas, HudInfo, QuadBatch, centred, status_lines
 from .owntime import ON_TIME_S
-from .scene import EXPERT_ARROW_RGBA, LEARNER_ARROW_RGBA, Arrow3D, Body, Scene, ViewState
+from .scene import (EXPERT_ARROW_RGBA, FAST_RGB, GHOST_RGBA, LEARNER_ARROW_RGBA, SLOW_RGB, Arrow3D, Body, Scene,
+                    ViewState)
 
 BACKGROUND = {"expert": (0.13, 0.14, 0.17), "learner": (0.10, 0.12, 0.14)}
 GRID_RGBA = (0.35, 0.37, 0.40, 1.0)
-SHAFT_RADIUS = 0.022
-HEAD_RADIUS = 0.055
-HEAD_LENGTH = 0.09
+SHAFT_RADIUS = 0.03
+HEAD_RADIUS = 0.07
+HEAD_LENGTH = 0.11
+#: The expert's recent limb path: a thin violet tube, a dot at its newest end.
+PATH_RADIUS = 0.012
+PATH_RGBA = np.array([0.85, 0.65, 1.00, 0.95])
+#: A held implement (``implement.py``): a thin light-cyan shaft.
+SHAFT_RADIUS_IMPLEMENT = 0.014
+IMPLEMENT_RGBA = np.array([0.35, 0.90, 1.00, 1.0])
+#: The longest difference arrow's length label: larger text on a dark backing.
+LABEL_SCALE = 1.4
+LABEL_BACK_RGBA = (0.0, 0.0, 0.0, 0.55)
+#: At most this fraction of a view's height is kept clear for its HUD at the top, and at the bottom.
+MAX_BAND = 0.35
+BUTTON_ON_RGBA = (0.25, 0.55, 0.85, 1.0)
+BUTTON_OFF_RGBA = (0.28, 0.29, 0.33, 1.0)
+#: The live expert capture button: dark teal, beside the amber driver buttons.
+CAPTURE_BUTTON_RGBA = (0.10, 0.38, 0.40, 1.0)
+#: Repetitions on a recording's timeline: a band from start to end, a tick at the start.
+REP_MARK_RGBA = (0.35, 0.75, 0.95, 0.55)
+REP_TICK_RGBA = (0.55, 0.90, 1.00, 1.0)
+#: View titles and the legend (a square swatch per colour, then its meaning).
+TITLE_RGBA = (0.75, 0.78, 0.82, 1.0)
+LEGEND_TEXT_RGBA = (0.80, 0.82, 0.85, 1.0)
+SWATCH = 12.0
+LEGEND_SCALE = 0.85
+#: The joint-angle plot beside its readout: its size (px), backing, and the expert's colour.
+PLOT_W, PLOT_H = 140.0, 40.0
+PLOT_BACK_RGBA = (0.0, 0.0, 0.0, 0.45)
+GHOST_PLOT_RGBA = (*GHOST_RGBA[:3], 1.0)
 WHITE = (0.95, 0.95, 0.95, 1.0)
 DIRECTIVE_RGBA = (1.0, 0.95, 0.55, 1.0)
 #: The between-repetitions cue: large light-cyan text on a dark band across the learner view.
@@ -41,6 +78,16 @@ INDICATOR_SCALE = 1.3
 NOTICE_RGBA = (0.6, 0.9, 1.0, 1.0)
 #: The driver command buttons (heading reset, recalibration; live only): dark amber, actions not toggles.
 DRIVER_BUTTON_RGBA = (0.45, 0.33, 0.12, 1.0)
+#: Freeze frames (recorded): a strip across the views just above the learner view's legend, at
+#: most this fraction of its height and this many pixels; each moment a cell of at most
+#: KEY_CELL_W px, its name over two thumbnails (expert left, learner right) on a dark ground.
+KEY_STRIP_FRACTION = 0.22
+KEY_STRIP_MAX_H = 130.0
+KEY_CELL_W = 220.0
+KEY_BACK_RGB = (0.05, 0.06, 0.08)
+KEY_LABEL_RGBA = (0.80, 0.90, 1.00, 1.0)
+#: A thumbnail's body fills it up to this margin (fraction of its half size).
+KEY_MARGIN = 1.12
 
 _MESH_VS = """
 #version 330
@@ -104,6 +151,14 @@ uniform sampler2D u_atlas;
 in vec2 v_uv; in vec4 v_color;
 out vec4 f_color;
 void main() { f_color = vec4(v_color.rgb, v_color.a * texture(u_atlas, v_uv).r); }
+"""
+
+_BLIT_FS = """
+#version 330
+uniform sampler2D u_tex;
+in vec2 v_uv; in vec4 v_color;
+out vec4 f_color;
+void main() { f_color = vec4(texture(u_tex, v_uv).rgb * v_color.rgb, 1.0); }
 """
 
 
@@ -204,16 +259,22 @@ class Renderer:
         self.quad_vao = ctx.vertex_array(self.quad_prog, [(self.quad_vbo, "2f", "in_corner"),
                                                           (self.quad_inst, "4f 4f 4f/i", "in_rect", "in_uv", "in_color")])
         self.views: dict[str, ViewInfo] = {}
+        self.drawn_cells: list[dict] = []  # this frame's freeze-frame cells (the views fit clear of them)
+        # the freeze frames, drawn once into a texture and copied to the window each frame
+        self.blit_prog = ctx.program(vertex_shader=_QUAD_VS, fragment_shader=_BLIT_FS)
+        self.blit_inst = ctx.buffer(reserve=12 * 4 * 16, dynamic=True)
+        self.blit_vao = ctx.vertex_array(self.blit_prog, [(self.quad_vbo, "2f", "in_corner"),
+                                                          (self.blit_inst, "4f 4f 4f/i", "in_rect", "in_uv", "in_color")])
+        self._strip: tuple | None = None  # (what it shows, framebuffer, its window rect, thumbnail rects, boxes)
+        self.fits = {"expert": PanelFit(), "learner": PanelFit()}
+        self.chooser = ViewChooser()
+        self.drawn: dict = {}
 
     # -- layout -------------------------------------------------------------------------
     @staticmethod
     def viewports(size: tuple[int, int], state: ViewState) -> dict[str, Viewport]:
         """Expert above learner (or left of it), both above the control panel."""
-        w, h = size
-        usable = max(2, h - PANEL_H)
-        if state.layout == "side":
-            return {"expert": (0, 0, w // 2, usable), "learner": (w // 2, 0, w - w // 2, usable)}
-        return {"expert": (0, 0, w, usable // 2), "learner": (0, usable // 2, w, usable - usable // 2)}
+        return viewports(size, state.layout)
 
     def pick(self, x: float, y: float) -> tuple[str, str] | None:
         """(view name, joint) under window pixel (x, y) in the last frame, or None."""
@@ -227,9 +288,27 @@ class Renderer:
                 return info.name, info.body.joints[hit]
         return None
 
+    @staticmethod
+    def free_region(vp: Viewport, items: list[tuple[float, float, float, float]]) -> tuple[float, float, float, float]:
+        """The part of view ``vp`` the bodies are fitted into, in normalised device coordinates
+        (x0, x1, y0, y1): below every HUD item in its upper half and above every one in its lower
+        half (each band at most :data:`MAX_BAND` of the height)."""
+        x, y, w, h = vp
+        top = bottom = 0.0
+        for rx, ry, rw, rh in items:
+            if rx >= x + w or rx + rw <= x or ry >= y + h or ry + rh <= y:
+                continue
+            if ry + rh / 2 < y + h / 2:
+                top = max(top, ry + rh - y + 4)
+            else:
+                bottom = max(bottom, y + h - ry + 4)
+        top, bottom = min(top, MAX_BAND * h), min(bottom, MAX_BAND * h)
+        return -1.0, 1.0, -1.0 + 2.0 * bottom / h, 1.0 - 2.0 * top / h
+
     # -- drawing ------------------------------------------------------------------------
     def render(self, size: tuple[int, int], scene: Scene | None, state: ViewState, camera: OrbitCamera,
                info: HudInfo) -> None:
+        """Draw one frame; :attr:`drawn` then describes it (see :meth:`describe`)."""
         ctx = self.ctx
         w, h = size
         ctx.enable_only(moderngl.NOTHING)
@@ -237,10 +316,27 @@ class Renderer:
         ctx.viewport = (0, 0, w, h)
         quads = QuadBatch()  # no full-window clear: the views and the opaque panel cover it all
         self.views = {}
+        drawn: dict = {"size": [w, h], "panels": [], "bodies": [], "arrows": [], "legend": [], "implements": [],
+                       "camera": {"view": camera.view, "follow": camera.follow}, "angle": None}
+        if scene is not None and camera.view != "free":
+            chosen = self.chooser.angles(camera.view, scene.expert.joints, scene.expert_motion,
+                                         scene.expert.centres, scene.motion_key)
+            if chosen is not None:
+                drawn["camera"]["resolved"], camera.yaw, camera.pitch = chosen
+        self._hud(size, state, info, quads, scene, camera, drawn)
+        drawn["key_frames"] = self._key_frame_cells(size, state, scene, quads)
         for name, vp in self.viewports(size, state).items():
             body = None if scene is None else (scene.expert if name == "expert" else scene.learner)
-            self._render_view(name, vp, size, scene, body, state, camera, quads)
-        self._hud(size, state, info, quads, scene.cue if scene is not None else "")
+            self._render_view(name, vp, size, scene, body, state, camera, quads, drawn)
+        if drawn["key_frames"]:
+            self._key_frames(size, scene, camera, drawn["key_frames"])
+        self._length_label(quads, drawn)
+        drawn["hud"] = [t for t, _, k in quads.texts if k in ("hud", "overlay")]
+        drawn["hud_text"] = [{"text": t, "rect": list(r), "kind": k} for t, r, k in quads.texts if k != "panel"]
+        drawn["hud_boxes"] = [{"rect": list(r), "kind": k} for r, k in quads.boxes if k != "panel"]
+        drawn["camera"].update(yaw_deg=math.degrees(camera.yaw), pitch_deg=math.degrees(camera.pitch),
+                               fov_y_deg=math.degrees(camera.fov_y))
+        self.drawn = drawn
         ctx.scissor = None
         ctx.viewport = (0, 0, w, h)
         ctx.disable(moderngl.DEPTH_TEST)
@@ -258,52 +354,246 @@ class Renderer:
             self.quad_vao.render(moderngl.TRIANGLES, instances=len(rows))
         ctx.disable(moderngl.BLEND)
 
+    def describe(self) -> dict:
+        """What the last frame drew, in window pixels (origin top left) and metres: ``panels``
+        (name, rect [x, y, w, h]), ``bodies`` (panel, role expert|learner|ghost, bbox [x0, y0, x1,
+        y1]), ``arrows`` (panel, joint, role difference|expert_motion, start, end, length_m, and
+        the largest difference arrow's ``label`` and ``label_rect``), ``hud`` (the lines of text
+        shown; ``hud_text`` adds their rects and kinds, ``hud_boxes`` the flat rectangles: buttons,
+        bands, the timeline), ``legend`` (swatches), ``key_frames`` (recorded: each freeze frame's
+        moment, expert and learner frame, learner time, cell ``rect``, its two thumbnails'
+        ``expert_rect`` / ``learner_rect`` and the bodies' boxes in them), ``camera`` (the
+        view, its angles, and per panel eye, target and distance in metres), ``implements``
+        (recorded: per panel a held implement's ``name``, ``grip`` and ``tip`` pixels, the same
+        in metres as ``grip_m`` / ``tip_m``, and ``length_m``)."""
+        return self.drawn
+
+    def _view_bodies(self, name: str, scene: Scene, body: Body, state: ViewState) -> list[tuple[str, Body]]:
+        if name == "expert":
+            return [("expert", body)]
+        return [("learner", body)] + ([("ghost", scene.ghost)] if state.show_ghost else [])
+
+    def _camera_for(self, name: str, vp: Viewport, scene: Scene | None, bodies: list[tuple[str, Body]],
+                    arrows: list[Arrow3D], camera: OrbitCamera, quads: QuadBatch) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(view, projection, camera description) of one view: fitted to its bodies, arrows and
+        path when ``camera.follow`` is on, else the camera's own target and distance."""
+        aspect = vp[2] / max(vp[3], 1)
+        centre = bodies[0][1].centroid() if bodies else None
+        if not camera.follow or scene is None or centre is None:
+            view, proj = camera.matrices(aspect)
+            return view, proj, {"target": camera.target.tolist(), "distance": camera.distance}
+        pts = [b.centres for _, b in bodies] + [np.vstack([b.bone_a, b.bone_b]) for _, b in bodies]
+        rad = [b.radii for _, b in bodies] + [np.concatenate([b.bone_radii, b.bone_radii]) for _, b in bodies]
+        for a in arrows:
+            pts.append(np.array([a.origin, a.origin + a.vector]))
+            rad.append(np.full(2, HEAD_RADIUS))
+        path = scene.path_in(name)
+        if path is not None:
+            pts.append(path)
+            rad.append(np.full(len(path), PATH_RADIUS))
+        if name in scene.implements:
+            pts.append(scene.implements[name][1])
+            rad.append(np.full(2, SHAFT_RADIUS_IMPLEMENT))
+        region = self.free_region(vp, quads.items() + [tuple(c["rect"]) for c in self.drawn_cells])
+        target, distance = self.fits[name].update(np.vstack(pts), np.concatenate(rad), centre, camera, region,
+                                                  aspect, scene.rep_id, scene.time_s)
+        distance *= camera.zoom_scale
+        view, proj = camera.matrices(aspect, target, distance)
+        return view, proj, {"target": target.tolist(), "distance": distance}
+
     def _render_view(self, name: str, vp: Viewport, size: tuple[int, int], scene: Scene | None,
-                     body: Body | None, state: ViewState, camera: OrbitCamera, quads: QuadBatch) -> None:
+                     body: Body | None, state: ViewState, camera: OrbitCamera, quads: QuadBatch, drawn: dict) -> None:
         ctx = self.ctx
         x, y, vw, vh = vp
         gl_vp = (x, size[1] - y - vh, vw, vh)
         ctx.viewport = gl_vp
         ctx.scissor = gl_vp
         ctx.clear(*BACKGROUND[name], 1.0, depth=1.0)
-        target = body.centroid() if (body is not None and camera.follow) else None
-        if target is not None:
-            target = np.array([target[0], max(target[1], 0.8), target[2]])
-        view, proj = camera.matrices(vw / max(vh, 1), target)
-        self.views[name] = ViewInfo(name, vp, view, proj, body)
-        vp_mat = (proj @ view).T.astype("f4").tobytes()  # column-major for GLSL
+        drawn["panels"].append({"name": name, "rect": [x, y, vw, vh]})
+        bodies = self._view_bodies(name, scene, body, state) if (scene is not None and body is not None) else []
+        arrows, rgba, role = (([], LEARNER_ARROW_RGBA, "difference") if scene is None else
+                              (scene.expert_arrows, EXPERT_ARROW_RGBA, "expert_motion") if name == "expert"
+                              else (scene.learner_arrows, LEARNER_ARROW_RGBA, "difference"))
+        view, proj, cam = self._camera_for(name, vp, scene, bodies, arrows, camera, quads)
+        info = self.views[name] = ViewInfo(name, vp, view, proj, body)
+        eye = -view[:3, :3].T @ view[:3, 3]
+        drawn["camera"][name] = {"eye": eye.tolist(), **cam}
         ctx.enable(moderngl.DEPTH_TEST)
-        self.line_prog["u_vp"].write(vp_mat)
+        self.line_prog["u_vp"].write((proj @ view).T.astype("f4").tobytes())  # column-major for GLSL
         self.line_prog["u_color"].value = GRID_RGBA
         self.grid_vao.render(moderngl.LINES)
-        self.mesh_prog["u_vp"].write(vp_mat)
-        light = np.array([0.4, 0.8, 0.45]) @ view[:3, :3]  # a headlight-ish key light, fixed to the camera
-        self.mesh_prog["u_light"].value = tuple(light / np.linalg.norm(light))
-        self.mesh_prog["u_ambient"].value = 0.45
-        if name == "learner":
-            label = "LEARNER  (ghost: expert, green: move this way)"
-        else:
-            label = "EXPERT, own time  (red: its movement)" if state.expert_time == "own" else "EXPERT  (red: its movement)"
-        quads.text(self.atlas, x + 10, y + vh - self.atlas.cell_h - 20, label, (0.75, 0.78, 0.82, 1.0))
-        if scene is None or body is None:
+        self._mesh_camera(view, proj)
+        if not bodies:
             return
-        self.cylinders.draw(bone_instances(body))
-        self.spheres.draw(sphere_instances(body))
-        if name == "learner" and state.show_ghost:
-            ctx.enable(moderngl.BLEND)
-            ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-            ctx.depth_mask = False
-            self.cylinders.draw(bone_instances(scene.ghost))
-            self.spheres.draw(sphere_instances(scene.ghost))
-            ctx.depth_mask = True
-            ctx.disable(moderngl.BLEND)
-        arrows, rgba = ((scene.expert_arrows, EXPERT_ARROW_RGBA) if name == "expert"
-                        else (scene.learner_arrows, LEARNER_ARROW_RGBA))
-        ctx.disable(moderngl.DEPTH_TEST)  # arrows are never hidden behind the body
+        for role_name, b in bodies:
+            translucent = role_name == "ghost"
+            if translucent:
+                ctx.enable(moderngl.BLEND)
+                ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+                ctx.depth_mask = False
+            self.cylinders.draw(bone_instances(b))
+            self.spheres.draw(sphere_instances(b))
+            if translucent:
+                ctx.depth_mask = True
+                ctx.disable(moderngl.BLEND)
+            box = body_bbox(info, b)
+            if box is not None:
+                drawn["bodies"].append({"panel": name, "role": role_name, "bbox": box})
+        if name in scene.implements:  # a solid object in the hands: depth-tested like the body
+            what, ends = scene.implements[name]
+            self._shaft(ends)
+            px = info.project(ends)
+            drawn["implements"].append({"panel": name, "name": what, "grip": px[0].tolist(), "tip": px[1].tolist(),
+                                        "grip_m": ends[0].tolist(), "tip_m": ends[1].tolist(),
+                                        "length_m": float(np.linalg.norm(ends[1] - ends[0]))})
+        ctx.disable(moderngl.DEPTH_TEST)  # paths and arrows are never hidden behind the body
         self.mesh_prog["u_ambient"].value = 0.6
+        p = scene.path_in(name)
+        if p is not None:
+            self.cylinders.draw(_instances(p[:-1], p[1:], np.full(len(p) - 1, PATH_RADIUS),
+                                           np.tile(PATH_RGBA, (len(p) - 1, 1))))
+            self.spheres.draw(_instances(p[-1:], p[-1:] + [0, 0, PATH_RADIUS * 2], np.array([PATH_RADIUS * 2]),
+                                         PATH_RGBA.reshape(1, 4)))
         shafts, heads = arrow_instances(arrows, rgba)
         self.cylinders.draw(shafts)
         self.cones.draw(heads)
+        if arrows:  # one projection for all: starts, then ends
+            ends = info.project(np.array([a.origin for a in arrows] + [a.origin + a.vector for a in arrows]))
+            for a, start, end in zip(arrows, ends[:len(arrows)], ends[len(arrows):]):
+                drawn["arrows"].append({"panel": name, "joint": a.name, "role": role, "start": start.tolist(),
+                                        "end": end.tolist(), "length_m": float(np.linalg.norm(a.vector))})
+
+    def _mesh_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
+        """Set the mesh shader's camera: its matrix and a headlight-ish key light fixed to it."""
+        self.mesh_prog["u_vp"].write((proj @ view).T.astype("f4").tobytes())
+        light = np.array([0.4, 0.8, 0.45]) @ view[:3, :3]
+        self.mesh_prog["u_light"].value = tuple(light / np.linalg.norm(light))
+        self.mesh_prog["u_ambient"].value = 0.45
+
+    def _shaft(self, ends: np.ndarray) -> None:
+        """A held implement: one thin cylinder from its hands end to its tip."""
+        self.cylinders.draw(_instances(ends[:1], ends[1:], np.array([SHAFT_RADIUS_IMPLEMENT]),
+                                       IMPLEMENT_RGBA.reshape(1, 4)))
+
+    def _key_frame_cells(self, size: tuple[int, int], state: ViewState, scene: Scene | None,
+                         quads: QuadBatch) -> list[dict]:
+        """Lay out the freeze frames (their ``key_frames`` entries in the scene description) and
+        add their names to the HUD: one cell per moment, centred across the views, in a strip
+        just above the learner view's lowest HUD line (its legend)."""
+        self.drawn_cells = []
+        if scene is None or not scene.key_frames:
+            return self.drawn_cells
+        a = self.atlas
+        vps = self.viewports(size, state)
+        lx, ly, lw, lh = vps["learner"]
+        x0, x1 = min(v[0] for v in vps.values()), max(v[0] + v[2] for v in vps.values())
+        low = [r[1] for _, r, k in quads.texts
+               if k == "hud" and r[1] > ly + lh / 2 and r[0] < lx + lw and r[0] + r[2] > lx]
+        h = min(KEY_STRIP_FRACTION * lh, KEY_STRIP_MAX_H)
+        top = min(low + [ly + lh]) - 6 - h
+        n = len(scene.key_frames)
+        cw = min(KEY_CELL_W, (x1 - x0 - 20) / n)
+        left = x0 + (x1 - x0 - n * cw) / 2
+        label_h = a.cell_h + 4
+        tw, th = (cw - 12) / 2, h - label_h
+        for k, ff in enumerate(scene.key_frames):
+            cx = left + k * cw
+            quads.text(a, cx + 4, top, f"{ff.moment}  {ff.time_s:.2f} s", KEY_LABEL_RGBA)
+            self.drawn_cells.append({"moment": ff.moment, "expert_frame": ff.expert_frame,
+                                     "learner_frame": ff.learner_frame, "time_s": ff.time_s,
+                                     "rect": [cx + 2, top, cw - 4, h],
+                                     "expert_rect": [cx + 4, top + label_h, tw, th],
+                                     "learner_rect": [cx + 8 + tw, top + label_h, tw, th]})
+        return self.drawn_cells
+
+    def _key_frames(self, size: tuple[int, int], scene: Scene, camera: OrbitCamera, cells: list[dict]) -> None:
+        """Show the freeze frames: each moment's two mannequins, each fitted into its own
+        thumbnail from the views' camera direction, drawn into a texture only when what they show
+        changes and copied into their thumbnails every frame; adds the bodies' ``expert_bbox`` /
+        ``learner_bbox`` to the cells."""
+        thumbs = [(i, role, tuple(int(round(v)) for v in cell[f"{role}_rect"]))
+                  for i, cell in enumerate(cells) for role in ("expert", "learner")]
+        thumbs = [t for t in thumbs if t[2][2] >= 4 and t[2][3] >= 4]
+        if not thumbs:
+            return
+        key = (id(scene.key_frames), tuple(thumbs), round(camera.yaw, 6), round(camera.pitch, 6),
+               tuple((c["moment"], c["expert_frame"], c["learner_frame"]) for c in cells))
+        if self._strip is None or self._strip[0] != key:
+            self._draw_strip(key, thumbs, scene, camera)
+        _, fbo, (x0, y1, w, h), _, boxes = self._strip
+        for (i, role), box in boxes.items():
+            cells[i][f"{role}_bbox"] = box
+        ctx = self.ctx
+        ctx.viewport, ctx.scissor = (0, 0, *size), None
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        rows = [(x, y, tw, th, (x - x0) / w, (y1 - y) / h, (x + tw - x0) / w, (y1 - y - th) / h, 1.0, 1.0, 1.0, 1.0)
+                for _, _, (x, y, tw, th) in thumbs]
+        data = np.asarray(rows, dtype=np.float32).tobytes()
+        if len(data) > self.blit_inst.size:
+            self.blit_inst.orphan(len(data))
+        self.blit_inst.write(data)
+        fbo.color_attachments[0].use(1)
+        self.blit_prog["u_tex"].value = 1
+        self.blit_prog["u_size"].value = (float(size[0]), float(size[1]))
+        self.blit_vao.render(moderngl.TRIANGLES, instances=len(rows))
+
+    def _draw_strip(self, key: tuple, thumbs: list, scene: Scene, camera: OrbitCamera) -> None:
+        """Draw every thumbnail into the strip's texture (made or remade at the strip's size)."""
+        ctx = self.ctx
+        target = ctx.fbo
+        x0, y0 = min(t[2][0] for t in thumbs), min(t[2][1] for t in thumbs)
+        x1, y1 = max(t[2][0] + t[2][2] for t in thumbs), max(t[2][1] + t[2][3] for t in thumbs)
+        w, h = x1 - x0, y1 - y0
+        fbo = self._strip[1] if self._strip is not None and self._strip[1].size == (w, h) else None
+        if fbo is None:
+            if self._strip is not None:  # the framebuffer, its texture and its depth buffer
+                old = self._strip[1]
+                for part in (old, *old.color_attachments, old.depth_attachment):
+                    part.release()
+            fbo = ctx.framebuffer(color_attachments=[ctx.texture((w, h), 3)],
+                                  depth_attachment=ctx.depth_renderbuffer((w, h)))
+        fbo.use()
+        boxes = {}
+        for i, role, (x, y, tw, th) in thumbs:
+            ff = scene.key_frames[i]
+            body = ff.expert if role == "expert" else ff.learner
+            ctx.viewport = ctx.scissor = (x - x0, y1 - y - th, tw, th)
+            ctx.clear(*KEY_BACK_RGB, 1.0, depth=1.0)
+            held = ff.implements.get(role)
+            extra = held[1] if held is not None else np.zeros((0, 3))
+            view, proj = thumbnail_camera(body, camera, tw / th, extra)
+            ctx.enable(moderngl.DEPTH_TEST)
+            self._mesh_camera(view, proj)
+            self.cylinders.draw(bone_instances(body))
+            self.spheres.draw(sphere_instances(body))
+            if held is not None:
+                self._shaft(extra)
+            boxes[(i, role)] = body_bbox(ViewInfo(role, (x, y, tw, th), view, proj, body), body)
+        ctx.scissor = None
+        ctx.disable(moderngl.DEPTH_TEST)
+        self._strip = (key, fbo, (x0, y1, w, h), thumbs, boxes)
+        target.use()
+
+    def _length_label(self, quads: QuadBatch, drawn: dict) -> None:
+        """The longest difference arrow's length in whole cm, just beyond its tip (inside the
+        learner view), in the arrows' green."""
+        diffs = [a for a in drawn["arrows"] if a["role"] == "difference"]
+        if not diffs:
+            return
+        a = max(diffs, key=lambda d: d["length_m"])
+        text = f"{a['length_m'] * 100:.0f} cm"
+        start, end = np.array(a["start"]), np.array(a["end"])
+        d = end - start
+        n = float(np.linalg.norm(d))
+        d = d / n if n > 1e-6 else np.array([1.0, 0.0])
+        tw, th = len(text) * self.atlas.cell_w * LABEL_SCALE, self.atlas.cell_h * LABEL_SCALE
+        cx, cy = end + d * (10.0 + 0.5 * max(abs(d[0]) * tw, abs(d[1]) * th))
+        vx, vy, vw, vh = self.views["learner"].viewport
+        lx = float(np.clip(cx - tw / 2, vx + 2, vx + vw - tw - 2))
+        ly = float(np.clip(cy - th / 2, vy + 2, vy + vh - th - 2))
+        quads.rect(self.atlas, lx - 3, ly - 1, tw + 6, th + 2, LABEL_BACK_RGBA, kind="label")
+        quads.text(self.atlas, lx, ly, text, tuple(LEARNER_ARROW_RGBA), LABEL_SCALE, kind="label")
+        a["label"], a["label_rect"] = text, [lx, ly, tw, th]
 
     def cue_banner(self, size: tuple[int, int], state: ViewState, cue: str) -> tuple[tuple[float, ...], float, float]:
         """Where the cue goes: the band (x, y, w, h) across the top of the learner view, the
@@ -328,10 +618,12 @@ class Renderer:
         beside = 10 + len(lines[0]) * a.cell_w + 20 + width * scale + 10 <= w
         return w - width * scale - 10, 8 + (0 if beside else len(lines) * (a.cell_h + 2)), scale
 
-    def _hud(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch, cue: str) -> None:
+    def _hud(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch, scene: Scene | None,
+             camera: OrbitCamera, drawn: dict) -> None:
         a = self.atlas
         w, h = size
         lh = a.cell_h + 2
+        cue = scene.cue if scene is not None else ""
         lines = status_lines(info)
         for k, line in enumerate(lines):
             quads.text(a, 10, 8 + k * lh, line, WHITE)
@@ -343,6 +635,11 @@ class Renderer:
         elif info.directive:
             x, scale = centred(a, info.directive, lvp[0], lvp[2], 1.4)
             quads.text(a, x, lvp[1] + 10, info.directive, DIRECTIVE_RGBA, scale)
+        if scene is not None and scene.angle_series is not None:
+            below = max([r[1] + r[3] for t, r, k in quads.texts if k == "hud" and r[1] < lvp[1] + lvp[3] / 2
+                         and r[0] < lvp[0] + lvp[2] and r[0] + r[2] > lvp[0]] + [lvp[1] + 4.0])
+            if below + 6 + PLOT_H + 4 <= lvp[1] + MAX_BAND * lvp[3]:  # only where the bodies keep clear of it
+                self._angle(quads, scene, lvp, below + 6, drawn)
         if info.expert_time:
             lag = info.expert_lag_s
             rgba = (WHITE if not math.isfinite(lag) or abs(lag) < ON_TIME_S
@@ -353,52 +650,199 @@ class Renderer:
             scale = min(1.5, (w - 20) / max(len(msg) * a.cell_w, 1))
             tw = len(msg) * a.cell_w * scale
             by = (h - PANEL_H) / 2 - a.cell_h
-            quads.rect(a, 0, by - 8, w, a.cell_h * scale + 16, (0.0, 0.0, 0.0, 0.65))
-            quads.text(a, max(10, (w - tw) / 2), by, msg, (1.0, 0.75, 0.3, 1.0), scale)
+            quads.rect(a, 0, by - 8, w, a.cell_h * scale + 16, (0.0, 0.0, 0.0, 0.65), kind="overlay")
+            quads.text(a, max(10, (w - tw) / 2), by, msg, (1.0, 0.75, 0.3, 1.0), scale, kind="overlay")
         if info.notice:
             nx, ny, scale = self.notice_at(size, info, lines)
             quads.text(a, nx, ny, info.notice, NOTICE_RGBA, scale)
+        panel = Panel(*size, layout=state.layout)
         self._panel(size, state, quads)
         if info.mode == "live":  # only a live view has an engine to ask
-            for op, (x, y, bw, bh) in Panel(*size).driver_buttons().items():
-                quads.rect(a, x, y, bw, bh, DRIVER_BUTTON_RGBA)
-                label = DRIVER_BUTTONS[op]
-                quads.text(a, x + (bw - len(label) * a.cell_w) / 2, y + (bh - a.cell_h) / 2, label, WHITE)
+            buttons = [(label, panel.driver_buttons()[op], DRIVER_BUTTON_RGBA) for op, label in DRIVER_BUTTONS.items()]
+            buttons.append((CAPTURE_LABEL, panel.capture_button(), CAPTURE_BUTTON_RGBA))
+            for label, rect, rgba in buttons:
+                self._button(quads, rect, label, rgba)
+        for view, rect in panel.view_buttons().items():
+            self._button(quads, rect, VIEW_BUTTONS[view], BUTTON_ON_RGBA if view == camera.view else BUTTON_OFF_RGBA)
         if info.mode != "live" and math.isfinite(info.duration_s) and info.duration_s > 0:
-            tx, ty, tw, th = Panel(*size).timeline_track()
-            quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 0.9))
-            frac = min(max(info.time_s / info.duration_s, 0.0), 1.0)
-            quads.rect(a, tx, ty, tw * frac, th, (0.85, 0.85, 0.90, 0.9))
-            quads.rect(a, tx + tw * frac - 3, ty - 4, 6, th + 8, (1.0, 1.0, 1.0, 1.0))
+            self._timeline(panel, info, quads)
+        self._labels(size, state, info, quads, scene, drawn)
         if state.show_help:
             bw = max(len(s) for s in HELP_LINES) * a.cell_w + 24
             bh = len(HELP_LINES) * lh + 16
             bx, by = (w - bw) / 2, max(4, (h - PANEL_H - bh) / 2)
-            quads.rect(a, bx, by, bw, bh, (0.0, 0.0, 0.0, 0.8))
+            quads.rect(a, bx, by, bw, bh, (0.0, 0.0, 0.0, 0.8), kind="overlay")
             for k, line in enumerate(HELP_LINES):
-                quads.text(a, bx + 12, by + 8 + k * lh, line, WHITE)
+                quads.text(a, bx + 12, by + 8 + k * lh, line, WHITE, kind="overlay")
+
+    def _angle(self, quads: QuadBatch, scene: Scene, vp: Viewport, top: float, drawn: dict) -> None:
+        """The joint-angle readout at ``top`` of the learner view: ``right knee 95°  expert 88°``
+        and, beside it, the two angles over the repetition so far (white learner, amber expert)."""
+        a = self.atlas
+        series = scene.angle_series
+        now = np.degrees(series[-1, 1:])
+        if not np.isfinite(now).all():
+            return
+        label = ANGLES[scene.angle][0]
+        text = f"{label} {now[0]:.0f}\u00b0  expert {now[1]:.0f}\u00b0"
+        x = vp[0] + 10.0
+        width = quads.text(a, x, top + (PLOT_H - a.cell_h) / 2, text, WHITE)
+        px, pw = x + width + 12, min(PLOT_W, vp[0] + vp[2] - 10 - (x + width + 12))
+        entry = {"joint": scene.angle, "label": label, "learner_deg": float(now[0]), "expert_deg": float(now[1])}
+        if pw >= 40 and len(series) >= 2:
+            quads.rect(a, px, top, pw, PLOT_H, PLOT_BACK_RGBA)
+            t = series[:, 0] - series[0, 0]
+            deg = np.degrees(series[:, 1:])
+            lo, hi = np.nanmin(deg), np.nanmax(deg)
+            lo, hi = (lo - 5, hi + 5) if hi - lo < 10 else (lo, hi)
+            span = max(float(t[-1]), 1e-6)
+            step = max(1, len(t) // int(pw / 2))  # about one sample per 2 px
+            for col, rgba in ((0, WHITE), (1, GHOST_PLOT_RGBA)):
+                for k in range(0, len(t), step):
+                    v = deg[k, col]
+                    if np.isfinite(v):
+                        quads.rect(a, px + 2 + (pw - 6) * t[k] / span, top + 2 + (PLOT_H - 6) * (hi - v) / (hi - lo),
+                                   2.0, 2.0, rgba)
+            entry["plot_rect"] = [px, top, pw, PLOT_H]
+            entry["samples"] = len(t)
+        drawn["angle"] = entry
+
+    def _timeline(self, panel: Panel, info: HudInfo, quads: QuadBatch) -> None:
+        """The scrub bar of a recording with its repetitions marked (a band from start to end,
+        a tick at the start) and the play head."""
+        a = self.atlas
+        tx, ty, tw, th = panel.timeline_track()
+        quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 0.9))
+        frac = min(max(info.time_s / info.duration_s, 0.0), 1.0)
+        quads.rect(a, tx, ty, tw * frac, th, (0.85, 0.85, 0.90, 0.9))
+        for start, end, _score in info.rep_marks:
+            f0 = min(max(start / info.duration_s, 0.0), 1.0)
+            f1 = min(max(end / info.duration_s, 0.0), 1.0)
+            quads.rect(a, tx + tw * f0, ty - 2, max(2.0, tw * (f1 - f0)), th + 4, REP_MARK_RGBA)
+            quads.rect(a, tx + tw * f0 - 1, ty - 5, 2, th + 10, REP_TICK_RGBA)
+        quads.rect(a, tx + tw * frac - 3, ty - 4, 6, th + 8, (1.0, 1.0, 1.0, 1.0))
+
+    def _labels(self, size: tuple[int, int], state: ViewState, info: HudInfo, quads: QuadBatch,
+                scene: Scene | None, drawn: dict) -> None:
+        """Each view's title and its colour legend along its bottom edge (wrapping upwards where
+        the view is narrow; above the live buttons in the learner view)."""
+        a = self.atlas
+        vps = self.viewports(size, state)
+        panel = Panel(*size, layout=state.layout)
+        view_left = min(r[0] for r in panel.view_buttons().values())
+        live_top = min([r[1] for r in panel.driver_buttons().values()] + [panel.capture_button()[1]])
+        for name, (x, y, vw, vh) in vps.items():
+            row = y + vh - a.cell_h - 20
+            if info.mode == "live" and name == "learner":  # above the live buttons
+                row = min(row, live_top - a.cell_h - 6)
+            right = (view_left - 10) if name == "expert" else x + vw - 10
+            if name == "learner":
+                # the green arrows' meaning in words: a green swatch would be one more green thing
+                title, items = "LEARNER", [(None, "green: move this way"), (GHOST_RGBA, "expert ghost"),
+                                           (np.append(FAST_RGB, 1.0), "too fast"), (np.append(SLOW_RGB, 1.0), "too slow")]
+            else:
+                title = "EXPERT, own time" if state.expert_time == "own" else "EXPERT"
+                items = [(EXPERT_ARROW_RGBA, "its motion")]
+                if scene is not None and scene.expert_path is not None:
+                    items.append((PATH_RGBA, f"path: {pretty_name(scene.path_name)}"))
+            rows = self._flow(title, items, x + 10, right, x + vw - 10)
+            for k, entries in enumerate(rows):             # the first row on the view's bottom line, the rest above
+                ry = row - k * (a.cell_h + 6)
+                for cx, rgba, text in entries:
+                    if text == title:
+                        quads.text(a, cx, ry, text, TITLE_RGBA)
+                        continue
+                    ty = ry + a.cell_h * (1 - LEGEND_SCALE) / 2
+                    if rgba is None:
+                        quads.text(a, cx, ty, text, LEGEND_TEXT_RGBA, LEGEND_SCALE)
+                        continue
+                    sy = ry + (a.cell_h - SWATCH) / 2
+                    quads.rect(a, cx, sy, SWATCH, SWATCH, tuple(np.clip(np.append(rgba[:3], 1.0), 0, 1)))
+                    quads.text(a, cx + SWATCH + 6, ty, text, LEGEND_TEXT_RGBA, LEGEND_SCALE)
+                    drawn["legend"].append({"panel": name, "label": text, "rgba": [float(c) for c in rgba[:3]],
+                                            "rect": [cx, sy, SWATCH, SWATCH]})
+
+    def _flow(self, title: str, items: list, left: float, first_right: float, right: float) -> list[list[tuple]]:
+        """The title and legend items laid out in rows from ``left``, the first row up to
+        ``first_right`` (it shares its line with the view buttons), the others up to ``right``:
+        each row a list of (x, rgba or None, text)."""
+        cw = self.atlas.cell_w
+        rows: list[list[tuple]] = [[(left, None, title)]]
+        cx, limit = left + len(title) * cw + 16, first_right
+        for rgba, text in items:
+            need = (0.0 if rgba is None else SWATCH + 6) + len(text) * cw * LEGEND_SCALE
+            if cx + need > limit and cx > left:
+                rows.append([])
+                cx, limit = left, right
+            rows[-1].append((cx, rgba, text))
+            cx += need + 14
+        return rows
+
+    def _button(self, quads: QuadBatch, rect: tuple[float, float, float, float], label: str,
+                rgba: tuple[float, ...], kind: str = "hud") -> None:
+        """A flat button with its label centred."""
+        a = self.atlas
+        x, y, bw, bh = rect
+        quads.rect(a, x, y, bw, bh, rgba, kind=kind)
+        quads.text(a, x + (bw - len(label) * a.cell_w) / 2, y + (bh - a.cell_h) / 2, label, WHITE, kind=kind)
 
     def _panel(self, size: tuple[int, int], state: ViewState, quads: QuadBatch) -> None:
         a = self.atlas
-        panel = Panel(*size)
-        quads.rect(a, *panel.area, (0.16, 0.17, 0.20, 1.0))
-        for level, (x, y, bw, bh) in panel.level_buttons().items():
-            on = level == state.level
-            quads.rect(a, x, y, bw, bh, (0.25, 0.55, 0.85, 1.0) if on else (0.28, 0.29, 0.33, 1.0))
-            quads.text(a, x + (bw - len(level) * a.cell_w) / 2, y + (bh - a.cell_h) / 2, level, WHITE)
+        panel = Panel(*size, layout=state.layout)
+        quads.rect(a, *panel.area, (0.16, 0.17, 0.20, 1.0), kind="panel")
+        for level, rect in panel.level_buttons().items():
+            self._button(quads, rect, level, BUTTON_ON_RGBA if level == state.level else BUTTON_OFF_RGBA, "panel")
         tx, ty, tw, th = panel.slider_track()
-        quads.text(a, tx - 11 * a.cell_w - 10, ty + th / 2 - a.cell_h / 2, "sensitivity", (0.8, 0.8, 0.8, 1.0))
-        quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 1.0))
+        quads.text(a, tx - 11 * a.cell_w - 10, ty + th / 2 - a.cell_h / 2, "sensitivity", (0.8, 0.8, 0.8, 1.0),
+                   kind="panel")
+        quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 1.0), kind="panel")
         kx = panel.knob_x(state.sensitivity)
-        quads.rect(a, tx, ty, kx - tx, th, (0.10, 0.90, 0.25, 1.0))
-        quads.rect(a, kx - 5, ty - 8, 10, th + 16, (0.92, 0.92, 0.92, 1.0))
+        quads.rect(a, tx, ty, kx - tx, th, (0.10, 0.90, 0.25, 1.0), kind="panel")
+        quads.rect(a, kx - 5, ty - 8, 10, th + 16, (0.92, 0.92, 0.92, 1.0), kind="panel")
         value = f"{state.sensitivity * 100:.0f} cm" if math.isfinite(state.sensitivity) else "-"
-        value_end = tx + tw + 14 + quads.text(a, tx + tw + 14, ty + th / 2 - a.cell_h / 2, f"{value}  (? help)", WHITE)
+        value_end = tx + tw + 14 + quads.text(a, tx + tw + 14, ty + th / 2 - a.cell_h / 2, f"{value}  (? help)", WHITE,
+                                              kind="panel")
         bx, by, bw, bh = panel.expert_time_button()
-        on = state.expert_time == "own"
-        quads.rect(a, bx, by, bw, bh, (0.25, 0.55, 0.85, 1.0) if on else (0.28, 0.29, 0.33, 1.0))
-        label = EXPERT_TIME_LABELS[state.expert_time]
-        quads.text(a, bx + (bw - len(label) * a.cell_w) / 2, by + (bh - a.cell_h) / 2, label, WHITE)
+        self._button(quads, (bx, by, bw, bh), EXPERT_TIME_LABELS[state.expert_time],
+                     BUTTON_ON_RGBA if state.expert_time == "own" else BUTTON_OFF_RGBA, "panel")
         caption_x = bx - 8 - len(EXPERT_TIME_CAPTION) * a.cell_w
         if caption_x > value_end + 8:  # a narrow window keeps the button, drops its caption
-            quads.text(a, caption_x, by + (bh - a.cell_h) / 2, EXPERT_TIME_CAPTION, (0.8, 0.8, 0.8, 1.0))
+            quads.text(a, caption_x, by + (bh - a.cell_h) / 2, EXPERT_TIME_CAPTION, (0.8, 0.8, 0.8, 1.0), kind="panel")
+
+
+def body_bbox(info: ViewInfo, body: Body) -> list[float] | None:
+    """[x0, y0, x1, y1] window pixels around a body as drawn by ``info``'s camera: every joint
+    sphere and bone end, each widened by its radius along the camera's right and up axes."""
+    right, up = info.view[0, :3], info.view[1, :3]
+    centres = np.vstack([body.centres, body.bone_a, body.bone_b])
+    radii = np.concatenate([body.radii, body.bone_radii, body.bone_radii])[:, None]
+    ok = np.isfinite(centres).all(axis=1)
+    c, r = centres[ok], radii[ok]
+    if not len(c):
+        return None
+    px = info.project(np.vstack([c + r * right, c - r * right, c + r * up, c - r * up]))
+    px = px[np.isfinite(px).all(axis=1)]
+    return [float(px[:, 0].min()), float(px[:, 1].min()), float(px[:, 0].max()), float(px[:, 1].max())] if len(px) else None
+
+
+def thumbnail_camera(body: Body, camera: OrbitCamera, aspect: float,
+                     extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(view, projection) that shows the whole of ``body`` (and the ``extra`` points, a held
+    implement's ends) from ``camera``'s direction in a viewport of ``aspect``: centred on its box
+    across the view, from where its nearest point still fits (with the :data:`KEY_MARGIN`)."""
+    right, up, toward = camera.basis()
+    more = np.zeros((0, 3)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(-1, 3)
+    pts = np.vstack([body.centres, body.bone_a, body.bone_b, more])
+    rad = np.concatenate([body.radii, body.bone_radii, body.bone_radii, np.full(len(more), SHAFT_RADIUS_IMPLEMENT)])
+    ok = np.isfinite(pts).all(axis=1)
+    pts, rad = pts[ok], rad[ok]
+    if not len(pts):
+        return camera.matrices(aspect)
+    cr, cu, cf = pts @ right, pts @ up, pts @ toward
+    r0, r1, u0, u1 = (cr - rad).min(), (cr + rad).max(), (cu - rad).min(), (cu + rad).max()
+    centre = pts.mean(axis=0)
+    centre = centre + ((r0 + r1) / 2 - centre @ right) * right + ((u0 + u1) / 2 - centre @ up) * up
+    near = float((cf + rad).max() - centre @ toward)
+    tan_h = math.tan(camera.fov_y / 2.0)
+    dist = KEY_MARGIN * max((u1 - u0) / 2 / tan_h, (r1 - r0) / 2 / (tan_h * aspect)) + near
+    return camera.matrices(aspect, centre, max(dist, 0.3))

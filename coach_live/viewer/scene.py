@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Callable, Protocol
 
 import numpy as np
 
 from ..model import GROUP_LEVELS, TIMING_FAST, TIMING_SLOW, Feedback, Skeleton
+from .angles import READOUT_ORDER, readout_for
 
 #: What the expert view plays: the frame aligned to the learner, or the expert's own clock.
 EXPERT_TIMES: tuple[str, ...] = ("aligned", "own")
@@ -32,7 +34,8 @@ BODY_RGB = np.array([0.80, 0.77, 0.72])
 FAST_RGB = np.array([0.95, 0.12, 0.10])
 SLOW_RGB = np.array([0.12, 0.30, 1.00])
 GHOST_RGBA = np.array([1.00, 0.82, 0.30, 0.45])
-EXPERT_ARROW_RGBA = np.array([0.95, 0.10, 0.08, 1.0])
+#: The expert's own motion: violet, its own hue (red on the learner means "too fast").
+EXPERT_ARROW_RGBA = np.array([0.72, 0.42, 1.00, 1.0])
 LEARNER_ARROW_RGBA = np.array([0.10, 0.90, 0.25, 1.0])
 
 #: Joint sphere radii (m); joints not listed use the default.
@@ -46,6 +49,14 @@ EXPERT_ARROW_SECONDS = 0.15
 #: Expert arrows shorter than this (m) are hidden: only parts moving faster than about 0.5 m/s
 #: get one, so the arrows show the movement, not the capture's jitter.
 MIN_EXPERT_ARROW = 0.075
+#: Expert movement arrows are capped at this length (m): a fast hand would cross the panel.
+MAX_EXPERT_ARROW = 0.25
+#: The expert's recent path of one limb (the source design's aggregation): this many seconds.
+PATH_SECONDS = 0.6
+#: Below this speed (m/s) a learner part stands still: once the expert has finished
+#: (``Feedback.progress`` at least :data:`EXPERT_DONE`) it is not tinted "too slow".
+STILL_SPEED = 0.15
+EXPERT_DONE = 0.98
 
 
 @dataclass
@@ -59,10 +70,23 @@ class ViewState:
     show_help: bool = False
     show_ghost: bool = True
     expert_time: str = "aligned"  # one of EXPERT_TIMES
+    top_arrows: int = 0  # draw only the N longest difference arrows (0: all that pass the sensitivity)
+    show_path: bool = True  # the expert's recent path of the limb with the largest difference
+    show_key_frames: bool = True  # recorded: the repetition's key moments as freeze frames (key K)
+    angle: str = ""  # the joint angle read out (``angles.READOUT_ORDER``, key A); "": the longest arrow's
+
+    @classmethod
+    def coach(cls) -> "ViewState":
+        """The view a coach reads fastest: limb arrows, the three longest only, side by side."""
+        return cls(level="limb", top_arrows=3, layout="side")
 
     def toggle_expert_time(self) -> None:
         """Aligned ⇄ own time."""
         self.expert_time = EXPERT_TIMES[(EXPERT_TIMES.index(self.expert_time) + 1) % len(EXPERT_TIMES)]
+
+    def cycle_angle(self) -> None:
+        """The next joint angle to read out (``angles.READOUT_ORDER``; "" follows the arrows)."""
+        self.angle = READOUT_ORDER[(READOUT_ORDER.index(self.angle) + 1) % len(READOUT_ORDER)]
 
     def cycle_level(self) -> None:
         self.level = GROUP_LEVELS[(GROUP_LEVELS.index(self.level) + 1) % len(GROUP_LEVELS)]
@@ -112,6 +136,33 @@ class Scene:
     expert_arrows: list[Arrow3D]
     learner_arrows: list[Arrow3D]
     cue: str = ""  # the between-repetitions instruction (Feedback.cue), drawn as a banner
+    #: The expert's recent path (K, 3) of ``path_name`` (a limb) up to the aligned frame (where
+    #: the ghost is), or None; the expert view draws ``expert_view_path`` instead when set: up to
+    #: the frame it shows (own time).
+    expert_path: np.ndarray | None = None
+    path_name: str = ""
+    expert_view_path: np.ndarray | None = None
+    rep_id: int = -1          # the feedback's repetition and time: fit-to-panel keeps its box per repetition
+    time_s: float = 0.0
+    #: What gives the expert's (T, J, 3) motion the default view is chosen from
+    #: (``framing.principal_view``; called only when needed, it may build the array), None when
+    #: unknown, and what identifies it (a new key: the view is chosen again).
+    expert_motion: Callable[[], np.ndarray | None] | None = None
+    motion_key: object = None
+    #: The joint angle read out (``angles.ANGLES`` key, "" for none) and its values over the
+    #: repetition so far: (K, 3) time (s), learner and expert angle (rad), the last row now.
+    angle: str = ""
+    angle_series: np.ndarray | None = None
+    #: Recorded: the key moments of the repetition as freeze frames (``moments.FreezeFrame``).
+    key_frames: list = field(default_factory=list)
+    #: Recorded: view name → (implement name, (2, 3) hands end and tip) of a held implement.
+    implements: dict = field(default_factory=dict)
+
+    def path_in(self, view: str) -> np.ndarray | None:
+        """The expert path ``view`` ("expert" / "learner") draws."""
+        if view == "expert" and self.expert_view_path is not None:
+            return self.expert_view_path
+        return self.expert_path
 
 
 @dataclass(frozen=True)
@@ -121,15 +172,20 @@ class ExpertPose:
 
     positions: np.ndarray
     velocity: np.ndarray
+    #: The expert's canonical frame it is (own time), None when not known.
+    frame: int | None = None
 
 
-def timing_colours(timing: np.ndarray, tempo: np.ndarray) -> np.ndarray:
+def timing_colours(timing: np.ndarray, tempo: np.ndarray, not_slow: np.ndarray | None = None) -> np.ndarray:
     """Per-joint RGB: body colour, blended toward red (too fast) or blue (too slow).
 
     The blend grows with how far the tempo ratio is off, ``|log2(tempo)|`` (a ratio of 2 or 1/2
     is full colour); a flagged joint is always at least 45 % coloured so it never looks "ok".
+    Joints in ``not_slow`` (see :func:`waiting_joints`) are never blue.
     """
     timing = np.asarray(timing)
+    if not_slow is not None:
+        timing = np.where(np.asarray(not_slow, dtype=bool) & (timing == TIMING_SLOW), 0, timing)
     tempo = np.asarray(tempo, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.abs(np.log2(tempo))
@@ -140,6 +196,15 @@ def timing_colours(timing: np.ndarray, tempo: np.ndarray) -> np.ndarray:
     out = np.where(fast, (1 - amount) * BODY_RGB + amount * FAST_RGB, out)
     out = np.where(slow, (1 - amount) * BODY_RGB + amount * SLOW_RGB, out)
     return out
+
+
+def waiting_joints(fb: Feedback, learner_speed: np.ndarray | None) -> np.ndarray | None:
+    """Joints that stand still (below :data:`STILL_SPEED`) after the expert has finished: the
+    learner waits for the next repetition there, which is not "too slow".  None when the
+    learner's speed is unknown (no earlier frame to tell it from)."""
+    if learner_speed is None or fb.progress < EXPERT_DONE:
+        return None
+    return np.nan_to_num(np.asarray(learner_speed, dtype=np.float64), nan=np.inf) < STILL_SPEED
 
 
 def build_body(joints: tuple[str, ...], positions: np.ndarray, rgb: np.ndarray) -> Body:
@@ -215,12 +280,15 @@ def learner_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
         length = float(np.linalg.norm(vector))
         if np.isfinite(length) and length > 1e-6 and length >= state.sensitivity:
             out.append(Arrow3D(name, origin, vector))
+    if state.top_arrows > 0:  # the longest first, the rest left out
+        out = sorted(out, key=lambda a: -float(np.linalg.norm(a.vector)))[:state.top_arrows]
     return out
 
 
 def expert_arrows(joints: tuple[str, ...], positions: np.ndarray, velocity: np.ndarray,
                   state: ViewState) -> list[Arrow3D]:
-    """Red arrows on the expert: where each part is heading (velocity × EXPERT_ARROW_SECONDS)."""
+    """Violet arrows on the expert: where each part is heading (velocity × EXPERT_ARROW_SECONDS,
+    capped at MAX_EXPERT_ARROW)."""
     index = {j: i for i, j in enumerate(joints)}
     usable = np.isfinite(positions).all(axis=1) & np.isfinite(velocity).all(axis=1)
     out = []
@@ -233,24 +301,77 @@ def expert_arrows(joints: tuple[str, ...], positions: np.ndarray, velocity: np.n
         if origin is None or vel is None:
             continue
         vector = vel * EXPERT_ARROW_SECONDS
-        if float(np.linalg.norm(vector)) >= MIN_EXPERT_ARROW:
-            out.append(Arrow3D(name, origin, vector))
+        length = float(np.linalg.norm(vector))
+        if length >= MIN_EXPERT_ARROW:
+            out.append(Arrow3D(name, origin, vector * min(1.0, MAX_EXPERT_ARROW / length)))
     return out
 
 
-def build_scene(fb: Feedback, state: ViewState, expert_pose: ExpertPose | None = None) -> Scene:
+class History(Protocol):
+    """What the viewer remembers across frames (``recent.Recent``): the learner's speed, the
+    expert's recent path and the readout angle over the repetition so far."""
+
+    def learner_speed(self, fb: Feedback) -> np.ndarray | None: ...
+
+    def expert_path(self, fb: Feedback, members: list[int], frame: int) -> np.ndarray | None: ...
+
+    def angle_series(self, fb: Feedback, name: str) -> np.ndarray: ...
+
+
+def path_limb(joints: tuple[str, ...], arrows: list[Arrow3D], state: ViewState) -> tuple[str, list[int]] | None:
+    """(limb name, joint indices) of the limb whose path is drawn: the longest difference arrow's
+    own group at limb level, else the limb holding that group's outermost joint (None without
+    arrows)."""
+    if not arrows:
+        return None
+    longest = max(arrows, key=lambda a: float(np.linalg.norm(a.vector)))
+    sk = Skeleton(joints)
+    limbs = sk.groups("limb")
+    name: str | None = longest.name
+    if name not in limbs:
+        outer = sk.groups(state.level).get(longest.name, (longest.name,))[-1]
+        name = next((n for n, members in limbs.items() if outer in members), None)
+    return None if name is None else (name, [joints.index(m) for m in limbs[name]])
+
+
+def build_scene(fb: Feedback, state: ViewState, expert_pose: ExpertPose | None = None,
+                history: History | None = None) -> Scene:
     """Everything both views draw for one feedback frame; ``expert_pose``, when given, is what
-    the expert view shows instead of the aligned ``fb.expert`` (the ghost keeps that one)."""
+    the expert view shows instead of the aligned ``fb.expert`` (the ghost keeps that one).
+    ``history`` adds the expert's recent path up to the aligned frame (where the ghost is, which
+    the learner's arrows point at; in the expert view up to the frame it shows), the joint angle of that limb over the repetition so far,
+    and the learner's speed (a still learner after the expert has finished is not "slow")."""
     joints = tuple(fb.joints)
-    learner_rgb = timing_colours(fb.timing, fb.tempo)
+    speed = history.learner_speed(fb) if history is not None else None
+    learner_rgb = timing_colours(fb.timing, fb.tempo, waiting_joints(fb, speed))
     aligned = build_body(joints, fb.expert, BODY_RGB)
     shown = aligned if expert_pose is None else build_body(joints, expert_pose.positions, BODY_RGB)
     pose = expert_pose or ExpertPose(fb.expert, fb.expert_velocity)
+    arrows = learner_arrows(fb, state)
+    limb = path_limb(joints, arrows, state) if (history is not None and not fb.cue) else None
+    path = own_path = None
+    if limb is not None and state.show_path:
+        path = history.expert_path(fb, limb[1], fb.expert_frame)
+        if expert_pose is not None and expert_pose.frame is not None and expert_pose.frame != fb.expert_frame:
+            own_path = history.expert_path(fb, limb[1], expert_pose.frame)
+    longest = max(arrows, key=lambda a: float(np.linalg.norm(a.vector))).name if limb is not None else ""
+    readout = readout_for(limb[0] if limb is not None else None, joints, longest,
+                          state.angle if history is not None else "")
+    series = None
+    if readout is not None:
+        series = history.angle_series(fb, readout)
     return Scene(
         expert=shown,
         learner=build_body(joints, fb.learner, learner_rgb),
         ghost=_recoloured(aligned, GHOST_RGBA),
         expert_arrows=expert_arrows(joints, pose.positions, pose.velocity, state),
-        learner_arrows=learner_arrows(fb, state),
+        learner_arrows=arrows,
         cue=fb.cue,
+        expert_path=path,
+        path_name=limb[0] if path is not None else "",
+        expert_view_path=own_path,
+        rep_id=fb.rep_id,
+        time_s=fb.time_s,
+        angle=readout or "",
+        angle_series=series,
     )

@@ -23,10 +23,11 @@ import numpy as np
 from ..errors import CoachLiveError
 from ..model import Feedback, RepetitionEvent
 from ..wire import COMMAND_OPS
-from .hud import HudInfo
+from .hud import LAST_SCORES, HudInfo
 
 if TYPE_CHECKING:
     from ..runtime.security import CurveKeys
+    from .implement import Implements
 
 #: Seconds without feedback after which the picture is declared stale (and why).
 STALE_S = 1.5
@@ -77,10 +78,12 @@ class RepAnchors:
 class Timeline:
     """A recorded list of Feedback played against a clock: pause, step, scrub, speed.
 
-    ``expert`` is the name (or file) of the expert the feedback was computed against, if known.
+    ``expert`` is the name (or file) of the expert the feedback was computed against, if known;
+    ``implements`` the held implements of the recordings compared (``implement.Implements``).
     """
 
-    def __init__(self, feedbacks: Sequence[Feedback], mode: str, expert: str | None = None):
+    def __init__(self, feedbacks: Sequence[Feedback], mode: str, expert: str | None = None,
+                 implements: Implements | None = None):
         if not feedbacks:
             raise CoachLiveError(f"the {mode} holds no feedback frames; check the performer id or the input files")
         self.feedbacks = list(feedbacks)
@@ -96,7 +99,20 @@ class Timeline:
         #: (time, rep id, score) of every repetition end in the recording, in time order
         self.rep_ends = [(fb.time_s, ev.rep_id, ev.score) for fb in self.feedbacks for ev in fb.events
                          if ev.kind == "end"]
+        #: (start, end, score) of every finished repetition, seconds from the recording's start
+        self.rep_marks = [(ev.start_s - self.start, ev.end_s - self.start,
+                           float(ev.score) if ev.score is not None else math.nan)
+                          for fb in self.feedbacks for ev in fb.events if ev.kind == "end"]
         self.expert = expert
+        self.implements = implements
+        #: rep id → [index of the feedback carrying its start, of the one carrying its end or None]
+        self._spans: dict[int, list[int | None]] = {}
+        for i, fb in enumerate(self.feedbacks):
+            for ev in fb.events:
+                if ev.kind == "start":
+                    self._spans.setdefault(ev.rep_id, [i, None])
+                elif ev.kind == "end" and ev.rep_id in self._spans:
+                    self._spans[ev.rep_id][1] = i
         anchors = RepAnchors()
         self._anchors = {id(fb): anchors.feedback(fb) for fb in self.feedbacks}
 
@@ -139,12 +155,25 @@ class Timeline:
     def expert_spec(self) -> str | None:
         return self.expert
 
+    def repetition_frames(self, fb: Feedback) -> list[Feedback]:
+        """The compared frames (no cue) of the repetition under way at ``fb`` up to it, else of
+        the last one finished before it; empty before the first repetition."""
+        i = int(np.searchsorted(self.times, fb.time_s, side="right")) - 1
+        now = [(a, i) for a, b in self._spans.values() if a <= i and (b is None or i <= b)]
+        done = [(a, b) for a, b in self._spans.values() if b is not None and b < i]
+        span = now[-1] if now else max(done, key=lambda s: s[1]) if done else None
+        if span is None:
+            return []
+        return [f for f in self.feedbacks[span[0]:span[1] + 1] if not f.cue]
+
     def fill(self, info: HudInfo) -> None:
         info.mode, info.paused, info.speed = self.mode, self.paused, self.speed
         info.time_s, info.duration_s = self.t - self.start, self.duration
         info.connection = ""
         done = [(rep, score) for t, rep, score in self.rep_ends if t <= self.t]
         info.last_rep = done[-1] if done else None
+        info.rep_scores = done
+        info.rep_marks = self.rep_marks
 
 
 def next_feedback(source, info: HudInfo, shown: Feedback | None, now: float) -> Feedback | None:
@@ -157,6 +186,7 @@ def next_feedback(source, info: HudInfo, shown: Feedback | None, now: float) -> 
     source.fill(info)
     if shown is not None:
         info.directive, info.rep_id, info.score = shown.directive, shown.rep_id, shown.score
+        info.progress = shown.progress
     return shown
 
 
@@ -193,6 +223,21 @@ def _engine_experts(status: dict) -> dict[str, str]:
     if not isinstance(performers, dict):
         return {}
     return {str(pid): str(p["expert"]) for pid, p in performers.items() if isinstance(p, dict) and p.get("expert")}
+
+
+def capture_outcome(request: dict, reply: dict) -> str:
+    """One line for the engine's answer to a ``capture_expert`` request: the stored name (the
+    reply's, else the requested one) and what it holds, or why it was refused."""
+    if not reply.get("ok"):
+        return f"expert capture refused: {reply.get('error', 'no reason given')}"
+    name = reply.get("name") or request.get("name")
+    rep = reply.get("rep")
+    detail = f" (repetition {rep})" if isinstance(rep, int) and rep >= 0 else ""
+    return f"expert {name} captured{detail}"
+
+
+#: How long (s) the viewer waits for the engine's answer to ``capture_expert`` (it builds an expert).
+CAPTURE_TIMEOUT_S = 30.0
 
 
 def _control_key(command: dict) -> tuple:
@@ -251,8 +296,9 @@ class ControlClient:
                 if stop:
                     break
                 cmd = pending.pop(next(iter(pending)))
-                try:
-                    reply = self._client.request(cmd, self.timeout_s)
+                try:  # a capture builds an expert in the engine: seconds, not a setting's instant
+                    wait_s = CAPTURE_TIMEOUT_S if cmd.get("cmd") == "capture_expert" else self.timeout_s
+                    reply = self._client.request(cmd, wait_s)
                 except ControlError as exc:
                     # silence: the engine is down, or it does not admit this viewer's keys
                     self.state = (f"engine control {self.endpoint} not answering"
@@ -261,6 +307,10 @@ class ControlClient:
                 if cmd.get("cmd") in COMMAND_OPS:  # answered: the outcome is news, not a lasting state
                     self.state = ""
                     self.answer = (driver_command_outcome(cmd["cmd"], reply)[1], time.monotonic())
+                    continue
+                if cmd.get("cmd") == "capture_expert":
+                    self.state = ""
+                    self.answer = (capture_outcome(cmd, reply), time.monotonic())
                     continue
                 ok, why = bool(reply.get("ok", True)), str(reply.get("error", ""))
                 self.state = "" if ok else f"engine refused {cmd.get('cmd')}: {why}"
@@ -305,6 +355,7 @@ class LiveSource:
         self.engine_status: dict = {}
         self._last_seq: int | None = None
         self.last_rep: tuple[int, float] | None = None
+        self.rep_scores: deque[tuple[int, float]] = deque(maxlen=LAST_SCORES)
         self.anchors = RepAnchors()
         self._control_notice = ""  # the control notice last put on the HUD
         self._poller = None  # over both subscribers; rebuilt when the feedback socket is reopened
@@ -325,6 +376,7 @@ class LiveSource:
                 self.anchors.event(msg.body)
                 if msg.body.kind == "end":
                     self.last_rep = (msg.body.rep_id, msg.body.score if msg.body.score is not None else float("nan"))
+                    self.rep_scores.append(self.last_rep)
         msg = self.feedback.recv(0.0)
         if msg is not None and msg.kind == "feedback":
             fb: Feedback = msg.body
@@ -389,6 +441,7 @@ class LiveSource:
         info.dropped = int(sum(st.get(k, 0) or 0 for k in ("lost", "dropped")))  # the engine's dropped includes late
         info.skipped = self.skipped
         info.last_rep = self.last_rep
+        info.rep_scores = list(self.rep_scores)
         info.latency_ms = float(self.latencies_ms[-1]) if self.latencies_ms else float("nan")
         if self.control is not None:
             note = self.control.notice(now)
