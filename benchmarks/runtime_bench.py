@@ -62,8 +62,10 @@ from coach_live.runtime import stop_on_signals
 from coach_live.engine.config import EngineConfig
 from coach_live.runtime.engine_proc import EngineProcess
 frames, feedback, control, expert = sys.argv[1:5]
+# the benchmark's experts live in its temporary folder: allow load_expert to read them there
 eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False,
-                    config=EngineConfig(calibration_s=0.1, lag=int(sys.argv[5])))
+                    config=EngineConfig(calibration_s=0.1, lag=int(sys.argv[5])),
+                    expert_dirs=[sys.argv[6]])
 eng.run(stop_on_signals())
 """
 
@@ -225,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         def start_engine() -> subprocess.Popen:
             proc = subprocess.Popen([sys.executable, "-c", _ENGINE, eps["frames"], eps["feedback"],
-                                     eps["control"], str(experts[RATES[0]]), str(args.lag)], env=env)
+                                     eps["control"], str(experts[RATES[0]]), str(args.lag), str(tmp)],
+                                    env=env)
             _control(eps["control"], {"cmd": "stats"})
             return proc
 

@@ -18,9 +18,18 @@ def test_shipped_session_configs_parse(path):
 
 
 def test_three_athletes_config_maps_each_performer():
+    from pathlib import Path
+
+    from coach_live.paths import bundled_data_dir
+
     cfg = load_session_config(configs_dir() / "sessions" / "three_athletes.toml")
-    assert cfg.performers == {"p1": "DJ1", "p2": "DJ2", "p3": "squats1"} and cfg.expert == "DJ1"
+    trial = (bundled_data_dir() / "cmu_02_05.c3d").resolve()
+    dribble = (Path(__file__).parent / "data/optical/cmu/cmu_dribble_shoot_basketball.c3d").resolve()
+    assert Path(cfg.expert).resolve() == trial                      # p1 and p3
+    assert {pid: Path(e).resolve() for pid, e in cfg.performers.items()} == {"p2": dribble}
     assert cfg.engine_config().level == "segment"
+    assert [(d.kind, d.performer, d.required, d.simulator.recording.resolve()) for d in cfg.drivers] == [
+        ("natnet", "p1", True, trial), ("natnet", "p2", True, dribble), ("natnet", "p3", False, trial)]
 
 
 def test_wrong_keys_name_the_closest_valid_one(tmp_path):
@@ -73,3 +82,20 @@ def test_engine_limits_come_from_the_session_config(tmp_path):
     cfg.write_text("[engine.limits]\nmax_time_gap_s = -1\n")
     with pytest.raises(ConfigError, match=r"max_time_gap_s must be a positive number of seconds.*\[engine.limits\]"):
         load_session_config(cfg)
+
+
+def test_capture_buffer_comes_from_the_session_config_and_reaches_the_engine(tmp_path):
+    cfg = tmp_path / "s.toml"
+    assert load_session_config(None).capture_s is None           # the engine's default applies
+    cfg.write_text("[engine]\ncapture_s = 30\n")
+    assert load_session_config(cfg).capture_s == 30.0
+    for bad in ("0", "-5", "true", '"60"'):
+        cfg.write_text(f"[engine]\ncapture_s = {bad}\n")
+        with pytest.raises(ConfigError, match=r"'capture_s' in \[engine\].*positive number of seconds"):
+            load_session_config(cfg)
+    from coach_live.cli import build_parser
+    from coach_live.cli.engine import _capture_seconds
+    from coach_live.engine.capture import CAPTURE_S
+
+    args = build_parser().parse_args(["engine", "--capture-s", "15"])
+    assert _capture_seconds(args.capture_s) == 15.0 and _capture_seconds(None) == CAPTURE_S

@@ -34,6 +34,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "view": ("coach_live.cli.view", "show live or recorded feedback"),
     "lsl": ("coach_live.cli.lsl", "publish live joint centres and feedback as Lab Streaming Layer streams"),
     "osc": ("coach_live.cli.osc", "send live directives, scores and timing as OSC messages"),
+    "session": ("coach_live.cli.session", "start and supervise a whole set-up from one session config"),
+    "report": ("coach_live.cli.report", "write an HTML report of a recorded session for the athlete and coach"),
     "demo": ("coach_live.cli.demo", "run the whole live chain on bundled real data"),
 }
 

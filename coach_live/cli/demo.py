@@ -3,11 +3,14 @@
 The first strike of the trial is cut out and stored as the expert ``cmu_02_05_first_strike``
 (found from the right hand's speed; ``coach-live expert`` and ``compare`` can use it after); the
 whole trial is replayed on loop as the learner: NatNet simulator → NatNet driver → engine →
-viewer, each a child process.  The trial holds nine strikes without a rest between them, three
-at each of three heights; the engine counts the three at the expert's height as repetitions
-(per loop, with scores) and aligns the others too.  With no display (or ``--headless``) the
-demo itself subscribes to the feedback for ``--seconds`` and leaves ``snapshot.png`` and
-``summary.json``.
+viewer, each a child process of the supervisor (:mod:`coach_live.runtime.supervisor`, as in
+``coach-live session``; the demo restarts nothing: it is a show, any exit stops it).  The trial
+holds nine strikes without a rest between them, three at each of three heights; the engine
+counts the three at the expert's height as repetitions (per loop, with scores) and aligns the
+others too.  A recorder child writes the run to ``session-<time>.session`` and the demo leaves
+``report.html`` (``coach-live report`` of that session) when it ends.  With no display (or
+``--headless``) the demo itself subscribes to the feedback for ``--seconds`` and also leaves
+``snapshot.png`` and ``summary.json``.
 All children are stopped on Ctrl-C, window close, the end of the run, or a child's failure.
 """
 
@@ -16,18 +19,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import socket
-import subprocess
-import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import CoachLiveError
 from ..paths import bundled_data_dir
+from ..runtime.supervisor import (ENGINE_READY_S, READY_S, ProcessSpec, Supervisor, fixed, interrupts_held,
+                                  raise_on_signals)
+from ..runtime.supervisor import free_port as _free_port
+from .session import ERROR_TEXT, coach_live_argv
 from .view import _size
 
 TRIAL = "cmu_02_05.c3d"
@@ -38,11 +41,12 @@ STRIKE_MPS = 2.5     # a strike's peak speed is above this
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--headless", action="store_true",
-                        help="no window: run --seconds, then write snapshot.png and summary.json to --out")
+                        help="no window: run --seconds, then write snapshot.png, summary.json and report.html to --out")
     parser.add_argument("--seconds", type=float, default=None,
                         help="how long to run (headless default 20 s; with a window: until it is closed)")
     parser.add_argument("--out", default="coach-live-demo", metavar="DIR",
-                        help="folder for the logs, snapshot.png and summary.json (default ./coach-live-demo)")
+                        help="folder for the logs, the session, report.html, snapshot.png and summary.json "
+                             "(default ./coach-live-demo)")
     parser.add_argument("--size", type=_size_text, default="1280x720", metavar="WxH", help="window / snapshot size")
     parser.add_argument("--sensitivity", type=float, default=0.08, metavar="M",
                         help="smallest difference shown as an arrow, metres (default 0.08: the big errors only)")
@@ -84,79 +88,24 @@ def build_expert() -> tuple[str, dict]:
     return EXPERT_NAME, {"name": EXPERT_NAME, "start_s": start, "stop_s": stop, "file": str(path)}
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _spec(name: str, argv: list[str], *, ready: bool = True, ready_s: float = READY_S) -> ProcessSpec:
+    """A demo child: ``coach-live ARGV``, not restarted (the demo is a show: any exit stops it,
+    exit code 0 too, which is what a child stopped by SIGTERM returns); with ``ready`` it counts
+    as started once it prints its first line (the engine, recorder, drivers and simulators print
+    one once their sockets are open), else it is the viewer, whose exit with code 0 (its window
+    closed) ends the demo."""
+    return ProcessSpec(name, fixed(coach_live_argv(argv)), ready_text="" if ready else None, error_text=ERROR_TEXT,
+                       ready_s=ready_s, ends_session=not ready)
 
 
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log: Path
-
-    def tail(self, n: int = 3) -> str:
-        try:
-            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
-        except OSError:
-            return ""
-        return " | ".join(lines[-n:])
+def _check(sup: Supervisor) -> None:
+    """Raise with the child's own last words when one has exited."""
+    reason = sup.poll()
+    if reason is not None:
+        raise CoachLiveError(reason)
 
 
-class Chain:
-    """Starts the child processes in order and stops them all (process groups), whatever happens."""
-
-    def __init__(self, logs: Path):
-        self.logs = logs
-        self.children: list[Child] = []
-
-    def start(self, name: str, argv: list[str], *, ready_s: float = 15.0, banner: bool = True) -> Child:
-        """Start ``coach-live ARGV``; with ``banner`` wait (up to ``ready_s``) for its first line
-        of output, which the engine, drivers and simulators print once their sockets are open."""
-        self.logs.mkdir(parents=True, exist_ok=True)
-        log = self.logs / f"{name}.log"
-        print(f"starting {name:<9} coach-live {' '.join(argv)}", flush=True)
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        with log.open("wb") as fh:
-            proc = subprocess.Popen([sys.executable, "-m", "coach_live", *argv], stdout=fh, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, env=env, start_new_session=True)
-        child = Child(name, proc, log)
-        self.children.append(child)
-        deadline = time.monotonic() + (ready_s if banner else 0.5)
-        while time.monotonic() < deadline and proc.poll() is None and not (banner and log.stat().st_size):
-            time.sleep(0.05)
-        time.sleep(0.2)
-        self.check()
-        print(f"  {name} running (pid {proc.pid}, log {log})", flush=True)
-        return child
-
-    def check(self, ignore: tuple[str, ...] = ()) -> None:
-        """Raise with the child's own last words when one has exited."""
-        for c in self.children:
-            rc = c.proc.poll()
-            if rc is not None and c.name not in ignore:
-                raise CoachLiveError(f"{c.name} exited with code {rc}: {c.tail() or 'no output'} (log: {c.log})")
-
-    def stop(self) -> list[dict]:
-        """SIGINT, then SIGTERM, then SIGKILL to each child's process group; newest first."""
-        for sig, wait in ((signal.SIGINT, 3.0), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            alive = [c for c in reversed(self.children) if c.proc.poll() is None]
-            for c in alive:
-                try:
-                    os.killpg(c.proc.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + wait
-            for c in alive:
-                try:
-                    c.proc.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
-        return [{"name": c.name, "pid": c.proc.pid, "returncode": c.proc.poll()} for c in self.children]
-
-
-def _collect(feedback_ep: str, seconds: float, chain: Chain) -> dict:
+def _collect(feedback_ep: str, seconds: float, sup: Supervisor) -> dict:
     """Subscribe like a viewer for ``seconds``: count feedback, latency, repetitions."""
     from ..runtime.bus import Subscriber
 
@@ -169,7 +118,7 @@ def _collect(feedback_ep: str, seconds: float, chain: Chain) -> dict:
             msg = sub.recv(0.1)
             now = time.monotonic()
             if now > next_check:
-                chain.check()
+                _check(sup)
                 next_check = now + 0.5
             if msg is None:
                 continue
@@ -194,7 +143,7 @@ def _collect(feedback_ep: str, seconds: float, chain: Chain) -> dict:
 
 
 def _snapshot(fb, path: Path, size: tuple[int, int], summary: dict, sensitivity: float) -> None:
-    from ..viewer.headless import OffscreenViewer, save_png
+    from ..viewer.headless import OffscreenViewer, save_png, save_scene
     from ..viewer.hud import HudInfo
 
     viewer = OffscreenViewer(size, samples=4)
@@ -203,26 +152,21 @@ def _snapshot(fb, path: Path, size: tuple[int, int], summary: dict, sensitivity:
         lat = summary["latency_ms"]["p50"]
         info = HudInfo(latency_ms=lat if lat is not None else float("nan"), fps=float("nan"),
                        connection="" if fb is not None else "no feedback arrived")
+        # the HUD's score line: the finished repetitions' scores, the last one first among them
+        info.rep_scores = [(r["rep_id"], r["score"]) for r in summary["repetitions"]]
+        info.last_rep = info.rep_scores[-1] if info.rep_scores else None
         if fb is not None:
             info.directive, info.rep_id, info.score = fb.directive, fb.rep_id, fb.score
+            info.progress = fb.progress
         save_png(viewer.draw(fb, info), path)
+        save_scene(viewer.describe(), path.with_suffix(".json"))   # what the snapshot shows, for scripts
     finally:
         viewer.release()
 
 
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 def run(args: argparse.Namespace) -> int:
-    # the children live in their own process groups (so a terminal's Ctrl-C reaches only us and
-    # we stop them in order): a SIGTERM or SIGHUP to the demo must stop them too
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    try:
+    with raise_on_signals():  # a SIGTERM or SIGHUP to the demo stops its children too
         return _run(args)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -244,52 +188,59 @@ def _run(args: argparse.Namespace) -> int:
     control_ep = f"tcp://127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
     cmd_port, data_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
     trial = str(bundled_data_dir() / TRIAL)
-    chain = Chain(out / "logs")
-    summary: dict = {"expert": expert_facts, "seconds": seconds}
+    sup = Supervisor(out / "logs")
+    # a new file each run: sessions are never overwritten, and an earlier run's stays readable
+    session = out / f"session-{time.strftime('%Y%m%d-%H%M%S')}.session"
+    summary: dict = {"expert": expert_facts, "seconds": seconds, "session": str(session)}
     t_start = time.monotonic()
     interrupted = False
     try:
-        chain.start("engine", ["engine", "--expert", expert_name, "--frames", frames_ep,
-                               "--feedback", feedback_ep, "--control", control_ep])
+        sup.start(_spec("engine", ["engine", "--expert", expert_name, "--frames", frames_ep,
+                                   "--feedback", feedback_ep, "--control", control_ep], ready_s=ENGINE_READY_S))
+        sup.start(_spec("recorder", ["record", "-o", str(session), "--connect", feedback_ep]))
         # --wait: the replay begins when the driver connects, so the engine's calibration window
         # (placement, bone lengths: the first 0.5 s) is the trial's opening pose, not a random
         # moment mid-strike that would offset the whole stream
-        chain.start("simulator", ["simulate", "natnet", trial, "--loop", "--wait", "--host", "127.0.0.1",
-                                  "--command-port", str(cmd_port), "--data-port", str(data_port)])
-        chain.start("driver", ["drive", "natnet", "--server", "127.0.0.1", "--command-port", str(cmd_port),
-                               "--data-port", str(data_port), "--frames", frames_ep, "--commands", feedback_ep,
-                               "--performer", "p1"])
+        sup.start(_spec("simulator", ["simulate", "natnet", trial, "--loop", "--wait", "--host", "127.0.0.1",
+                                      "--command-port", str(cmd_port), "--data-port", str(data_port)]))
+        sup.start(_spec("driver", ["drive", "natnet", "--server", "127.0.0.1", "--command-port", str(cmd_port),
+                                   "--data-port", str(data_port), "--frames", frames_ep, "--commands", feedback_ep,
+                                   "--performer", "p1"]))
         if headless:
             from ..viewer.sources import ControlClient
 
-            control = ControlClient(control_ep, timeout_s=2.0)
+            control = None
             try:
+                with interrupts_held():  # a Ctrl-C mid-construction would leave its thread and socket behind
+                    control = ControlClient(control_ep, timeout_s=2.0)
                 control.send({"cmd": "set_sensitivity", "value": args.sensitivity})
-                collected = _collect(feedback_ep, seconds, chain)
+                collected = _collect(feedback_ep, seconds, sup)
             finally:
-                control.close()
+                if control is not None:
+                    control.close()
             last = collected.pop("_last")
             summary.update(collected)
             _snapshot(last, out / "snapshot.png", size, summary, args.sensitivity)
         else:
-            viewer = chain.start("viewer", ["view", "--feedback", feedback_ep, "--control", control_ep,
-                                            "--size", args.size, "--sensitivity", str(args.sensitivity)],
-                                 banner=False)
+            sup.start(_spec("viewer", ["view", "--feedback", feedback_ep, "--control", control_ep,
+                                       "--size", args.size, "--sensitivity", str(args.sensitivity)], ready=False))
             print("demo running: close the window or press Ctrl-C to stop", flush=True)
-            while viewer.proc.poll() is None and (seconds is None or time.monotonic() - t_start < seconds):
-                chain.check(ignore=("viewer",))
+            reason = None
+            while reason is None and (seconds is None or time.monotonic() - t_start < seconds):
+                reason = sup.poll()
                 time.sleep(0.2)
-            if viewer.proc.returncode not in (None, 0):
-                raise CoachLiveError(f"viewer exited with code {viewer.proc.returncode}: {viewer.tail()}")
+            if reason is not None and reason != "viewer ended":
+                raise CoachLiveError(reason)
     except KeyboardInterrupt:
         interrupted = True
         print("stopping (interrupted)", flush=True)
     finally:
-        summary["children"] = chain.stop()
+        summary["children"] = [{key: c[key] for key in ("name", "pid", "returncode")} for c in sup.stop()]
         summary["wall_s"] = time.monotonic() - t_start
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
         print("stopped:", ", ".join(f"{c['name']} ({c['returncode']})" for c in summary["children"]), flush=True)
+    _report(session, out / "report.html")   # the session file is complete: its recorder has stopped
     if interrupted:
         return 130
     if headless:
@@ -300,3 +251,17 @@ def _run(args: argparse.Namespace) -> int:
               f"latency p50 {lat['p50']:.1f} ms p99 {lat['p99']:.1f} ms; wrote {out / 'snapshot.png'} "
               f"and {out / 'summary.json'}", flush=True)
     return 0
+
+
+def _report(session: Path, out_html: Path) -> Path | None:
+    """``coach-live report`` of the run's session; a run too short for a report says why and
+    still succeeds (the snapshot and summary are there)."""
+    from ..report import write_report
+
+    try:
+        path = write_report(session, out_html)
+    except CoachLiveError as exc:
+        print(f"no report: {exc}", flush=True)
+        return None
+    print(f"report: {path}", flush=True)
+    return path

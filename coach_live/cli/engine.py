@@ -26,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stale-after", type=float, metavar="S",
                         help="drop (and count) feedback whose frame is older than S seconds when it would "
                              "be published (default 0.25; 0: publish every output)")
+    parser.add_argument("--capture-s", type=float, default=None, metavar="S",
+                        help="seconds of each performer's raw frames kept for capture_expert "
+                             "(default 120, at most 600; at most 64 MB per performer)")
     parser.add_argument("--no-mirror", action="store_true",
                         help="do not republish received frames on the output socket (implied by --connect-frames)")
 
@@ -43,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),
         client_keys=cfg.client_keys(), expert_dirs=[*cfg.expert_dirs, *args.expert_dir],
         stale_after_s=_stale_limit(args.stale_after),
+        capture_s=_capture_seconds(args.capture_s if args.capture_s is not None else cfg.capture_s),
         # behind a broker the frames are already where every subscriber is; mirroring would loop
         mirror_frames=not (args.no_mirror or args.connect_frames))
     eps = engine.endpoints()
@@ -50,6 +54,14 @@ def run(args: argparse.Namespace) -> int:
           f"control {eps['control']}", flush=True)
     engine.run(stop)
     return 0
+
+
+def _capture_seconds(value: float | None) -> float:
+    """``--capture-s`` / ``[engine] capture_s``: None is the engine's default; one out of
+    (0, 600] s is a one-line error."""
+    from ..engine.capture import CAPTURE_S, check_capture_seconds
+
+    return CAPTURE_S if value is None else check_capture_seconds(value, "--capture-s")
 
 
 def _stale_limit(value: float | None) -> float | None:

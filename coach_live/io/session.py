@@ -11,6 +11,12 @@ process loses at most the chunk being filled.  A reader stops at the first incom
 corrupt chunk and reports the tail as truncated: everything before it stays readable.
 Messages are stored exactly as they travelled (see :mod:`coach_live.wire`), so a replay
 republishes the very bytes that were recorded.
+
+A session may be split into *segments*: a recorder that is restarted (``coach-live session``
+supervises it) never reopens a file, it starts the next segment, ``NAME.2.session``,
+``NAME.3.session``, … beside ``NAME.session`` (:func:`next_segment`).  Opening ``NAME.session``
+reads all of its segments in order as one session (:func:`segments`); each segment is a
+complete session file of its own, in the same byte format.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Generator, Iterator
 
 import numpy as np
 
@@ -94,60 +100,119 @@ class SessionWriter:
         self.close()
 
 
+def segment_path(path: str | Path, number: int) -> Path:
+    """Segment ``number`` (1, 2, …) of the session ``path``: 1 is ``path`` itself, then
+    ``NAME.2.session``, ``NAME.3.session``, …"""
+    p = Path(path)
+    if number < 1:
+        raise ValueError(f"segment numbers start at 1, not {number}")
+    return p if number == 1 else p.with_name(f"{p.stem}.{number}{p.suffix}")
+
+
+def segments(path: str | Path) -> list[Path]:
+    """``path`` and the segments that follow it, in order, up to the first number missing."""
+    out = [Path(path)]
+    while (nxt := segment_path(path, len(out) + 1)).exists():
+        out.append(nxt)
+    return out
+
+
+def next_segment(path: str | Path) -> Path:
+    """The first segment of session ``path`` that does not exist yet: where a restarted recorder
+    writes, so that no file is ever reopened and ``path`` still reads as the whole session."""
+    number = 1
+    while segment_path(path, number).exists():
+        number += 1
+    return segment_path(path, number)
+
+
 @dataclass
 class SessionReader:
-    """Reads a session file: :attr:`meta`, then :meth:`records` in the order they were received.
+    """Reads a session: :attr:`meta`, then :meth:`records` in the order they were received,
+    through every segment (:attr:`segments`; the meta is the first segment's).
 
-    After a full pass, :attr:`truncated` says whether the file ended inside a chunk (a crash
-    while recording) and :attr:`ignored_bytes` how much of the tail was unreadable.
+    After a full pass, :attr:`truncated` says whether a segment ended inside a chunk (a crash
+    while recording; the records of the next segment still follow) and :attr:`ignored_bytes`
+    how much was unreadable, in all.  A later segment without a whole header (a recorder
+    killed before it wrote one) is truncation too: the session ends before it, its bytes are
+    ignored (only the first segment's header must be sound).
     """
 
     path: Path
     meta: dict = field(default_factory=dict)
     truncated: bool = False
     ignored_bytes: int = 0
-    _start: int = 0
+    #: the files read, in order: ``path`` and its further segments
+    segments: list[Path] = field(default_factory=list)
+    _starts: list[int] = field(default_factory=list)
+    _cut_bytes: int | None = None   # the size of the unreadable segment the session ends before
 
     @classmethod
     def open(cls, path: str | Path) -> "SessionReader":
         p = Path(path)
         if not p.exists():
             raise FormatError(f"session file '{p}' does not exist; check the path")
-        try:
-            with open_regular(p, max_bytes=None) as fh:  # read in chunks: no size limit
-                head = fh.read(_FILE_HEADER.size)
-                if len(head) < _FILE_HEADER.size or head[:8] != MAGIC:
-                    raise FormatError(f"'{p}' is not a coach_live session file (bad magic); "
-                                      "record one with 'coach-live record -o FILE.session'")
-                _, major, _minor, n = _FILE_HEADER.unpack(head)
-                if major != FORMAT_MAJOR:
-                    raise FormatError(f"session file '{p}' has format version {major}, this "
-                                      f"coach_live reads {FORMAT_MAJOR}.x; open it with the "
-                                      "coach_live version that wrote it")
-                meta = json.loads(fh.read(n))
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise FormatError(f"session file '{p}' has a corrupt header; it cannot be read") from None
-        return cls(path=p, meta=meta, _start=_FILE_HEADER.size + n)
+        files = segments(p)
+        heads, cut = [_read_header(p)], None
+        for later in files[1:]:
+            try:
+                heads.append(_read_header(later))
+            except _BadHeader:
+                cut = later.stat().st_size
+                break
+        return cls(path=p, meta=heads[0][0], segments=files[:len(heads)], _starts=[start for _, start in heads],
+                   _cut_bytes=cut)
 
     def records(self) -> Iterator[tuple[int, bytes]]:
-        """(receive time ns, message bytes) for every record of every complete chunk."""
-        with self.path.open("rb") as fh:
-            fh.seek(self._start)
-            while True:
-                at = fh.tell()
-                head = fh.read(_CHUNK.size)
-                if not head:
-                    self.truncated, self.ignored_bytes = False, 0
-                    return
-                if len(head) == _CHUNK.size:
-                    magic, length, count, crc = _CHUNK.unpack(head)
-                    payload = fh.read(length) if magic == CHUNK_MAGIC else b""
-                    if magic == CHUNK_MAGIC and len(payload) == length and zlib.crc32(payload) == crc:
-                        yield from _split_records(payload, count, self.path)
-                        continue
-                fh.seek(0, 2)
-                self.truncated, self.ignored_bytes = True, fh.tell() - at
-                return
+        """(receive time ns, message bytes) for every record of every complete chunk, segment by segment."""
+        truncated, ignored = self._cut_bytes is not None, self._cut_bytes or 0
+        for path, start in zip(self.segments, self._starts):
+            tail = yield from _segment_records(path, start)
+            truncated, ignored = truncated or tail > 0, ignored + tail
+        self.truncated, self.ignored_bytes = truncated, ignored
+
+
+class _BadHeader(FormatError):
+    """A session file's header is short, of another format or corrupt (not: of another version)."""
+
+
+def _read_header(p: Path) -> tuple[dict, int]:
+    """The metadata of session file ``p`` and where its first chunk begins."""
+    try:
+        with open_regular(p, max_bytes=None) as fh:  # read in chunks: no size limit
+            head = fh.read(_FILE_HEADER.size)
+            if len(head) < _FILE_HEADER.size or head[:8] != MAGIC:
+                raise _BadHeader(f"'{p}' is not a coach_live session file (bad magic); "
+                                  "record one with 'coach-live record -o FILE.session'")
+            _, major, _minor, n = _FILE_HEADER.unpack(head)
+            if major != FORMAT_MAJOR:
+                raise FormatError(f"session file '{p}' has format version {major}, this "
+                                  f"coach_live reads {FORMAT_MAJOR}.x; open it with the "
+                                  "coach_live version that wrote it")
+            meta = json.loads(fh.read(n))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise _BadHeader(f"session file '{p}' has a corrupt header; it cannot be read") from None
+    return meta, _FILE_HEADER.size + n
+
+
+def _segment_records(path: Path, start: int) -> Generator[tuple[int, bytes], None, int]:
+    """Yield the records of one session file's complete chunks from byte ``start``; return how
+    many bytes at its end were unreadable (0: it ended on a chunk boundary)."""
+    with path.open("rb") as fh:
+        fh.seek(start)
+        while True:
+            at = fh.tell()
+            head = fh.read(_CHUNK.size)
+            if not head:
+                return 0
+            if len(head) == _CHUNK.size:
+                magic, length, count, crc = _CHUNK.unpack(head)
+                payload = fh.read(length) if magic == CHUNK_MAGIC else b""
+                if magic == CHUNK_MAGIC and len(payload) == length and zlib.crc32(payload) == crc:
+                    yield from _split_records(payload, count, path)
+                    continue
+            fh.seek(0, 2)
+            return fh.tell() - at
 
 
 def _split_records(payload: bytes, count: int, path: Path) -> Iterator[tuple[int, bytes]]:

@@ -57,6 +57,21 @@ frames still on their way, and would restart a performer whose driver never reca
 file inside one of ``expert_dirs`` (``--expert-dir``, ``[engine] expert_dirs``).  Anything else
 gets one answer, :data:`NOT_ALLOWED`, whether or not the file exists, so the control socket does
 not tell which paths exist on the engine's machine.
+
+Capturing an expert live (``capture_expert``, docs/protocol.md): each performer's current stream
+segment is kept as a :class:`~coach_live.engine.capture.Take`, its raw frames as they arrived
+(before normalisation and placement) in a preallocated ring of ``capture_s`` seconds (default
+:data:`~coach_live.engine.capture.CAPTURE_S`, 120 s, at most 600 s; 7.7 MB per performer at
+120 Hz with 21 joints, 15 MB at 240 Hz, never more than 64 MB: a stream of many joints gets
+fewer frames, the ``capture_frames_held`` of its status: :class:`~coach_live.engine.capture.FrameRing`)
+and the repetition events its comparator published.  The buffer is kept apart from the
+comparison: a fault there is counted (``capture_errors``) and the feedback goes on.  Status
+carries the engine's ``settings`` (its EngineConfig), so that ``coach-live expert add
+--from-session`` builds a recorded repetition as this engine would have.  The command cuts a completed repetition (or a marked span)
+with :func:`~coach_live.engine.capture.cut_expert`, the function ``coach-live expert add
+--from-session`` uses on a recording, stores it like ``coach-live expert add`` and can load it for
+other performers through the ``load_expert`` path.  The cut and the build run on the engine's
+thread (tens of milliseconds for a few seconds of frames); frames wait in the socket meanwhile.
 """
 
 from __future__ import annotations
@@ -74,10 +89,11 @@ from typing import Any, Callable, Mapping, Sequence
 import zmq
 
 from .. import wire
+from ..engine.capture import CAPTURE_S, Take, check_capture_seconds, cut_expert, ring_capacity
 from ..engine.comparator import Comparator
 from ..engine.config import EngineConfig
 from ..engine.events import event_weights
-from ..engine.expert import Expert, check_name, resolve_expert, stored_path
+from ..engine.expert import Expert, check_name, resolve_expert, store, stored_path
 from ..engine.warmup import warm_up
 from ..errors import CoachLiveError, DecodeError
 from ..inertial.body import SEGMENTS
@@ -112,6 +128,7 @@ class _Performer:
     pid: str
     expert: str
     time: StreamTime
+    take: Take                #: the current segment's raw frames and repetition events (capture_expert)
     comparator: Comparator | None = None
     seq: SequenceTracker = field(default_factory=SequenceTracker)
     hello: dict = field(default_factory=dict)
@@ -123,6 +140,7 @@ class _Performer:
     clock_resets: int = 0     #: segments ended because time_s went back
     time_jumps: int = 0       #: segments ended because time_s jumped forward past the limit
     driver_restarts: int = 0  #: hellos with a new driver session
+    capture_errors: int = 0   #: frames the capture buffer could not keep (their feedback still went out)
     placement: str = ""       #: rigid placement of the current (or last) comparator
     noted: str = ""           #: the placement choice last announced in status
     stale: int = 0            #: outputs dropped because their frame was older than stale_after_s
@@ -137,7 +155,10 @@ class _Performer:
                 "lost": self.seq.lost, "late": self.seq.late, "seq_jumps": self.seq.jumps,
                 "errors": self.errors, "streams_ended": self.streams, "clock_resets": self.clock_resets,
                 "time_jumps": self.time_jumps, "driver_restarts": self.driver_restarts,
-                "placement": self.placement, "stale": self.stale, "warmup_ms": self.warmup_ms}
+                "placement": self.placement, "stale": self.stale, "warmup_ms": self.warmup_ms,
+                # what the capture buffer holds: frames asked for, and at most (its byte cap)
+                "capture_frames": self.take.frames.capacity, "capture_frames_held": self.take.frames.frames_held_max,
+                "capture_errors": self.capture_errors}
 
 
 class EngineProcess:
@@ -150,8 +171,10 @@ class EngineProcess:
                  server_keys: CurveKeys | None = None, client_keys: CurveKeys | None = None,
                  mirror_frames: bool = True, status_period_s: float = 1.0,
                  placements: Mapping[str, str] | None = None, limits: EngineLimits | None = None,
-                 expert_dirs: Sequence[str | Path] = (), stale_after_s: float | None = STALE_AFTER_S) -> None:
+                 expert_dirs: Sequence[str | Path] = (), stale_after_s: float | None = STALE_AFTER_S,
+                 capture_s: float = CAPTURE_S) -> None:
         self.default_expert = expert
+        self.capture_s = check_capture_seconds(capture_s)
         #: folders ``load_expert`` may read files from (resolved: a symlink out of one is refused)
         self.expert_dirs = tuple(Path(d).resolve() for d in expert_dirs)
         if stale_after_s is not None and not 0 < stale_after_s < math.inf:
@@ -205,6 +228,7 @@ class EngineProcess:
             "set_extremum_threshold": lambda req: self._cmd_set(req, "extremum_threshold_s", float),
             "set_joint": self._cmd_set_joint,
             "reset_repetition": self._cmd_reset_repetition,
+            "capture_expert": self._cmd_capture_expert,
             "reset_heading": lambda req: self._cmd_driver(req, "reset_heading"),
             "recalibrate": lambda req: self._cmd_driver(req, "recalibrate"),
         }
@@ -243,7 +267,7 @@ class EngineProcess:
                 self.last_error = self._refusal(pid)
                 return None
             perf = self.performers[pid] = _Performer(pid, spec, StreamTime(
-                self.limits.clock_back_tolerance_s, self.limits.max_time_gap_s))
+                self.limits.clock_back_tolerance_s, self.limits.max_time_gap_s), Take(ring_capacity(self.capture_s)))
         return perf
 
     def _refusal(self, pid: str) -> str:
@@ -324,6 +348,7 @@ class EngineProcess:
                 sent.append(fb.capture_ns)
             for ev in fb.events:  # a repetition's start, end and score are news however late
                 self.pub.send_event(ev)
+                perf.take.note(ev)
         perf.feedback += len(sent)
         self.feedback_rate.tick(len(sent))
         if warmup:
@@ -405,6 +430,13 @@ class EngineProcess:
             self._finish(perf)
             self._new_segment(perf)
         perf.frames += 1
+        try:  # the capture buffer on its own: a fault there costs a capture, never the feedback
+            if perf.comparator is None:  # a new segment: the take starts again with it
+                perf.take.begin(ring_capacity(self.capture_s, perf.hello.get("rate_hz")))
+            perf.take.frames.push(msg.body)
+        except Exception as exc:  # noqa: BLE001 - counted and reported, the session goes on
+            perf.capture_errors += 1
+            self.last_error = f"capture buffer of performer '{perf.pid}': {type(exc).__name__}: {exc}"
         try:
             outputs = self._comparator(perf, msg.body).update(msg.body)
         except Exception as exc:  # noqa: BLE001 - counted and reported, the session goes on
@@ -423,7 +455,8 @@ class EngineProcess:
         ``set_event_weights`` {value: 4×4 type weights, rows/columns V, P, S, E, performer?};
         ``set_extremum_threshold`` {value (s), performer?}; ``set_joint`` {joint, enabled,
         performer?}; ``reset_repetition`` {performer?}; ``reset_heading`` {segments?,
-        performer?} and ``recalibrate`` {performer?}, forwarded to the performers' drivers.
+        performer?} and ``recalibrate`` {performer?}, forwarded to the performers' drivers;
+        ``capture_expert`` {performer, name, rep? | start_s, end_s, overwrite?, load?}.
         """
         cmd = request.get("cmd") if isinstance(request, dict) else None
         handler = self._commands.get(cmd) if isinstance(cmd, str) else None
@@ -530,6 +563,52 @@ class EngineProcess:
                 done.append(perf.pid)
         return {"reset": done}
 
+    def _cmd_capture_expert(self, req: dict) -> dict:
+        """Store repetition ``rep`` (-1, the default: the last completed) of ``performer``'s
+        current segment, or its span ``start_s``..``end_s`` (s, on the feedback's clock), as
+        stored expert ``name`` (``overwrite`` replaces one); ``load`` (performer ids, or "all")
+        then loads it as ``load_expert`` does: those performers restart with it."""
+        pid, name = req.get("performer"), check_name(req.get("name"))
+        perf = self.performers.get(pid) if isinstance(pid, str) else None
+        if perf is None:
+            raise CoachLiveError(f"no performer {pid!r} streams to this engine; name one of "
+                                 f"{', '.join(self.performers) or 'none yet'} as 'performer'")
+        overwrite, load = req.get("overwrite", False), req.get("load", [])
+        if not isinstance(overwrite, bool):
+            raise ValueError(f"'overwrite' must be true or false, not {overwrite!r:.40}")
+        if load != "all" and not (isinstance(load, list) and all(isinstance(p, str) for p in load)):
+            raise ValueError(f"'load' must be a list of performer ids or \"all\", not {load!r:.60}")
+        unknown = [p for p in (load if isinstance(load, list) else []) if p not in self.performers
+                   and p not in self.mapping]
+        if unknown:
+            raise CoachLiveError(f"cannot load the new expert for {', '.join(map(repr, unknown))}: no such performer "
+                                 f"streams or is in the session config; known: "
+                                 f"{', '.join(dict.fromkeys([*self.performers, *self.mapping])) or 'none'}")
+        if not overwrite and stored_path(name).exists():
+            raise CoachLiveError(f"an expert named '{name}' already exists; choose another name or send "
+                                 '"overwrite": true')
+        span = None
+        if "start_s" in req or "end_s" in req:
+            if not ("start_s" in req and "end_s" in req):
+                raise ValueError("a marked span needs both start_s and end_s (s, as the feedback's time_s)")
+            span = (float(req["start_s"]), float(req["end_s"]))
+        rep = req.get("rep", -1)
+        if not isinstance(rep, int) or isinstance(rep, bool) or rep < -1:
+            raise ValueError(f"'rep' must be a repetition id (0, 1, ...) or -1 for the last, not {rep!r:.40}")
+        cut = cut_expert(perf.take, name, rep=rep, span=span, config=self.config,
+                         source=f"live capture of performer '{pid}'", streaming=perf.comparator is not None)
+        path = store(cut.expert, overwrite=overwrite)
+        self._experts.pop(name, None)  # an expert it replaces is not served again
+        if load == "all":
+            self._cmd_load_expert({"expert": name})      # every performer, and the default for new ones
+            load = list(self.performers)
+        else:
+            for target in load:
+                self._cmd_load_expert({"expert": name, "performer": target})
+        return {"expert": name, "path": str(path), "frames": cut.expert.source.n_frames,
+                "rate_hz": cut.expert.rate_hz, "start_s": cut.start_s, "end_s": cut.end_s,
+                "rep": cut.rep_id, "loaded": load}
+
     def _cmd_driver(self, req: dict, op: str) -> dict:
         """Forward driver command ``op`` (its arguments from ``req``) to the drivers of the target
         performers, as ``command/<id>`` on the output socket.
@@ -608,6 +687,8 @@ class EngineProcess:
                 **{key: sum(getattr(p, key) for p in self.performers.values())
                    for key in (CLOCK_RESET, TIME_JUMP, "driver_restarts")},
                 "control_errors": self.control_errors, "last_error": self.last_error,
+                # the settings experts are built with (capture_expert; expert add --from-session reads them)
+                "settings": (self.config or EngineConfig()).to_dict(),
                 "performers": perfs}
 
     def run(self, stop: threading.Event) -> None:

@@ -13,6 +13,7 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     [engine]
     expert = "DJ1"              # default expert for performers not listed below
     expert_dirs = ["experts"]   # optional: folders load_expert may read (relative to this file)
+    capture_s = 120             # optional: seconds of raw frames kept per performer for capture_expert
     [engine.settings]           # any EngineConfig field
     sensitivity_m = 0.03
     [engine.limits]             # optional; runtime.limits.EngineLimits (defaults shown)
@@ -29,8 +30,41 @@ and the engine's choice for inertial learners (an inertial suit does not measure
 is in the room, so the engine places each of its frames: ``per_frame``).  A performer table needs
 ``expert``, ``placement`` or both.
 
-Keys are strict: a misspelt key is an error naming the closest valid one.  Command-line flags
-override the file.
+The processes of a whole session (``coach-live session CONFIG.toml`` starts and supervises
+them; docs/session.md)::
+
+    [broker]                    # optional: an XSUB/XPUB proxy every process meets at
+    enabled = true              # ([endpoints] broker_frontend / broker_backend)
+    [recorder]                  # optional: record every message of the session
+    output = "takes/lab-{time}.session"   # relative to this file; {time} = the start, 20261221-093000
+    [viewer]                    # optional
+    mode = "window"             # or "headless" (no window: one snapshot after at_s seconds)
+    snapshot = "snap.png"       # headless only; relative to this file
+    at_s = 5.0
+    args = ["--level", "segment"]   # more 'coach-live view' options
+    [[drivers]]                 # one per device (or performer)
+    kind = "natnet"             # a driver name: coach-live drive KIND
+    performer = "p1"
+    args = ["--server", "192.168.1.20"]   # the driver's own options (address, ports, suit, ...)
+    required = true             # default: when it fails for good, the whole session stops
+    [drivers.simulator]         # optional: start this simulator before the driver
+    kind = "natnet"             # default: the driver's kind
+    recording = "../../data/cmu_02_05.c3d"   # relative to this file
+    args = ["--loop"]
+    [[replays]]                 # optional: republish a recorded session (coach-live replay)
+    session = "take1.session"   # relative to this file; a motion file plays as ``performer``
+    performer = "p2"
+    speed = 1.0
+    loop = true
+    required = true
+
+The ``[engine]`` table is the one engine process (:attr:`SessionConfig.engines` lists it, serving
+every performer).  Sharding performers across engine processes (issue 13) will add an
+``[[engines]]`` list whose entries take ``[engine]``'s keys plus ``performers = [...]``; a
+config with ``[engine]`` keeps meaning one engine for all.
+
+Keys are strict: a misspelt key is an error naming the closest valid one.  Paths are relative
+to the config file.  Command-line flags override the file.
 """
 
 from __future__ import annotations
@@ -52,10 +86,63 @@ if TYPE_CHECKING:  # the engine is imported only when a config asks for it
 #: Rigid placements a performer may pin (``EngineConfig.placement``).
 PLACEMENTS = ("repetition", "once", "per_frame", "none")
 
+#: ``[viewer] mode`` values.
+VIEWER_MODES = ("window", "headless")
+
 DEFAULT_ENDPOINTS: dict[str, str] = {
     "frames": FRAMES_ENDPOINT, "feedback": FEEDBACK_ENDPOINT, "control": CONTROL_ENDPOINT,
     "broker_frontend": BROKER_FRONTEND, "broker_backend": BROKER_BACKEND,
 }
+
+
+@dataclass
+class SimulatorSpec:
+    """``[drivers.simulator]``: a device simulator started before its driver."""
+
+    kind: str
+    recording: Path
+    args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class DriverSpec:
+    """One ``[[drivers]]`` entry: ``coach-live drive KIND ARGS --performer ID``."""
+
+    kind: str
+    performer: str
+    args: list[str] = field(default_factory=list)
+    required: bool = True
+    simulator: SimulatorSpec | None = None
+
+
+@dataclass
+class ReplaySpec:
+    """One ``[[replays]]`` entry: ``coach-live replay SESSION`` standing in for live drivers."""
+
+    session: Path
+    performer: str = "p1"
+    speed: float = 1.0
+    loop: bool = True
+    required: bool = True
+
+
+@dataclass
+class ViewerSpec:
+    """``[viewer]``: a window, or a headless viewer that leaves one snapshot."""
+
+    mode: str = "window"
+    snapshot: Path | None = None
+    at_s: float = 5.0
+    args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class EngineSpec:
+    """One engine process.  Today a session has exactly one, from ``[engine]``, serving every
+    performer (``performers`` None); a later ``[[engines]]`` list gives each its own performers."""
+
+    name: str = "engine"
+    performers: list[str] | None = None
 
 
 @dataclass
@@ -76,6 +163,17 @@ class SessionConfig:
     engine_limits: EngineLimits = field(default_factory=EngineLimits)
     #: ``[engine] expert_dirs``: folders whose files the control command ``load_expert`` may read
     expert_dirs: list[Path] = field(default_factory=list)
+    #: ``[engine] capture_s``: seconds of each performer's raw frames kept for ``capture_expert``
+    capture_s: float | None = None
+    #: the engine processes (one, from ``[engine]``)
+    engines: list[EngineSpec] = field(default_factory=lambda: [EngineSpec()])
+    #: ``[broker] enabled``
+    broker: bool = False
+    drivers: list[DriverSpec] = field(default_factory=list)
+    replays: list[ReplaySpec] = field(default_factory=list)
+    #: ``[recorder] output`` (may hold ``{time}``), or None: nothing is recorded
+    recording: Path | None = None
+    viewer: ViewerSpec | None = None
 
     def server_keys(self) -> CurveKeys | None:
         """Keys for the binding side, or None when the config names no key folder."""
@@ -108,11 +206,15 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     p = Path(path)
     doc = load_toml(p)
     where = f"session config '{p}'"
-    check_keys(doc, {"name", "description", "endpoints", "security", "engine", "performers"}, where)
+    check_keys(doc, {"name", "description", "endpoints", "security", "engine", "performers", "broker",
+                     "recorder", "viewer", "drivers", "replays"}, where)
     cfg = SessionConfig(path=p, name=str(doc.get("name", "")))
-    for table in ("endpoints", "security", "engine", "performers"):
+    for table in ("endpoints", "security", "engine", "performers", "broker", "recorder", "viewer"):
         if table in doc and not isinstance(doc[table], dict):
             raise ConfigError(f"'{table}' in {where} must be a table ([{table}])")
+    for table in ("drivers", "replays"):
+        if table in doc and not (isinstance(doc[table], list) and all(isinstance(t, dict) for t in doc[table])):
+            raise ConfigError(f"'{table}' in {where} must be a list of tables ([[{table}]])")
     eps = doc.get("endpoints", {})
     check_keys(eps, set(DEFAULT_ENDPOINTS), f"[endpoints] of {where}")
     for key in eps:
@@ -125,7 +227,15 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     if "client" in sec:
         cfg.client = _str(sec, "client", f"[security] of {where}")
     eng = doc.get("engine", {})
-    check_keys(eng, {"expert", "expert_dirs", "settings", "limits"}, f"[engine] of {where}")
+    check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s"}, f"[engine] of {where}")
+    if "capture_s" in eng:
+        from ..engine.capture import MAX_CAPTURE_S   # only a config that sets it pays the import
+
+        cap = eng["capture_s"]
+        if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 < cap <= MAX_CAPTURE_S:
+            raise ConfigError(f"'capture_s' in [engine] of {where} must be a positive number of seconds "
+                              f"up to {MAX_CAPTURE_S:g}, not {cap!r}")
+        cfg.capture_s = float(cap)
     if "expert_dirs" in eng:
         dirs = eng["expert_dirs"]
         if not isinstance(dirs, list) or not all(isinstance(d, str) and d for d in dirs):
@@ -157,7 +267,103 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
                 raise ConfigError(f"placement {placement!r} in {w} is unknown; "
                                   f"use one of {', '.join(PLACEMENTS)}")
             cfg.placements[pid] = placement
+    _processes(doc, cfg, p, where)
     return cfg
+
+
+def _processes(doc: dict, cfg: SessionConfig, p: Path, where: str) -> None:
+    """The ``[broker]``, ``[recorder]``, ``[viewer]``, ``[[drivers]]`` and ``[[replays]]`` tables."""
+    broker = doc.get("broker", {})
+    check_keys(broker, {"enabled"}, f"[broker] of {where}")
+    cfg.broker = _bool(broker, "enabled", f"[broker] of {where}", "broker" in doc)
+    rec = doc.get("recorder")
+    if rec is not None:
+        w = f"[recorder] of {where}"
+        check_keys(rec, {"enabled", "output"}, w)
+        if "output" not in rec:
+            raise ConfigError(f"{w} has no 'output'; add output = \"NAME.session\" (relative to the config)")
+        if _bool(rec, "enabled", w, True):
+            cfg.recording = _path(_str(rec, "output", w), p)
+    view = doc.get("viewer")
+    if view is not None:
+        w = f"[viewer] of {where}"
+        check_keys(view, {"enabled", "mode", "snapshot", "at_s", "args"}, w)
+        spec = ViewerSpec(mode=_str(view, "mode", w) if "mode" in view else "window", args=_args(view, w))
+        if spec.mode not in VIEWER_MODES:
+            raise ConfigError(f"mode {spec.mode!r} in {w} is unknown; use one of {', '.join(VIEWER_MODES)}")
+        if spec.mode == "headless":
+            if "snapshot" not in view:
+                raise ConfigError(f"{w}: a headless viewer needs snapshot = \"FILE.png\"")
+            spec.snapshot = _path(_str(view, "snapshot", w), p)
+        if "at_s" in view:
+            spec.at_s = _number(view, "at_s", w)
+        if _bool(view, "enabled", w, True):
+            cfg.viewer = spec
+    performers: list[str] = []
+    for k, table in enumerate(doc.get("drivers", [])):
+        w = f"[[drivers]] entry {k + 1} of {where}"
+        check_keys(table, {"kind", "performer", "args", "required", "simulator"}, w)
+        for key in ("kind", "performer"):
+            if key not in table:
+                raise ConfigError(f"{w} has no '{key}'; add {key} = \"...\"")
+        drv = DriverSpec(kind=_str(table, "kind", w), performer=_str(table, "performer", w),
+                         args=_args(table, w), required=_bool(table, "required", w, True))
+        if "simulator" in table:
+            sim, ws = table["simulator"], f"[drivers.simulator] of {w}"
+            if not isinstance(sim, dict):
+                raise ConfigError(f"'simulator' in {w} must be a table ([drivers.simulator])")
+            check_keys(sim, {"kind", "recording", "args"}, ws)
+            if "recording" not in sim:
+                raise ConfigError(f"{ws} has no 'recording'; add recording = \"FILE\" (relative to the config)")
+            drv.simulator = SimulatorSpec(kind=_str(sim, "kind", ws) if "kind" in sim else drv.kind,
+                                          recording=_path(_str(sim, "recording", ws), p), args=_args(sim, ws))
+        performers.append(drv.performer)
+        cfg.drivers.append(drv)
+    for k, table in enumerate(doc.get("replays", [])):
+        w = f"[[replays]] entry {k + 1} of {where}"
+        check_keys(table, {"session", "performer", "speed", "loop", "required"}, w)
+        if "session" not in table:
+            raise ConfigError(f"{w} has no 'session'; add session = \"FILE.session\" (relative to the config)")
+        rep = ReplaySpec(session=_path(_str(table, "session", w), p), loop=_bool(table, "loop", w, True),
+                         required=_bool(table, "required", w, True))
+        if "performer" in table:
+            rep.performer = _str(table, "performer", w)
+        if "speed" in table:
+            rep.speed = _number(table, "speed", w)
+        performers.append(rep.performer)
+        cfg.replays.append(rep)
+    twice = sorted({pid for pid in performers if performers.count(pid) > 1})
+    if twice:
+        raise ConfigError(f"performer {', '.join(twice)} is given to more than one driver or replay in {where}; "
+                          "give each its own performer id")
+
+
+def _path(text: str, config_path: Path) -> Path:
+    """A path from the config: ``~`` expanded, relative ones relative to the config file."""
+    path = Path(text).expanduser()
+    return path if path.is_absolute() else config_path.parent / path
+
+
+def _bool(table: dict, key: str, where: str, default: bool) -> bool:
+    value = table.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"'{key}' in {where} must be true or false, not {value!r}")
+    return value
+
+
+def _number(table: dict, key: str, where: str) -> float:
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
+        raise ConfigError(f"'{key}' in {where} must be a number >= 0, not {value!r}")
+    return float(value)
+
+
+def _args(table: dict, where: str) -> list[str]:
+    """``args``: more command-line options, a list of strings (absent: none)."""
+    value = table.get("args", [])
+    if not isinstance(value, list) or not all(isinstance(a, str) for a in value):
+        raise ConfigError(f"'args' in {where} must be a list of strings, e.g. [\"--loop\"], not {value!r}")
+    return list(value)
 
 
 def _resolve(spec: str, config_path: Path) -> str:

@@ -28,7 +28,7 @@ def test_click_slider_and_keys_in_a_real_window():
 
 
 def test_demo_with_a_window_starts_the_viewer_and_stops_everything(tmp_path):
-    """``coach-live demo`` on a display: four children, the viewer among them, all gone after."""
+    """``coach-live demo`` on a display: five children, the viewer among them, all gone after."""
     if shutil.which("xvfb-run") is None:
         pytest.skip("xvfb-run not found (Debian package 'xvfb'); the window path cannot be tested here")
     import json
@@ -44,7 +44,7 @@ def test_demo_with_a_window_starts_the_viewer_and_stops_everything(tmp_path):
     assert proc.returncode == 0, out
     assert "viewer running" in out and "close the window or press Ctrl-C" in out, out
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert [c["name"] for c in summary["children"]] == ["engine", "simulator", "driver", "viewer"]
+    assert [c["name"] for c in summary["children"]] == ["engine", "recorder", "simulator", "driver", "viewer"]
     for c in summary["children"]:
         assert c["returncode"] is not None
         assert not psutil.pid_exists(c["pid"]) or psutil.Process(c["pid"]).status() == psutil.STATUS_ZOMBIE
