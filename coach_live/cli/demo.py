@@ -152,7 +152,7 @@ def _snapshot(fb, path: Path, size: tuple[int, int], summary: dict, sensitivity:
         lat = summary["latency_ms"]["p50"]
         info = HudInfo(latency_ms=lat if lat is not None else float("nan"), fps=float("nan"),
                        connection="" if fb is not None else "no feedback arrived")
-        # the HUD's score line: the finished repetitions' scores, the last one first among them
+        # the HUD's score line: the finished repetitions' scores, oldest first (it shows the last five)
         info.rep_scores = [(r["rep_id"], r["score"]) for r in summary["repetitions"]]
         info.last_rep = info.rep_scores[-1] if info.rep_scores else None
         if fb is not None:
