@@ -106,7 +106,9 @@ def _alive(endpoint: str) -> bool:
 
 def test_replay_through_engine_equals_offline_compare(lab, tmp_path):
     offline = _offline(lab["expert1"], lab["learner1"])
-    engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
+    # every output published (--stale-after 0): at 4x on a loaded machine the engine would rightly drop
+    # late feedback as stale, and this test pins live == offline, not the staleness rule
+    engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]), "--stale-after", "0")
     viewer = Subscriber(eps["feedback"], ("feedback/", "status/"))
     stalled = Subscriber(eps["feedback"], ("",), hwm=1)  # a consumer that stops reading
     replay = None

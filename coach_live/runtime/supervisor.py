@@ -44,8 +44,9 @@ from ..errors import CoachLiveError
 
 #: Child states, as the status table shows them.
 STARTING, READY, RESTARTING, FAILED, STOPPED = "starting", "ready", "restarting", "failed", "stopped"
-#: Seconds a child has to print its ready line.
-READY_S = 20.0
+#: Seconds a child has to print its ready line (a simulator synthesising a suit's sensors from a
+#: recording took over 20 s on a loaded 2-core VM before it opened its ports).
+READY_S = 60.0
 #: Seconds the engine may take to be ready: it loads (or builds) every expert and, on a machine's
 #: first run, compiles the per-frame kernels (about 8 s on an idle 2-core VM, far more under load).
 ENGINE_READY_S = 90.0
