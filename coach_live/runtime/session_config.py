@@ -74,7 +74,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..config import check_keys, load_toml
-from ..errors import ConfigError
+from ..errors import CoachLiveError, ConfigError
 from .bus import (BROKER_BACKEND, BROKER_FRONTEND, CONTROL_ENDPOINT, FEEDBACK_ENDPOINT,
                   FRAMES_ENDPOINT)
 from .limits import EngineLimits
@@ -229,13 +229,15 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     eng = doc.get("engine", {})
     check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s"}, f"[engine] of {where}")
     if "capture_s" in eng:
-        from ..engine.capture import MAX_CAPTURE_S   # only a config that sets it pays the import
+        # the engine's own check (only a config that sets it pays the import), worded for the config
+        from ..engine.capture import MAX_CAPTURE_S, check_capture_seconds
 
         cap = eng["capture_s"]
-        if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 < cap <= MAX_CAPTURE_S:
+        try:
+            cfg.capture_s = check_capture_seconds(cap)
+        except CoachLiveError:
             raise ConfigError(f"'capture_s' in [engine] of {where} must be a positive number of seconds "
-                              f"up to {MAX_CAPTURE_S:g}, not {cap!r}")
-        cfg.capture_s = float(cap)
+                              f"up to {MAX_CAPTURE_S:g}, not {cap!r}") from None
     if "expert_dirs" in eng:
         dirs = eng["expert_dirs"]
         if not isinstance(dirs, list) or not all(isinstance(d, str) and d for d in dirs):
