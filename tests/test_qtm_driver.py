@@ -157,7 +157,13 @@ def test_a_restarted_simulator_is_reconnected_and_time_goes_on(dribble):
     try:
         before = _collect(driver, 10)
         server.close()
-        _wait(lambda: not driver.read(0.05) and not driver.client.connected, "the driver notices the closed server")
+
+        def closed() -> bool:  # frames still buffered when the server went are the run's too
+            got = driver.read(0.05)
+            before.extend(got)
+            return not got and not driver.client.connected
+
+        _wait(closed, "the driver notices the closed server")
         server = QtmServer(rec, port=port, loop=True).start()
         after = _collect(driver, 10)
         assert driver.stats.reconnects == 1

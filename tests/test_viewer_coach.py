@@ -237,10 +237,11 @@ def test_fit_keeps_every_body_and_arrow_in_its_panel_and_is_stable_per_repetitio
 
 def test_fit_fills_a_stacked_wide_panel_and_keeps_a_drop_jump_inside(make_viewer):
     """The issue's numbers: a squatting learner at its bottom was 0.40 of a 1280 x 340 panel;
-    now, stacked with the HUD's bands kept clear, at least 0.41 at the bottom of its first squat
-    (the learner's lowest pelvis; measured 0.42: within a repetition the box only grows, so
-    the bottom is drawn at the standing scale) and 0.58 standing (measured 0.60; 0.56 before),
-    and the drop jump's take-off and landing stay inside."""
+    now, stacked, at least 0.47 at the bottom of its first squat (the learner's lowest pelvis;
+    measured 0.51: within a repetition the box only grows, so the bottom is drawn at the
+    standing scale; 0.42 while every HUD item across the panel's width took its band, before
+    only those over the bodies' column counted) and 0.58 standing (measured 0.60), and the drop
+    jump's take-off and landing stay inside."""
     _, clip, fbs = squat_pair()
     v = make_viewer((1280, 720), clip)
     v.state.layout = "stacked"
@@ -254,7 +255,7 @@ def test_fit_fills_a_stacked_wide_panel_and_keeps_a_drop_jump_inside(make_viewer
         lb = next(b["bbox"] for b in desc["bodies"] if b["role"] == "learner")
         assert _inside(lb, rect)
         fill[fb.time_s] = (lb[3] - lb[1]) / rect[3]
-    assert fill[bottom.time_s] >= 0.41, fill[bottom.time_s]
+    assert fill[bottom.time_s] >= 0.47, fill[bottom.time_s]
     assert fill[played[1].time_s] >= 0.58, fill                # standing, before the first squat
     _, dj_clip, dj = _pair(str(shared_file(SQUATS.format("DJ1"))), str(shared_file(SQUATS.format("DJAsym1"))))
     w = make_viewer(SMALL, dj_clip)
@@ -262,6 +263,26 @@ def test_fit_fills_a_stacked_wide_panel_and_keeps_a_drop_jump_inside(make_viewer
         rects = {p["name"]: p["rect"] for p in desc["panels"]}
         for b in desc["bodies"]:
             assert _inside(b["bbox"], rects[b["panel"]]), (fb.time_s, b)
+
+
+def test_free_region_counts_only_the_items_over_the_bodies_column_by_hand():
+    """A 1280 x 340 view with the score at its top left (0, 0, 300, 40), the legend at its
+    bottom left (0, 300, 500, 20): every item across the width takes its band, 40 + 4 px at the
+    top and 340 − 300 + 4 = 44 px at the bottom, y in NDC from −1 + 2·44/340 to 1 − 2·44/340.
+    A narrow body (width / height 0.3) is at most 0.3 · 1.15 · 340 / 2 + 12 ≈ 71 px either side
+    of x = 640: neither item is over that column, so the whole height is free; a directive
+    centred at the top (540, 0, 200, 30) is, and takes 34 px.  A wide box (3.0) spans the panel
+    at any free height above the banded one (252 px), so both bands stay."""
+    from coach_live.viewer.renderer import Renderer
+
+    vp = (0, 0, 1280, 340)
+    score, legend, directive = (0, 0, 300, 40), (0, 300, 500, 20), (540, 0, 200, 30)
+    banded = (-1.0, 1.0, -1.0 + 2 * 44 / 340, 1.0 - 2 * 44 / 340)
+    assert np.allclose(Renderer.free_region(vp, [score, legend]), banded)
+    assert np.allclose(Renderer.free_region(vp, [score, legend], 0.3), (-1.0, 1.0, -1.0, 1.0), atol=2 * 1.0 / 340)
+    top = Renderer.free_region(vp, [score, legend, directive], 0.3)
+    assert np.allclose(top, (-1.0, 1.0, -1.0, 1.0 - 2 * 34 / 340), atol=2 * 1.0 / 340)
+    assert np.allclose(Renderer.free_region(vp, [score, legend], 3.0), banded)
 
 
 # ----------------------------------------------------------------------------- views
@@ -303,6 +324,29 @@ def test_live_without_a_clip_the_first_squat_is_seen_from_the_side():
         s = et.scene(fb, state, HudInfo(), None, recent)
         seen.append(chooser.angles("auto", s.expert.joints, s.expert_motion, s.expert.centres, s.motion_key)[0])
     assert set(seen) == {"auto", "side"} and seen[-1] == "side", sorted(set(seen))
+
+
+def test_an_undetermined_plane_is_looked_for_every_retry_frames_not_every_frame():
+    """Live, an expert standing still gives no plane; reading its remembered poses (seconds of
+    them) each frame cost the viewer about a millisecond per frame, so it is tried on the first
+    frame and then once per RETRY_FRAMES frames: 3 tries in 3 · RETRY_FRAMES frames; a new key
+    (repetition) tries at once."""
+    from coach_live.viewer.framing import RETRY_FRAMES, ViewChooser
+
+    joints, pose = real_pose()
+    tries = []
+    still = np.repeat(np.asarray(pose, dtype=np.float64)[None], 40, axis=0)
+
+    def motion():
+        tries.append(1)
+        return still
+
+    chooser = ViewChooser()
+    for _ in range(3 * RETRY_FRAMES):
+        assert chooser.angles("auto", tuple(joints), motion, pose, ("recent", "p1", 0))[0] == "auto"
+    assert len(tries) == 3
+    chooser.angles("auto", tuple(joints), motion, pose, ("recent", "p1", 1))
+    assert len(tries) == 4
 
 
 def test_a_plane_of_motion_only_when_the_motion_determines_it():

@@ -15,8 +15,8 @@ view in which the swing arc reads as an arc.  A plane of motion that is nearly h
 slightly above (:data:`VIEW_PITCH`).  A plane is taken only when the motion determines it: its
 largest variance at least :data:`PLANE_MIN_VAR` (a few near-still frames are noise) and its
 smallest at most :data:`PLANE_FLATNESS` of the middle one (a flat plane, not a blob); live,
-without the expert's clip, the view is chosen again each frame until it is (until then, the
-classic quarter view).
+without the expert's clip, the view is chosen again every :data:`RETRY_FRAMES` frames until it
+is (until then, the classic quarter view).
 
 *Fit to panel.*  Each frame, every sphere of a view's bodies and every arrow end, with its
 radius, is expressed in the camera's right / up / toward-viewer axes relative to an anchor (the
@@ -55,6 +55,9 @@ SHRINK_TAU_S = 0.35
 ANCHOR_TAU_S = 0.25
 #: The fewest expert frames the plane of motion is estimated from.
 MIN_MOTION_FRAMES = 20
+#: While the plane is not determined (live, no clip), it is looked for again after this many frames:
+#: each try reads every remembered expert pose (seconds of them), too much for every frame.
+RETRY_FRAMES = 15
 #: The plane of motion is determined only when its largest variance is this or more (m²: (3 cm)²) ...
 PLANE_MIN_VAR = 0.03 ** 2
 #: ... and its smallest variance at most this fraction of the middle one.
@@ -138,13 +141,14 @@ def principal_view(joints: tuple[str, ...], poses: np.ndarray) -> tuple[str, flo
 
 class ViewChooser:
     """The camera angles for ``camera.view`` on a scene.  The expert motion they come from is
-    asked for (``motion()``) only when its ``key`` changes, and for ``auto`` again while its
+    asked for (``motion()``) only when its ``key`` changes, and for ``auto`` every :data:`RETRY_FRAMES` frames while its
     plane is not determined; once it is, the view stays for the key, so it never drifts."""
 
     def __init__(self) -> None:
         self._key: object = None
         self._auto: tuple[str, float, float] | None = None
         self._facing: tuple[np.ndarray, np.ndarray] | None = None
+        self._wait = 0  # frames until the plane is looked for again
 
     def angles(self, view: str, joints: tuple[str, ...], motion: Callable[[], np.ndarray | None] | None,
                pose: np.ndarray, key: object) -> tuple[str, float, float] | None:
@@ -154,7 +158,7 @@ class ViewChooser:
         if view == "free":
             return None
         if key != self._key:
-            self._key, self._auto, self._facing = key, None, None
+            self._key, self._auto, self._facing, self._wait = key, None, None, 0
         if view != "auto":
             if self._facing is not None:
                 return (view, *preset_angles(view, *self._facing))
@@ -164,8 +168,12 @@ class ViewChooser:
             self._facing = facing(joints, poses)
             return (view, *preset_angles(view, *self._facing))
         if self._auto is None and motion is not None:
-            poses = motion()
-            self._auto = principal_view(joints, poses) if poses is not None else None
+            if self._wait > 0:
+                self._wait -= 1
+            else:
+                poses = motion()
+                self._auto = principal_view(joints, poses) if poses is not None else None
+                self._wait = RETRY_FRAMES - 1
         if self._auto is not None:
             return self._auto
         forward, left = facing(joints, pose)  # unknown plane: the classic front-right quarter view

@@ -13,23 +13,40 @@ from __future__ import annotations
 import numpy as np
 
 
-def sphere_mesh(rings: int = 10, segments: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """Unit sphere as (vertices (N, 6) position+normal float32, triangle indices uint32)."""
-    theta = np.linspace(0.0, np.pi, rings + 1)
-    phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
-    t, p = np.meshgrid(theta, phi, indexing="ij")
-    pos = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
-    verts = np.hstack([pos, pos]).astype(np.float32)
-    idx = []
-    w = segments + 1
-    for r in range(rings):
-        for s in range(segments):
-            a, b = r * w + s, (r + 1) * w + s
-            idx += [a, b, a + 1, a + 1, b, b + 1]
-    return verts, np.asarray(idx, dtype=np.uint32)
+def sphere_mesh(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Unit sphere as (vertices (N, 6) position+normal float32, triangle indices uint32): an
+    icosahedron with each triangle split in four ``subdivisions`` times, its vertices pushed onto
+    the sphere.  Its triangles are all about the same size (a latitude-longitude sphere crowds
+    them at its poles), so few of them give a round outline from every side: once split, 80
+    triangles keep the outline within 7 % of the radius (under a pixel for a joint sphere of 12 px
+    radius, the usual size), and Mesa's software rasteriser (llvmpipe) pays for every triangle of
+    every sphere in every frame."""
+    g = (1.0 + 5.0 ** 0.5) / 2.0
+    pts = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g),
+           (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
+    verts = [np.asarray(p, dtype=np.float64) / np.linalg.norm(p) for p in pts]
+    faces = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
+             (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11),
+             (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+    for _ in range(subdivisions):
+        middle: dict[tuple[int, int], int] = {}
+
+        def mid(a: int, b: int) -> int:
+            key = (min(a, b), max(a, b))
+            if key not in middle:
+                m = verts[a] + verts[b]
+                verts.append(m / np.linalg.norm(m))
+                middle[key] = len(verts) - 1
+            return middle[key]
+
+        faces = [f for a, b, c in faces
+                 for f in ((a, mid(a, b), mid(c, a)), (b, mid(b, c), mid(a, b)), (c, mid(c, a), mid(b, c)),
+                           (mid(a, b), mid(b, c), mid(c, a)))]
+    pos = np.array(verts)
+    return np.hstack([pos, pos]).astype(np.float32), np.asarray(faces, dtype=np.uint32).reshape(-1)
 
 
-def cylinder_mesh(segments: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def cylinder_mesh(segments: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """Open unit cylinder along z in [0, 1] (the joint spheres cap it into a capsule)."""
     phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     c, s = np.cos(phi), np.sin(phi)
@@ -43,7 +60,7 @@ def cylinder_mesh(segments: int = 16) -> tuple[np.ndarray, np.ndarray]:
     return verts, np.asarray(idx, dtype=np.uint32)
 
 
-def cone_mesh(segments: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def cone_mesh(segments: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """Unit cone, base disc at z = 0 (radius 1), tip at z = 1, with its base closed."""
     phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     c, s = np.cos(phi), np.sin(phi)

@@ -64,8 +64,16 @@ class GlyphAtlas:
                         (k % cols) * pw + cell_w - 1, (k // cols) * ph + cell_h - 1], fill=255)
         return cls(np.asarray(img, dtype=np.uint8), cell_w, cell_h, cols)
 
+    def __post_init__(self) -> None:
+        # every cell's uv once: the HUD looks up hundreds of characters per frame
+        self._uv = {code: self._cell_uv(code) for code in [*range(FIRST, SOLID + 1), *map(ord, EXTRA)]}
+
     def uv(self, code: int) -> tuple[float, float, float, float]:
         """(u0, v0, u1, v1) of a character cell, v measured from the image top."""
+        found = self._uv.get(code)
+        return found if found is not None else self._cell_uv(code)
+
+    def _cell_uv(self, code: int) -> tuple[float, float, float, float]:
         if FIRST <= code <= LAST or code == SOLID:
             k = code - FIRST
         else:
@@ -103,11 +111,18 @@ class QuadBatch:
              kind: str = "hud") -> float:
         """Add a line of text with its top-left at (x, y); returns its width in pixels."""
         cw, ch = atlas.cell_w * scale, atlas.cell_h * scale
-        for k, c in enumerate(text):
-            if c != " ":
-                self.rows.append((x + k * cw, y, cw, ch, *atlas.uv(ord(c)), *rgba))
+        uv = atlas.uv
+        self.rows.extend((x + k * cw, y, cw, ch, *uv(ord(c)), *rgba) for k, c in enumerate(text) if c != " ")
         self.texts.append((text, (float(x), float(y), len(text) * cw, ch), kind))
         return len(text) * cw
+
+    def dots(self, atlas: GlyphAtlas, x: np.ndarray, y: np.ndarray, size: float, rgba: tuple[float, ...]) -> None:
+        """Add small squares with their top-left corners at (``x``, ``y``) (arrays of pixels), as
+        the points of a plot: drawn, but not layout items (the plot's own box is one)."""
+        u0, v0, u1, v1 = atlas.uv(SOLID)
+        du, dv = (u1 - u0) * 0.25, (v1 - v0) * 0.25
+        fixed = (size, size, u0 + du, v0 + dv, u1 - du, v1 - dv, *rgba)
+        self.rows.extend((float(px), float(py), *fixed) for px, py in zip(x, y))
 
     def items(self, kinds: tuple[str, ...] = ("hud",)) -> list[tuple[float, float, float, float]]:
         """The rects of every text and box of ``kinds``."""

@@ -73,13 +73,14 @@ class Recent:
             first = max(0, frame - int(round(PATH_SECONDS * clip.rate_hz)))
             pts = clip.positions[first:frame + 1][:, members].mean(axis=1)
         else:                # newest first, back to PATH_SECONDS before fb: not the whole memory
-            rows = []
+            poses = []
             for f in reversed(self.frames):
                 if fb.time_s - f.time_s > PATH_SECONDS:
                     break
                 if fb.time_s >= f.time_s:
-                    rows.append(np.asarray(f.expert)[members].mean(axis=0))
-            pts = np.array(rows[::-1])
+                    poses.append(f.expert)
+            pts = (np.asarray(poses[::-1], dtype=np.float64)[:, members].mean(axis=1) if poses
+                   else np.zeros((0, 3)))
         pts = pts[np.isfinite(pts).all(axis=1)] if len(pts) else pts
         return pts if len(pts) >= 2 else None
 

@@ -33,7 +33,13 @@ from .owntime import ON_TIME_S
 from .scene import (EXPERT_ARROW_RGBA, FAST_RGB, GHOST_RGBA, LEARNER_ARROW_RGBA, SLOW_RGB, Arrow3D, Body, Scene,
                     ViewState)
 
-BACKGROUND = {"expert": (0.13, 0.14, 0.17), "learner": (0.10, 0.12, 0.14)}
+#: One background for both views, cleared once for the whole window (Mesa clears a whole
+#: framebuffer with its fast path but a scissored part of it by drawing a quad), and a line between them.
+BACKGROUND = (0.115, 0.13, 0.155)
+DIVIDER_RGBA = (0.32, 0.34, 0.38, 1.0)
+DIVIDER_PX = 2.0
+#: The expert's path is drawn with at most this many tube segments (its points a subset of the path's).
+PATH_SEGMENTS = 24
 GRID_RGBA = (0.35, 0.37, 0.40, 1.0)
 SHAFT_RADIUS = 0.03
 HEAD_RADIUS = 0.07
@@ -49,6 +55,12 @@ LABEL_SCALE = 1.4
 LABEL_BACK_RGBA = (0.0, 0.0, 0.0, 0.55)
 #: At most this fraction of a view's height is kept clear for its HUD at the top, and at the bottom.
 MAX_BAND = 0.35
+#: The column the bodies take across a view (``Renderer.free_region``): their width at the free
+#: height, with this much to spare (the box of a repetition is a union of frames) and this many
+#: pixels each side; the free height is searched in this many halvings (under 1 px on 720).
+COLUMN_SLACK = 1.15
+COLUMN_PAD = 12.0
+COLUMN_STEPS = 10
 BUTTON_ON_RGBA = (0.25, 0.55, 0.85, 1.0)
 BUTTON_OFF_RGBA = (0.28, 0.29, 0.33, 1.0)
 #: The live expert capture button: dark teal, beside the amber driver buttons.
@@ -289,20 +301,40 @@ class Renderer:
         return None
 
     @staticmethod
-    def free_region(vp: Viewport, items: list[tuple[float, float, float, float]]) -> tuple[float, float, float, float]:
+    def free_region(vp: Viewport, items: list[tuple[float, float, float, float]],
+                    box_aspect: float | None = None) -> tuple[float, float, float, float]:
         """The part of view ``vp`` the bodies are fitted into, in normalised device coordinates
         (x0, x1, y0, y1): below every HUD item in its upper half and above every one in its lower
-        half (each band at most :data:`MAX_BAND` of the height)."""
+        half (each band at most :data:`MAX_BAND` of the height).  With ``box_aspect`` (the width
+        over the height of what is fitted, in metres across the view) only the items over the
+        column the bodies take count: the bodies are centred across the view, and a body fitted to
+        a free height h is at most ``box_aspect`` × h wide, so a wide panel's corner text (the
+        score at the left, the buttons at the right) no longer squeezes them.  The free height
+        is the largest h whose column's items leave h free."""
         x, y, w, h = vp
-        top = bottom = 0.0
-        for rx, ry, rw, rh in items:
-            if rx >= x + w or rx + rw <= x or ry >= y + h or ry + rh <= y:
-                continue
-            if ry + rh / 2 < y + h / 2:
-                top = max(top, ry + rh - y + 4)
-            else:
-                bottom = max(bottom, y + h - ry + 4)
-        top, bottom = min(top, MAX_BAND * h), min(bottom, MAX_BAND * h)
+        rects = np.asarray(items, dtype=np.float64).reshape(-1, 4)
+        rects = rects[(rects[:, 1] < y + h) & (rects[:, 1] + rects[:, 3] > y)]
+        upper = rects[:, 1] + rects[:, 3] / 2 < y + h / 2
+
+        def bands(x0: float, x1: float) -> tuple[float, float]:
+            over = (rects[:, 0] < x1) & (rects[:, 0] + rects[:, 2] > x0)
+            top = float(np.max(rects[over & upper, 1] + rects[over & upper, 3] - y + 4, initial=0.0))
+            bottom = float(np.max(y + h - rects[over & ~upper, 1] + 4, initial=0.0))
+            return min(top, MAX_BAND * h), min(bottom, MAX_BAND * h)
+
+        top, bottom = bands(x, x + w)
+        if box_aspect is not None and math.isfinite(box_aspect) and box_aspect > 0:
+            def column(free_h: float) -> tuple[float, float]:
+                half = COLUMN_SLACK * box_aspect * free_h / 2 + COLUMN_PAD
+                return x + w / 2 - half, x + w / 2 + half
+
+            lo, hi = h - top - bottom, h   # lo is always free (every item counted); search up to hi
+            for _ in range(COLUMN_STEPS):
+                mid = (lo + hi) / 2
+                t, b = bands(*column(mid))
+                lo, hi = (mid, hi) if h - t - b >= mid else (lo, mid)
+            t, _ = bands(*column(lo))
+            top, bottom = t, h - t - lo
         return -1.0, 1.0, -1.0 + 2.0 * bottom / h, 1.0 - 2.0 * top / h
 
     # -- drawing ------------------------------------------------------------------------
@@ -314,7 +346,8 @@ class Renderer:
         ctx.enable_only(moderngl.NOTHING)
         ctx.scissor = None
         ctx.viewport = (0, 0, w, h)
-        quads = QuadBatch()  # no full-window clear: the views and the opaque panel cover it all
+        quads = QuadBatch()
+        ctx.clear(*BACKGROUND, 1.0, depth=1.0)  # the whole window at once: the views share it
         self.views = {}
         drawn: dict = {"size": [w, h], "panels": [], "bodies": [], "arrows": [], "legend": [], "implements": [],
                        "camera": {"view": camera.view, "follow": camera.follow}, "angle": None}
@@ -325,9 +358,13 @@ class Renderer:
                 drawn["camera"]["resolved"], camera.yaw, camera.pitch = chosen
         self._hud(size, state, info, quads, scene, camera, drawn)
         drawn["key_frames"] = self._key_frame_cells(size, state, scene, quads)
-        for name, vp in self.viewports(size, state).items():
+        vps = self.viewports(size, state)
+        for name, vp in vps.items():
             body = None if scene is None else (scene.expert if name == "expert" else scene.learner)
             self._render_view(name, vp, size, scene, body, state, camera, quads, drawn)
+        lx, ly, lw, lh = vps["learner"]  # the line between the views: left of the learner's, or above it
+        line = (lx - DIVIDER_PX / 2, ly, DIVIDER_PX, lh) if lx > 0 else (lx, ly - DIVIDER_PX / 2, lw, DIVIDER_PX)
+        quads.rect(self.atlas, *line, DIVIDER_RGBA, kind="panel")
         if drawn["key_frames"]:
             self._key_frames(size, scene, camera, drawn["key_frames"])
         self._length_label(quads, drawn)
@@ -394,8 +431,15 @@ class Renderer:
         if name in scene.implements:
             pts.append(scene.implements[name][1])
             rad.append(np.full(2, SHAFT_RADIUS_IMPLEMENT))
-        region = self.free_region(vp, quads.items() + [tuple(c["rect"]) for c in self.drawn_cells])
-        target, distance = self.fits[name].update(np.vstack(pts), np.concatenate(rad), centre, camera, region,
+        right, up, _ = camera.basis()
+        allp, allr = np.vstack(pts), np.concatenate(rad)
+        ok = np.isfinite(allp).all(axis=1)
+        across, along = allp[ok] @ right, allp[ok] @ up
+        tall = float((along + allr[ok]).max() - (along - allr[ok]).min()) if ok.any() else 0.0
+        wide = float((across + allr[ok]).max() - (across - allr[ok]).min()) if ok.any() else 0.0
+        region = self.free_region(vp, quads.items() + [tuple(c["rect"]) for c in self.drawn_cells],
+                                  wide / tall if tall > 0 else None)
+        target, distance = self.fits[name].update(allp, allr, centre, camera, region,
                                                   aspect, scene.rep_id, scene.time_s)
         distance *= camera.zoom_scale
         view, proj = camera.matrices(aspect, target, distance)
@@ -408,7 +452,6 @@ class Renderer:
         gl_vp = (x, size[1] - y - vh, vw, vh)
         ctx.viewport = gl_vp
         ctx.scissor = gl_vp
-        ctx.clear(*BACKGROUND[name], 1.0, depth=1.0)
         drawn["panels"].append({"name": name, "rect": [x, y, vw, vh]})
         bodies = self._view_bodies(name, scene, body, state) if (scene is not None and body is not None) else []
         arrows, rgba, role = (([], LEARNER_ARROW_RGBA, "difference") if scene is None else
@@ -450,6 +493,7 @@ class Renderer:
         self.mesh_prog["u_ambient"].value = 0.6
         p = scene.path_in(name)
         if p is not None:
+            p = p[np.unique(np.linspace(0, len(p) - 1, min(len(p), PATH_SEGMENTS + 1)).round().astype(int))]
             self.cylinders.draw(_instances(p[:-1], p[1:], np.full(len(p) - 1, PATH_RADIUS),
                                            np.tile(PATH_RGBA, (len(p) - 1, 1))))
             self.spheres.draw(_instances(p[-1:], p[-1:] + [0, 0, PATH_RADIUS * 2], np.array([PATH_RADIUS * 2]),
@@ -697,12 +741,11 @@ class Renderer:
             lo, hi = (lo - 5, hi + 5) if hi - lo < 10 else (lo, hi)
             span = max(float(t[-1]), 1e-6)
             step = max(1, len(t) // int(pw / 2))  # about one sample per 2 px
+            ts, shown = t[::step], deg[::step]
             for col, rgba in ((0, WHITE), (1, GHOST_PLOT_RGBA)):
-                for k in range(0, len(t), step):
-                    v = deg[k, col]
-                    if np.isfinite(v):
-                        quads.rect(a, px + 2 + (pw - 6) * t[k] / span, top + 2 + (PLOT_H - 6) * (hi - v) / (hi - lo),
-                                   2.0, 2.0, rgba)
+                ok = np.isfinite(shown[:, col])
+                quads.dots(a, px + 2 + (pw - 6) * ts[ok] / span,
+                           top + 2 + (PLOT_H - 6) * (hi - shown[ok, col]) / (hi - lo), 2.0, rgba)
             entry["plot_rect"] = [px, top, pw, PLOT_H]
             entry["samples"] = len(t)
         drawn["angle"] = entry

@@ -17,6 +17,7 @@ aligned frame, because the learner's arrows point at it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -233,11 +234,28 @@ def _recoloured(body: Body, rgba: np.ndarray) -> Body:
                                bone_colours=np.tile(rgba, (len(body.bone_radii), 1)))
 
 
-def _group_means(values: np.ndarray, members: list[int], usable: np.ndarray) -> np.ndarray | None:
-    idx = [i for i in members if usable[i]]
-    if not idx:
-        return None
-    return values[idx].mean(axis=0)
+@functools.lru_cache(maxsize=32)
+def _groups(joints: tuple[str, ...], level: str) -> tuple[tuple[str, ...], tuple[frozenset[str], ...], np.ndarray]:
+    """The aggregation groups of ``joints`` at ``level``: names, member sets and a (G, J) 0/1
+    membership matrix (read-only), found once per skeleton and level instead of every frame."""
+    groups = Skeleton(joints).groups(level)
+    index = {j: i for i, j in enumerate(joints)}
+    member = np.zeros((len(groups), len(joints)))
+    for g, members in enumerate(groups.values()):
+        member[g, [index[m] for m in members]] = 1.0
+    member.setflags(write=False)
+    return tuple(groups), tuple(frozenset(m) for m in groups.values()), member
+
+
+def _group_means(member: np.ndarray, usable: np.ndarray, *values: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per group, the mean over its ``usable`` joints of each (J, 3) array in ``values`` (one
+    matrix product each), and last a (G,) mask of the groups that have any usable joint."""
+    weights = member * usable
+    count = weights.sum(axis=1)
+    has = count > 0
+    scale = np.where(has, 1.0 / np.maximum(count, 1.0), np.nan)[:, None]
+    keep = usable[:, None]
+    return (*((weights @ np.where(keep, np.asarray(v, dtype=np.float64), 0.0)) * scale for v in values), has)
 
 
 def cue_arrow(fb: Feedback, state: ViewState) -> list[Arrow3D]:
@@ -262,22 +280,22 @@ def learner_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
     if fb.cue:
         return cue_arrow(fb, state)
     joints = tuple(fb.joints)
-    index = {j: i for i, j in enumerate(joints)}
     usable = np.asarray(fb.enabled, dtype=bool) & np.isfinite(fb.diff).all(axis=1) & np.isfinite(fb.learner).all(axis=1)
     engine = {a.name: a for a in fb.arrows} if fb.arrows and fb.level == state.level else {}
+    names, members, member = _groups(joints, state.level)
+    origins, vectors, has = _group_means(member, usable, fb.learner, fb.diff)
+    lengths = np.linalg.norm(vectors, axis=1)
     out = []
-    for name, members in Skeleton(joints).groups(state.level).items():
-        if set(members) <= state.hidden_joints:
+    for g, name in enumerate(names):
+        if members[g] <= state.hidden_joints:
             continue
         if name in engine:
             origin, vector = np.asarray(engine[name].origin, float), np.asarray(engine[name].vector, float)
+            length = float(np.linalg.norm(vector))
+        elif has[g]:
+            origin, vector, length = origins[g], vectors[g], float(lengths[g])
         else:
-            idx = [index[m] for m in members]
-            origin = _group_means(fb.learner, idx, usable)
-            vector = _group_means(fb.diff, idx, usable)
-            if origin is None or vector is None:
-                continue
-        length = float(np.linalg.norm(vector))
+            continue
         if np.isfinite(length) and length > 1e-6 and length >= state.sensitivity:
             out.append(Arrow3D(name, origin, vector))
     if state.top_arrows > 0:  # the longest first, the rest left out
@@ -289,21 +307,17 @@ def expert_arrows(joints: tuple[str, ...], positions: np.ndarray, velocity: np.n
                   state: ViewState) -> list[Arrow3D]:
     """Violet arrows on the expert: where each part is heading (velocity × EXPERT_ARROW_SECONDS,
     capped at MAX_EXPERT_ARROW)."""
-    index = {j: i for i, j in enumerate(joints)}
     usable = np.isfinite(positions).all(axis=1) & np.isfinite(velocity).all(axis=1)
+    names, members, member = _groups(tuple(joints), state.level)
+    origins, vels, has = _group_means(member, usable, positions, velocity)
     out = []
-    for name, members in Skeleton(joints).groups(state.level).items():
-        if set(members) <= state.hidden_joints:
+    for g, name in enumerate(names):
+        if members[g] <= state.hidden_joints or not has[g]:
             continue
-        idx = [index[m] for m in members]
-        origin = _group_means(positions, idx, usable)
-        vel = _group_means(velocity, idx, usable)
-        if origin is None or vel is None:
-            continue
-        vector = vel * EXPERT_ARROW_SECONDS
+        vector = vels[g] * EXPERT_ARROW_SECONDS
         length = float(np.linalg.norm(vector))
         if length >= MIN_EXPERT_ARROW:
-            out.append(Arrow3D(name, origin, vector * min(1.0, MAX_EXPERT_ARROW / length)))
+            out.append(Arrow3D(name, origins[g], vector * min(1.0, MAX_EXPERT_ARROW / length)))
     return out
 
 
