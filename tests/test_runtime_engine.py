@@ -19,6 +19,7 @@ import pytest
 import zmq
 
 from coach_live import wire
+from coach_live.engine.config import EngineConfig
 from coach_live.engine.expert import Expert
 from coach_live.engine.offline import compare_motion, write_diff
 from coach_live.io import save_motion
@@ -47,11 +48,11 @@ def lab(tmp_path_factory):
     return out
 
 
-def _offline(expert_path: Path, motion: Motion, pid: str = "p1") -> list[Feedback]:
+def _offline(expert_path: Path, motion: Motion, pid: str = "p1", config: EngineConfig | None = None) -> list[Feedback]:
     motion.meta["performer_id"] = pid
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return compare_motion(Expert.load(expert_path), motion)
+        return compare_motion(Expert.load(expert_path), motion, config)
 
 
 def _same_rows(live: list[Feedback], offline: list[Feedback], tmp: Path, skip: tuple[str, ...] = ()) -> None:
@@ -129,6 +130,27 @@ def test_replay_through_engine_equals_offline_compare(lab, tmp_path):
         stop(engine)
         viewer.close()
         stalled.close()
+
+
+@pytest.mark.parametrize("lag", [0, 5])
+def test_engine_at_another_lag_equals_offline_compare_at_that_lag(lab, tmp_path, lag):
+    """``coach-live engine --lag N`` publishes what ``compare --lag N`` computes, row for row,
+    and says N in its status; another lag does give other rows (the setting is not ignored)."""
+    config = EngineConfig(lag=lag)
+    offline = _offline(lab["expert1"], lab["learner1"], config=config)
+    assert [f.expert_frame for f in offline] != [f.expert_frame for f in _offline(lab["expert1"], lab["learner1"])]
+    engine, eps = _engine_proc(tmp_path, "--expert", str(lab["expert1"]), "--stale-after", "0", "--lag", str(lag))
+    viewer = Subscriber(eps["feedback"], ("feedback/", "status/"))
+    replay = None
+    try:
+        assert wait_status(viewer).body["settings"] == config.to_dict()
+        replay = start("replay", str(lab["session"]), "--speed", "4", "--frames", eps["frames"])
+        _same_rows(_collect(viewer, {"p1"})["p1"], offline, tmp_path)
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(engine)
+        viewer.close()
 
 
 def test_three_performers_each_with_own_expert_no_cross_talk(lab, tmp_path):

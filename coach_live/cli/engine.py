@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+from typing import TYPE_CHECKING
 
 from ..errors import ConfigError
 from ..runtime import stop_on_signals
-from ..runtime.session_config import load_session_config
+from ..runtime.session_config import MAX_LAG, SessionConfig, check_lag, load_session_config
+
+if TYPE_CHECKING:
+    from ..engine.config import EngineConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,18 +34,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--capture-s", type=float, default=None, metavar="S",
                         help="seconds of each performer's raw frames kept for capture_expert "
                              "(default 120, at most 600; at most 64 MB per performer)")
+    parser.add_argument("--lag", type=int, default=None, metavar="N",
+                        help=f"fixed-lag smoothing: each match is decided N output frames later, from a "
+                             f"backtrack over them; adds N / the expert's rate of latency (0..{MAX_LAG}, "
+                             "default 3; docs/latency.md)")
     parser.add_argument("--no-mirror", action="store_true",
                         help="do not republish received frames on the output socket (implied by --connect-frames)")
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
+    config = _engine_config(cfg, args.lag)
     from ..runtime.engine_proc import EngineProcess
 
     stop = stop_on_signals()
     engine = EngineProcess(
         args.expert or cfg.expert, performers=cfg.performers, placements=cfg.placements,
-        config=cfg.engine_config(), limits=cfg.engine_limits,
+        config=config, limits=cfg.engine_limits,
         frames=args.frames or cfg.endpoints["frames"], feedback=args.feedback or cfg.endpoints["feedback"],
         control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),
@@ -51,9 +61,17 @@ def run(args: argparse.Namespace) -> int:
         mirror_frames=not (args.no_mirror or args.connect_frames))
     eps = engine.endpoints()
     print(f"coach-live engine: frames {eps['frames']}, feedback {eps['feedback']}, "
-          f"control {eps['control']}", flush=True)
+          f"control {eps['control']}, lag {engine.config.lag} frames", flush=True)
     engine.run(stop)
     return 0
+
+
+def _engine_config(cfg: SessionConfig, lag: int | None) -> EngineConfig:
+    """The session config's engine settings with ``--lag`` (when given) over its ``[engine] lag``."""
+    from ..engine.config import EngineConfig
+
+    config = cfg.engine_config() or EngineConfig()
+    return config if lag is None else dataclasses.replace(config, lag=check_lag(lag, "--lag"))
 
 
 def _capture_seconds(value: float | None) -> float:

@@ -20,9 +20,11 @@ class EngineConfig:
     enabled joints, event weights, extremum threshold) start from these values and can be
     changed while the comparator runs.
 
-    ``lag`` defaults to 3 frames (30 ms at 100 Hz), live and offline alike: that keeps the online
-    aligned index within 1 frame mean and 2 frames p95 of the offline optimal path on real pairs,
-    which lag 0 does not (DJ2 vs DJ1: lag 0 → 0.79 / 3.5 frames, lag 3 → 0.56 / 2).
+    ``lag`` defaults to 3 frames (lag / the expert's rate of latency: 30 ms at 100 Hz), live and
+    offline alike.  Each frame of lag takes about 0.1-0.15 frames off the online match's mean
+    distance from the offline optimal path on real pairs (``benchmarks/lag_study.py``,
+    docs/latency.md: the demo's CMU pair 4.41 → 3.96 frames mean from lag 0 to 3, DJ1 vs
+    DJAsym1 1.78 → 1.49).
 
     Placement (where the learner's body is put before it is compared; docs/placement.md):
     ``"repetition"`` (default; optical and file learners) refits yaw and translation at the

@@ -14,6 +14,7 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     expert = "DJ1"              # default expert for performers not listed below
     expert_dirs = ["experts"]   # optional: folders load_expert may read (relative to this file)
     capture_s = 120             # optional: seconds of raw frames kept per performer for capture_expert
+    lag = 3                     # optional: fixed-lag smoothing in frames, 0..30 (docs/latency.md)
     [engine.settings]           # any EngineConfig field
     sensitivity_m = 0.03
     [engine.limits]             # optional; runtime.limits.EngineLimits (defaults shown)
@@ -85,6 +86,12 @@ if TYPE_CHECKING:  # the engine is imported only when a config asks for it
 
 #: Rigid placements a performer may pin (``EngineConfig.placement``).
 PLACEMENTS = ("repetition", "once", "per_frame", "none")
+
+#: Most frames ``[engine] lag`` / ``coach-live engine --lag`` may hold each match back: 30 frames
+#: are 125 ms at 240 Hz, 300 ms at 100 Hz and 500 ms at 60 Hz, later than feedback that is to
+#: guide a movement while it happens (docs/latency.md); it also bounds the back-pointer ring the
+#: aligner keeps.  Offline ``coach-live compare --lag`` has no such limit.
+MAX_LAG = 30
 
 #: ``[viewer] mode`` values.
 VIEWER_MODES = ("window", "headless")
@@ -165,6 +172,8 @@ class SessionConfig:
     expert_dirs: list[Path] = field(default_factory=list)
     #: ``[engine] capture_s``: seconds of each performer's raw frames kept for ``capture_expert``
     capture_s: float | None = None
+    #: ``[engine] lag``: the fixed-lag smoothing in frames (None: ``[engine.settings]`` or the default)
+    lag: int | None = None
     #: the engine processes (one, from ``[engine]``)
     engines: list[EngineSpec] = field(default_factory=lambda: [EngineSpec()])
     #: ``[broker] enabled``
@@ -184,12 +193,23 @@ class SessionConfig:
         return load_keys(self.keys_dir, "client", self.client) if self.keys_dir else None
 
     def engine_config(self) -> EngineConfig | None:
-        """The ``[engine.settings]`` table as an EngineConfig, or None to use the defaults."""
-        if not self.engine_settings:
+        """The ``[engine.settings]`` table, with ``[engine] lag`` when given, as an EngineConfig,
+        or None to use the defaults."""
+        if not self.engine_settings and self.lag is None:
             return None
         from ..engine.config import EngineConfig
 
-        return EngineConfig.from_dict(self.engine_settings, f"[engine.settings] of {self.path}")
+        settings = self.engine_settings if self.lag is None else {**self.engine_settings, "lag": self.lag}
+        return EngineConfig.from_dict(settings, f"[engine.settings] of {self.path}")
+
+
+def check_lag(value: object, what: str) -> int:
+    """A fixed lag for the live engine: a whole number of frames 0..:data:`MAX_LAG` (a bool, a
+    float or a string is not one); ConfigError in one line naming ``what`` (the key or flag)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_LAG:
+        raise ConfigError(f"{what} must be a whole number of frames from 0 to {MAX_LAG} "
+                          f"(docs/latency.md), not {value!r}")
+    return value
 
 
 def _str(table: dict, key: str, where: str) -> str:
@@ -227,7 +247,9 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     if "client" in sec:
         cfg.client = _str(sec, "client", f"[security] of {where}")
     eng = doc.get("engine", {})
-    check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s"}, f"[engine] of {where}")
+    check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s", "lag"}, f"[engine] of {where}")
+    if "lag" in eng:
+        cfg.lag = check_lag(eng["lag"], f"'lag' in [engine] of {where}")
     if "capture_s" in eng:
         # the engine's own check (only a config that sets it pays the import), worded for the config
         from ..engine.capture import MAX_CAPTURE_S, check_capture_seconds
@@ -249,6 +271,11 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
         if not isinstance(eng["settings"], dict):
             raise ConfigError(f"'settings' in [engine] of {where} must be a table ([engine.settings])")
         cfg.engine_settings = dict(eng["settings"])
+        if "lag" in cfg.engine_settings:       # the live engine's limit, whichever table sets it
+            if cfg.lag is not None:
+                raise ConfigError(f"'lag' is set in both [engine] and [engine.settings] of {where}; keep "
+                                  "the one in [engine]")
+            check_lag(cfg.engine_settings["lag"], f"'lag' in [engine.settings] of {where}")
     if "limits" in eng:
         if not isinstance(eng["limits"], dict):
             raise ConfigError(f"'limits' in [engine] of {where} must be a table ([engine.limits])")
