@@ -495,10 +495,38 @@ def test_hud_score_rules():
     assert score_text(HudInfo(rep_id=-1, score=80.0, progress=0.5)) == "\u2013"
     live = status_lines(HudInfo(mode="live", rep_id=3, score=64.2, progress=0.4, fps=60, latency_ms=12.0,
                                 rep_scores=[(0, 61.2), (1, 63.0), (2, 64.7)]))
-    assert live[0].startswith("rep 3   score 64   last 61 63 65   fps 60   latency 12.0 ms")
+    assert live[:2] == ["rep 3   score 64   last 61 63 65", "fps 60   latency 12.0 ms   dropped 0"]
+    assert status_lines(HudInfo(mode="live", rep_id=3))[1] == "latency – ms   dropped 0"  # no fps measured yet
     recorded = status_lines(HudInfo(mode="recorded", rep_id=3, score=64.2, progress=0.4, fps=60, latency_ms=12.0,
                                     time_s=1.0, duration_s=5.0))
     assert "fps" not in " ".join(recorded) and "latency" not in " ".join(recorded)
+
+
+@pytest.mark.parametrize("size,layout", [((1280, 720), "side"), ((1280, 720), "stacked"), ((640, 400), "side")])
+def test_every_button_holds_its_label_and_no_two_buttons_overlap(size, layout):
+    """Buttons are sized by the HUD font's real character width (10 px for DejaVu Sans Mono at
+    15 px, not an assumed 9: "capture expert" once ran into "reset heading"): each label, centred,
+    fits inside its button, and no two buttons of a live view share a pixel."""
+    from coach_live.model import GROUP_LEVELS
+    from coach_live.viewer.controls import CAPTURE_LABEL, DRIVER_BUTTONS, EXPERT_TIME_LABELS, VIEW_BUTTONS
+    from coach_live.viewer.hud import GlyphAtlas, cell_width
+
+    assert cell_width() == GlyphAtlas.build().cell_w
+    panel = Panel(*size, layout=layout)
+    buttons = [(level, r) for level, r in panel.level_buttons().items()]
+    buttons += [(DRIVER_BUTTONS[op], r) for op, r in panel.driver_buttons().items()]
+    buttons += [(CAPTURE_LABEL, panel.capture_button())]
+    buttons += [(VIEW_BUTTONS[v], r) for v, r in panel.view_buttons().items()]
+    buttons += [(label, panel.expert_time_button()) for label in EXPERT_TIME_LABELS.values()]
+    assert {b for b, _ in buttons} >= set(GROUP_LEVELS)
+    for label, (_, _, w, _) in buttons:
+        assert len(label) * cell_width() <= w - 2, (label, w)
+    label_x = panel.slider_track()[0] - len("sensitivity") * cell_width() - 10   # where the renderer writes it
+    assert label_x >= max(r[0] + r[2] for r in panel.level_buttons().values()) + 2
+    rects = {tuple(r) for _, r in buttons}
+    for a in rects:
+        for b in rects - {a}:
+            assert not _overlaps(a, (b[0], b[1], b[0] + b[2], b[1] + b[3])), (a, b)
 
 
 def test_hud_text_never_overlaps_a_body_on_real_pairs(make_viewer):

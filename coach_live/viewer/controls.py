@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from ..model import GROUP_LEVELS
 from .camera import OrbitCamera
+from .hud import cell_width
 from .scene import ViewState
 
 if TYPE_CHECKING:
@@ -27,12 +28,10 @@ Rect = tuple[float, float, float, float]  # x, y (top-left), w, h in window pixe
 PANEL_H = 40
 SENSITIVITY_MAX = 0.5  # metres at the slider's right end
 SENSITIVITY_STEP = 0.01
+SENSITIVITY_LABEL = "sensitivity"
 #: The expert-time button's label per mode (``ViewState.expert_time``), and the word before it.
 EXPERT_TIME_LABELS = {"aligned": "aligned", "own": "own time"}
 EXPERT_TIME_CAPTION = "expert"
-_EXPERT_BUTTON_W = 12.0 + 9.0 * max(len(v) for v in EXPERT_TIME_LABELS.values())
-#: Room the right end of the panel keeps for the caption and the expert-time button.
-_EXPERT_BLOCK_W = 9.0 * len(EXPERT_TIME_CAPTION) + 8 + _EXPERT_BUTTON_W + 10
 #: Driver commands (engine control commands the engine forwards to the performer's driver) →
 #: their button labels, right to left from the window's right edge, just above the panel.
 DRIVER_BUTTONS = {"recalibrate": "recalibrate", "reset_heading": "reset heading"}
@@ -44,7 +43,17 @@ _BUTTON_H = 24.0
 
 
 def _button_w(label: str) -> float:
-    return 12.0 + 9.0 * len(label)
+    """A button's width: its label in the HUD font plus 6 px each side."""
+    return 12.0 + cell_width() * len(label)
+
+
+def _expert_button_w() -> float:
+    return max(_button_w(v) for v in EXPERT_TIME_LABELS.values())
+
+
+def _expert_block_w() -> float:
+    """Room the right end of the panel keeps for the caption and the expert-time button."""
+    return cell_width() * len(EXPERT_TIME_CAPTION) + 8 + _expert_button_w() + 10
 
 
 def viewports(size: tuple[int, int], layout: str) -> dict[str, tuple[int, int, int, int]]:
@@ -76,14 +85,16 @@ class Panel:
         y = self.height - PANEL_H + 8
         out, x = {}, 10.0
         for level in GROUP_LEVELS:
-            w = 12.0 + 9.0 * len(level)
+            w = _button_w(level)
             out[level] = (x, float(y), w, 24.0)
             x += w + 6
         return out
 
     def slider_track(self) -> Rect:
-        x0 = 330.0
-        w = max(80.0, self.width - x0 - 230.0 - _EXPERT_BLOCK_W)
+        """The sensitivity slider's track: right of the level buttons and its label."""
+        last = list(self.level_buttons().values())[-1]
+        x0 = last[0] + last[2] + 12 + cell_width() * len(SENSITIVITY_LABEL) + 10
+        w = max(80.0, self.width - x0 - 230.0 - _expert_block_w())
         return (x0, float(self.height - PANEL_H / 2 - 3), w, 6.0)
 
     def slider_hit(self) -> Rect:
@@ -100,7 +111,8 @@ class Panel:
 
     def expert_time_button(self) -> Rect:
         """The button that switches the expert view between aligned and its own time."""
-        return (self.width - 10 - _EXPERT_BUTTON_W, float(self.height - PANEL_H + 8), _EXPERT_BUTTON_W, 24.0)
+        w = _expert_button_w()
+        return (self.width - 10 - w, float(self.height - PANEL_H + 8), w, 24.0)
 
     def driver_buttons(self) -> dict[str, Rect]:
         """The driver command buttons (live views only), at the bottom right of the learner view:
@@ -108,7 +120,7 @@ class Panel:
         out, x = {}, float(self.width - 10)
         y = float(self.height - PANEL_H - 8 - 24)
         for op, label in DRIVER_BUTTONS.items():
-            w = 12.0 + 9.0 * len(label)
+            w = _button_w(label)
             x -= w
             out[op] = (x, y, w, 24.0)
             x -= 6

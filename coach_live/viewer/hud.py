@@ -6,6 +6,7 @@ cell used for flat rectangles such as the slider), so the whole HUD costs one dr
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -34,6 +35,17 @@ def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     return ImageFont.load_default(size)
 
 
+#: The HUD font's size in pixels.
+FONT_PX = 15
+
+
+@functools.cache
+def cell_width(size: int = FONT_PX) -> int:
+    """Pixel width of one character of the HUD's monospaced font at ``size``: what every piece of
+    text is laid out with (the controls size their buttons by it, the atlas cuts its cells by it)."""
+    return max(1, int(math.ceil(_font(size).getlength("M"))))
+
+
 @dataclass
 class GlyphAtlas:
     """A (rows x 16) grid of equal cells; ``image`` is an 8-bit coverage map.  Cells sit
@@ -46,10 +58,10 @@ class GlyphAtlas:
     PAD = 2
 
     @classmethod
-    def build(cls, size: int = 15) -> "GlyphAtlas":
+    def build(cls, size: int = FONT_PX) -> "GlyphAtlas":
         font = _font(size)
         box = font.getbbox("M")
-        cell_w = max(1, int(math.ceil(font.getlength("M"))))
+        cell_w = cell_width(size)
         cell_h = max(1, int(box[3] + size * 0.35))
         n = SOLID - FIRST + 1
         cols = 16
@@ -181,15 +193,16 @@ def last_scores(info: HudInfo) -> list[tuple[int, float]]:
 
 def status_lines(info: HudInfo) -> list[str]:
     """The top-left status block, one string per line: repetition, score and the last
-    repetitions' scores; fps, latency and drops only live (a recording has none of its own)."""
+    repetitions' scores; then, only live (a recording has none of its own), fps (once measured),
+    latency and drops on a line of their own, so the block fits a side-by-side view."""
     rep = f"rep {info.rep_id}" if info.rep_id >= 0 else f"rep {DASH}"
     done = last_scores(info)
     last = ("   last " + " ".join(f"{_fmt(s, '.0f', DASH)}" for _, s in done)) if done else ""
-    line = f"{rep}   score {score_text(info)}{last}"
+    lines = [f"{rep}   score {score_text(info)}{last}"]
     if info.mode == "live":
-        line += (f"   fps {_fmt(info.fps, '.0f')}   latency {_fmt(info.latency_ms, '.1f')} ms   dropped {info.dropped}"
-                 + (f"   skipped {info.skipped}" if info.skipped else ""))
-    lines = [line]
+        fps = f"fps {info.fps:.0f}   " if math.isfinite(info.fps) else ""
+        lines.append(f"{fps}latency {_fmt(info.latency_ms, '.1f', DASH)} ms   dropped {info.dropped}"
+                     + (f"   skipped {info.skipped}" if info.skipped else ""))
     if info.mode != "live":
         t = f"{_fmt(info.time_s, '.2f')} / {_fmt(info.duration_s, '.2f')} s"
         lines.append(f"{info.mode}  {t}  x{info.speed:g}{'  PAUSED' if info.paused else ''}")

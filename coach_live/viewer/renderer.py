@@ -25,7 +25,7 @@ from ..engine.directive import pretty_name
 from .angles import ANGLES
 from .camera import OrbitCamera, Viewport, pick_sphere, pixel_ray, project
 from .controls import (CAPTURE_LABEL, DRIVER_BUTTONS, EXPERT_TIME_CAPTION, EXPERT_TIME_LABELS, PANEL_H,
-                       VIEW_BUTTONS, Panel, viewports)
+                       SENSITIVITY_LABEL, VIEW_BUTTONS, Panel, viewports)
 from .framing import PanelFit, ViewChooser
 from .geometry import cone_mesh, cylinder_mesh, grid_lines, sphere_mesh
 from .hud import HELP_LINES, GlyphAtlas, HudInfo, QuadBatch, centred, status_lines
@@ -836,8 +836,8 @@ class Renderer:
         for level, rect in panel.level_buttons().items():
             self._button(quads, rect, level, BUTTON_ON_RGBA if level == state.level else BUTTON_OFF_RGBA, "panel")
         tx, ty, tw, th = panel.slider_track()
-        quads.text(a, tx - 11 * a.cell_w - 10, ty + th / 2 - a.cell_h / 2, "sensitivity", (0.8, 0.8, 0.8, 1.0),
-                   kind="panel")
+        quads.text(a, tx - len(SENSITIVITY_LABEL) * a.cell_w - 10, ty + th / 2 - a.cell_h / 2, SENSITIVITY_LABEL,
+                   (0.8, 0.8, 0.8, 1.0), kind="panel")
         quads.rect(a, tx, ty, tw, th, (0.40, 0.42, 0.46, 1.0), kind="panel")
         kx = panel.knob_x(state.sensitivity)
         quads.rect(a, tx, ty, kx - tx, th, (0.10, 0.90, 0.25, 1.0), kind="panel")
