@@ -19,13 +19,18 @@ Viewport = tuple[int, int, int, int]  # x, y (from the top-left), width, height 
 DEFAULT_DISTANCE = 3.6
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for two 3-vectors (``np.cross`` costs ten times as much for one pair, a few times per frame)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
     """Right-handed view matrix (4x4, column vectors)."""
     f = target - eye
     f = f / np.linalg.norm(f)
-    s = np.cross(f, up)
+    s = _cross(f, up)
     s = s / np.linalg.norm(s)
-    u = np.cross(s, f)
+    u = _cross(s, f)
     m = np.eye(4)
     m[0, :3], m[1, :3], m[2, :3] = s, u, -f
     m[:3, 3] = -m[:3, :3] @ eye
@@ -84,9 +89,9 @@ class OrbitCamera:
         """(right, up, toward the viewer) unit vectors of the current direction, as the view
         matrix of :meth:`matrices` has them."""
         toward = self.eye(np.zeros(3)) / self.distance
-        right = np.cross(-toward, np.array([0.0, 1.0, 0.0]))
+        right = _cross(-toward, np.array([0.0, 1.0, 0.0]))
         right /= np.linalg.norm(right)
-        return right, np.cross(right, -toward), toward
+        return right, _cross(right, -toward), toward
 
     def matrices(self, aspect: float, target: np.ndarray | None = None,
                  distance: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -57,10 +57,12 @@ LABEL_BACK_RGBA = (0.0, 0.0, 0.0, 0.55)
 MAX_BAND = 0.35
 #: The column the bodies take across a view (``Renderer.free_region``): their width at the free
 #: height, with this much to spare (the box of a repetition is a union of frames) and this many
-#: pixels each side; the free height is searched in this many halvings (under 1 px on 720).
+#: pixels each side; the free height is searched among this many candidates at once, twice,
+#: the second time between the best and the next (under 1 px on a 720 px view).
 COLUMN_SLACK = 1.15
 COLUMN_PAD = 12.0
-COLUMN_STEPS = 10
+COLUMN_CANDIDATES = 33
+COLUMN_PASSES = 2
 BUTTON_ON_RGBA = (0.25, 0.55, 0.85, 1.0)
 BUTTON_OFF_RGBA = (0.28, 0.29, 0.33, 1.0)
 #: The live expert capture button: dark teal, beside the amber driver buttons.
@@ -315,26 +317,28 @@ class Renderer:
         rects = np.asarray(items, dtype=np.float64).reshape(-1, 4)
         rects = rects[(rects[:, 1] < y + h) & (rects[:, 1] + rects[:, 3] > y)]
         upper = rects[:, 1] + rects[:, 3] / 2 < y + h / 2
+        need_top = np.where(upper, rects[:, 1] + rects[:, 3] - y + 4, 0.0)
+        need_bottom = np.where(upper, 0.0, y + h - rects[:, 1] + 4)
 
-        def bands(x0: float, x1: float) -> tuple[float, float]:
-            over = (rects[:, 0] < x1) & (rects[:, 0] + rects[:, 2] > x0)
-            top = float(np.max(rects[over & upper, 1] + rects[over & upper, 3] - y + 4, initial=0.0))
-            bottom = float(np.max(y + h - rects[over & ~upper, 1] + 4, initial=0.0))
-            return min(top, MAX_BAND * h), min(bottom, MAX_BAND * h)
+        def bands(x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """(top, bottom) band heights for each column [x0, x1) of the arrays given."""
+            over = (rects[:, 0] < x1[:, None]) & (rects[:, 0] + rects[:, 2] > x0[:, None])
+            top = np.max(np.where(over, need_top, 0.0), axis=1, initial=0.0)
+            bottom = np.max(np.where(over, need_bottom, 0.0), axis=1, initial=0.0)
+            return np.minimum(top, MAX_BAND * h), np.minimum(bottom, MAX_BAND * h)
 
-        top, bottom = bands(x, x + w)
+        t, b = bands(np.array([x]), np.array([x + w]))
+        top, bottom = float(t[0]), float(b[0])
         if box_aspect is not None and math.isfinite(box_aspect) and box_aspect > 0:
-            def column(free_h: float) -> tuple[float, float]:
-                half = COLUMN_SLACK * box_aspect * free_h / 2 + COLUMN_PAD
-                return x + w / 2 - half, x + w / 2 + half
-
-            lo, hi = h - top - bottom, h   # lo is always free (every item counted); search up to hi
-            for _ in range(COLUMN_STEPS):
-                mid = (lo + hi) / 2
-                t, b = bands(*column(mid))
-                lo, hi = (mid, hi) if h - t - b >= mid else (lo, mid)
-            t, _ = bands(*column(lo))
-            top, bottom = t, h - t - lo
+            lo, hi = h - top - bottom, float(h)  # lo is always free (every item counted); search up to hi
+            for _ in range(COLUMN_PASSES):      # the largest candidate height whose column leaves it free
+                cand = np.linspace(lo, hi, COLUMN_CANDIDATES)
+                half = COLUMN_SLACK * box_aspect * cand / 2 + COLUMN_PAD
+                t, b = bands(x + w / 2 - half, x + w / 2 + half)
+                k = int(np.flatnonzero(h - t - b >= cand - 1e-9).max(initial=0))
+                lo, hi = float(cand[k]), float(cand[min(k + 1, len(cand) - 1)])
+                top = float(t[k])
+            bottom = h - top - lo
         return -1.0, 1.0, -1.0 + 2.0 * bottom / h, 1.0 - 2.0 * top / h
 
     # -- drawing ------------------------------------------------------------------------
