@@ -77,12 +77,14 @@ def test_the_engine_the_session_starts_takes_the_lag_from_the_config(tmp_path):
     expert = cmu_expert(1, tmp_path / "cmu1.npz")
     eps = {k: ipc(tmp_path, k) for k in ("frames", "feedback", "control")}
     path = _config(tmp_path, f'[endpoints]\nframes = "{eps["frames"]}"\nfeedback = "{eps["feedback"]}"\n'
-                             f'control = "{eps["control"]}"\n[engine]\nexpert = "{expert}"\nlag = 5\n')
+                             f'control = "{eps["control"]}"\n[engine]\nexpert = "{expert}"\nlag = 5\n'
+                             'stale_after_s = 0.5\n')
     proc = start("engine", "--config", str(path))
     try:
         stats = wait_for(lambda: proc.poll() is not None or _stats(eps["control"]), 60)
         assert proc.poll() is None, proc.communicate()
         assert EngineConfig.from_dict(stats["settings"]) == EngineConfig(lag=5)
+        assert stats["stale_after_ms"] == 500.0     # [engine] stale_after_s reaches the engine too
     finally:
         out, _ = stop(proc)
     assert out.splitlines()[0].endswith(", lag 5 frames")

@@ -29,6 +29,17 @@ def _start_simulator(kind: str, recording: str) -> tuple[subprocess.Popen, str]:
     return proc, line.strip().rsplit(" ", 1)[-1]
 
 
+def _stop(sim: subprocess.Popen) -> None:
+    """Ctrl-C the simulator and wait for it; killed if it has not gone in 10 s (never left behind)."""
+    sim.send_signal(signal.SIGINT)
+    try:
+        sim.wait(10)
+    except subprocess.TimeoutExpired:
+        sim.kill()
+        sim.wait()
+        raise
+
+
 @pytest.mark.parametrize("kind,rate", [("joycon", 200.0), ("dualsense", 250.0)])
 def test_driver_process_reads_simulator_process(kind, rate):
     path = shared_file("imu/scikit-kinematics/data_xsens.txt")
@@ -37,8 +48,7 @@ def test_driver_process_reads_simulator_process(kind, rate):
         out = subprocess.run(CLI + ["drive", kind, "--device", endpoint, "--count", "9"],
                              capture_output=True, text=True, timeout=60)
     finally:
-        sim.send_signal(signal.SIGINT)
-        sim.wait(10)
+        _stop(sim)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     assert lines[0] == "sensor,time_s,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z" and len(lines) == 10
@@ -92,6 +102,5 @@ def test_sigterm_ends_the_published_stream(tmp_path):
     finally:
         if drv.poll() is None:
             drv.kill()
-        sim.send_signal(signal.SIGINT)
-        sim.wait(10)
+        _stop(sim)
         sub.close()

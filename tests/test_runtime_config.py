@@ -84,6 +84,26 @@ def test_engine_limits_come_from_the_session_config(tmp_path):
         load_session_config(cfg)
 
 
+def test_the_stale_limit_comes_from_the_session_config(tmp_path):
+    """``[engine] stale_after_s``: seconds (0: never drop late feedback), the engine's 0.25 s
+    when absent; a negative, infinite, boolean or string value is one line naming the key;
+    ``--stale-after`` beats it (and 0 there too means no limit)."""
+    from coach_live.cli.engine import _stale_limit
+    from coach_live.runtime.engine_proc import STALE_AFTER_S
+
+    cfg = tmp_path / "s.toml"
+    assert load_session_config(None).stale_after_s is None
+    for text, seconds in (("0", 0.0), ("0.5", 0.5), ("2", 2.0)):
+        cfg.write_text(f"[engine]\nstale_after_s = {text}\n")
+        assert load_session_config(cfg).stale_after_s == seconds
+    for bad in ("-1", "inf", "true", '"0.5"'):
+        cfg.write_text(f"[engine]\nstale_after_s = {bad}\n")
+        with pytest.raises(ConfigError, match=r"^'stale_after_s' in \[engine\] of .* must be a number of seconds, "
+                                              r"0 for never dropping late feedback, not "):
+            load_session_config(cfg)
+    assert (_stale_limit(None), _stale_limit(0.0), _stale_limit(0.5)) == (STALE_AFTER_S, None, 0.5)
+
+
 def test_capture_buffer_comes_from_the_session_config_and_reaches_the_engine(tmp_path):
     cfg = tmp_path / "s.toml"
     assert load_session_config(None).capture_s is None           # the engine's default applies

@@ -442,9 +442,14 @@ def _gone(pids: list[int]) -> bool:
 def _runnable_copy(name: str, folder: Path) -> Path:
     """Shipped config ``name`` written into ``folder`` so that it runs beside any other run of it (this
     suite runs in parallel checkouts): its fixed UDP ports free ones (the same for a driver and its
-    simulator), its pty link inside ``folder``, its relative paths absolute."""
+    simulator), its pty link inside ``folder``, its relative paths absolute, and its engine publishing
+    every output (``stale_after_s = 0``): with several sessions and suites on two cores, frames reach
+    the engine later than its 0.25 s stale limit and it rightly drops their feedback (the repetition
+    events still come), which is not what these tests look at."""
     shipped = configs_dir() / "sessions"
     text = (shipped / f"{name}.toml").read_text()
+    assert text.count("\n[engine]\n") == 1, name
+    text = text.replace("\n[engine]\n", "\n[engine]\nstale_after_s = 0\n")
     ports: dict[str, int] = {}
     text = re.sub(r'"(151\d\d)"', lambda m: f'"{ports.setdefault(m[1], free_port(socket.SOCK_DGRAM))}"', text)
     text = text.replace("/tmp/coach-live-xsens-suit", str(folder / "suit"))

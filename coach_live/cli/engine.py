@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
         feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),
         client_keys=cfg.client_keys(), expert_dirs=[*cfg.expert_dirs, *args.expert_dir],
-        stale_after_s=_stale_limit(args.stale_after),
+        stale_after_s=_stale_limit(args.stale_after if args.stale_after is not None else cfg.stale_after_s),
         capture_s=_capture_seconds(args.capture_s if args.capture_s is not None else cfg.capture_s),
         # behind a broker the frames are already where every subscriber is; mirroring would loop
         mirror_frames=not (args.no_mirror or args.connect_frames))
@@ -83,7 +83,8 @@ def _capture_seconds(value: float | None) -> float:
 
 
 def _stale_limit(value: float | None) -> float | None:
-    """``--stale-after``: None (not given) is the engine's default, 0 turns the check off."""
+    """``--stale-after`` (else ``[engine] stale_after_s``): None (neither given) is the engine's
+    default, 0 turns the check off."""
     from ..runtime.engine_proc import STALE_AFTER_S
 
     if value is None:

@@ -15,6 +15,7 @@ Example (``configs/sessions/*.toml`` hold working ones)::
     expert_dirs = ["experts"]   # optional: folders load_expert may read (relative to this file)
     capture_s = 120             # optional: seconds of raw frames kept per performer for capture_expert
     lag = 3                     # optional: fixed-lag smoothing in frames, 0..30 (docs/latency.md)
+    stale_after_s = 0.25        # optional: feedback older than this is dropped, counted (0: never)
     [engine.settings]           # any EngineConfig field
     sensitivity_m = 0.03
     [engine.limits]             # optional; runtime.limits.EngineLimits (defaults shown)
@@ -70,6 +71,7 @@ to the config file.  Command-line flags override the file.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -174,6 +176,8 @@ class SessionConfig:
     capture_s: float | None = None
     #: ``[engine] lag``: the fixed-lag smoothing in frames (None: ``[engine.settings]`` or the default)
     lag: int | None = None
+    #: ``[engine] stale_after_s``: feedback whose frame is older is dropped (0: never; None: the default)
+    stale_after_s: float | None = None
     #: the engine processes (one, from ``[engine]``)
     engines: list[EngineSpec] = field(default_factory=lambda: [EngineSpec()])
     #: ``[broker] enabled``
@@ -247,7 +251,14 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     if "client" in sec:
         cfg.client = _str(sec, "client", f"[security] of {where}")
     eng = doc.get("engine", {})
-    check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s", "lag"}, f"[engine] of {where}")
+    check_keys(eng, {"expert", "expert_dirs", "settings", "limits", "capture_s", "lag", "stale_after_s"},
+               f"[engine] of {where}")
+    if "stale_after_s" in eng:
+        stale = eng["stale_after_s"]
+        if isinstance(stale, bool) or not isinstance(stale, (int, float)) or not 0 <= stale < math.inf:
+            raise ConfigError(f"'stale_after_s' in [engine] of {where} must be a number of seconds, 0 for never "
+                              f"dropping late feedback, not {stale!r}")
+        cfg.stale_after_s = float(stale)
     if "lag" in eng:
         cfg.lag = check_lag(eng["lag"], f"'lag' in [engine] of {where}")
     if "capture_s" in eng:
