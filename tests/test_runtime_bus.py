@@ -116,6 +116,10 @@ def test_slow_subscriber_does_not_block_the_publisher_or_other_subscribers(tmp_p
             pub.send_frame(_frame("p1", k))
             while fast.recv(0) is not None:
                 got += 1
+            if k % 1000 == 999:  # the fast reader kept within 1000 of the sender, far inside the
+                # publisher's HWM of 5000 (on a loaded machine ZeroMQ's I/O threads may not have run)
+                while got < k + 1 - 1000 and fast.recv(2.0) is not None:
+                    got += 1
         while got < n and fast.recv(2.0) is not None:
             got += 1
         assert got == n and fast.counters.streams["frame/p1"].lost == 0

@@ -30,7 +30,7 @@ from coach_live.errors import ConfigError, FormatError
 from coach_live.io.session import SessionReader, SessionWriter, next_segment, segments
 from coach_live.paths import bundled_data_dir, configs_dir
 from coach_live.runtime.session_config import load_session_config
-from coach_live.runtime.supervisor import free_port
+from coach_live.runtime.supervisor import free_port, free_ports
 
 SHIPPED = ("optical_lab", "xsens_suit", "three_athletes", "replay")
 TRIAL = bundled_data_dir() / "cmu_02_05.c3d"
@@ -450,8 +450,9 @@ def _runnable_copy(name: str, folder: Path) -> Path:
     text = (shipped / f"{name}.toml").read_text()
     assert text.count("\n[engine]\n") == 1, name
     text = text.replace("\n[engine]\n", "\n[engine]\nstale_after_s = 0\n")
-    ports: dict[str, int] = {}
-    text = re.sub(r'"(151\d\d)"', lambda m: f'"{ports.setdefault(m[1], free_port(socket.SOCK_DGRAM))}"', text)
+    shipped_ports = sorted(set(re.findall(r'"(151\d\d)"', text)))   # one free port for each, all different
+    ports = dict(zip(shipped_ports, free_ports(len(shipped_ports), socket.SOCK_DGRAM)))
+    text = re.sub(r'"(151\d\d)"', lambda m: f'"{ports[m[1]]}"', text)
     text = text.replace("/tmp/coach-live-xsens-suit", str(folder / "suit"))
     text = re.sub(r'"(\.\./[^"]*)"', lambda m: f'"{(shipped / m[1]).resolve()}"', text)
     path = folder / f"{name}.toml"

@@ -308,3 +308,24 @@ def test_children_of_a_supervisor_that_ignores_sigint_still_stop_on_sigint(sup):
         signal.signal(signal.SIGINT, previous)
     assert sup.stop()[0]["returncode"] == -signal.SIGINT     # not SIGTERM's, 2 s later
     assert not psutil.pid_exists(child.pid)
+
+
+def test_free_ports_are_distinct_loopback_ports_free_to_bind():
+    """Several ports are probed at once, so no two are the same (probed one after another, a port
+    closed by its probe could be handed out again: the demo once gave its engine one port for both
+    frames and feedback), and each can be bound on 127.0.0.1 right after, TCP and UDP."""
+    import socket
+
+    from coach_live.runtime.supervisor import free_ports
+
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        ports = free_ports(64, kind)
+        assert len(set(ports)) == 64 and all(1024 <= p < 65536 for p in ports)
+        held = []
+        try:
+            for p in ports:
+                held.append(socket.socket(socket.AF_INET, kind))
+                held[-1].bind(("127.0.0.1", p))
+        finally:
+            for s in held:
+                s.close()

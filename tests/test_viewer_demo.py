@@ -120,8 +120,9 @@ def test_demo_names_the_child_that_failed(tmp_path, monkeypatch):
     taken.bind(("127.0.0.1", 0))
     taken.listen()
     port = taken.getsockname()[1]
-    real = demo._free_port
-    monkeypatch.setattr(demo, "_free_port", lambda kind: port if kind == socket.SOCK_STREAM else real(kind))
+    real = demo.free_ports
+    monkeypatch.setattr(demo, "free_ports",
+                        lambda count, kind: [port] * count if kind == socket.SOCK_STREAM else real(count, kind))
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
     try:

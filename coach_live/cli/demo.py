@@ -29,7 +29,7 @@ from ..errors import CoachLiveError
 from ..paths import bundled_data_dir
 from ..runtime.supervisor import (ENGINE_READY_S, READY_S, ProcessSpec, Supervisor, fixed, interrupts_held,
                                   raise_on_signals)
-from ..runtime.supervisor import free_port as _free_port
+from ..runtime.supervisor import free_ports
 from .session import ERROR_TEXT, coach_live_argv
 from .view import _size
 
@@ -183,10 +183,8 @@ def _run(args: argparse.Namespace) -> int:
     expert_name, expert_facts = build_expert()
     print(f"expert: first strike {expert_facts['start_s']:.2f}-{expert_facts['stop_s']:.2f} s stored as "
           f"'{expert_name}' ({expert_facts['file']})", flush=True)
-    frames_ep = f"tcp://127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    feedback_ep = f"tcp://127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    control_ep = f"tcp://127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    cmd_port, data_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
+    frames_ep, feedback_ep, control_ep = (f"tcp://127.0.0.1:{port}" for port in free_ports(3, socket.SOCK_STREAM))
+    cmd_port, data_port = free_ports(2, socket.SOCK_DGRAM)
     trial = str(bundled_data_dir() / TRIAL)
     sup = Supervisor(out / "logs")
     # a new file each run: sessions are never overwritten, and an earlier run's stays readable

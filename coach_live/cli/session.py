@@ -35,7 +35,7 @@ from urllib.parse import urlsplit
 
 from ..errors import CoachLiveError
 from ..runtime.session_config import DriverSpec, SessionConfig, load_session_config
-from ..runtime.supervisor import ENGINE_READY_S, ProcessSpec, RestartPolicy, Supervisor, free_port, raise_on_signals
+from ..runtime.supervisor import ENGINE_READY_S, ProcessSpec, RestartPolicy, Supervisor, free_ports, raise_on_signals
 
 #: The ready line each command prints once its sockets are open ("": its first line).
 READY_TEXT = {"broker": "coach-live broker: publishers", "engine": "coach-live engine: frames",
@@ -188,11 +188,10 @@ def _shown(argv: list[str]) -> str:
 
 
 def with_free_ports(cfg: SessionConfig) -> None:
-    """Give every TCP endpoint of ``cfg`` a free port on its host."""
-    for key, ep in cfg.endpoints.items():
-        parts = urlsplit(ep)
-        if parts.scheme == "tcp":
-            cfg.endpoints[key] = f"tcp://{parts.hostname}:{free_port()}"
+    """Give every TCP endpoint of ``cfg`` a free port on its host, each a different one."""
+    tcp = {key: urlsplit(ep).hostname for key, ep in cfg.endpoints.items() if urlsplit(ep).scheme == "tcp"}
+    for (key, host), port in zip(tcp.items(), free_ports(len(tcp))):
+        cfg.endpoints[key] = f"tcp://{host}:{port}"
 
 
 # ---------------------------------------------------------------------- --check

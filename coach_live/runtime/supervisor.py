@@ -66,11 +66,24 @@ def fixed(argv: Sequence[str]) -> Callable[[int], list[str]]:
     return lambda _start: list(argv)
 
 
+def free_ports(count: int, kind: int = socket.SOCK_STREAM) -> list[int]:
+    """``count`` distinct loopback ports (TCP or UDP, by socket ``kind``) that the OS reports free
+    now, for children to bind.  All are probed at once: a port probed and closed can be handed out
+    again to the next probe (a demo once gave its engine the same port for frames and feedback)."""
+    probes: list[socket.socket] = []
+    try:
+        for _ in range(count):
+            probes.append(socket.socket(socket.AF_INET, kind))
+            probes[-1].bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in probes]
+    finally:
+        for s in probes:
+            s.close()
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A loopback port (TCP or UDP, by socket ``kind``) that the OS reports free now, for a child to bind."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """One loopback port that the OS reports free now (see :func:`free_ports` for several)."""
+    return free_ports(1, kind)[0]
 
 
 @dataclass
