@@ -26,7 +26,6 @@ import argparse
 import asyncio
 import importlib.util
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -41,6 +40,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from conftest import BUNDLED, SHARED_DATA  # noqa: E402
 
 from coach_live.runtime.bus import Publisher, Subscriber, defer_io_threads  # noqa: E402
+from coach_live.runtime.supervisor import free_port  # noqa: E402
 from drivers.qtm.driver import LabelMapper, QtmDriver  # noqa: E402
 from drivers.qtm.params import parse_parameters  # noqa: E402
 
@@ -48,12 +48,6 @@ RECORDINGS = (SHARED_DATA / "optical" / "formats" / "Qualisys.c3d",
               SHARED_DATA / "optical" / "cmu" / "cmu_dribble_shoot_basketball.c3d",
               BUNDLED / "optical" / "cmu" / "cmu_dribble_shoot_basketball.c3d")
 SKIP = 20
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _simulator(recording: Path, port: int) -> subprocess.Popen:
@@ -164,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = Subscriber("tcp://127.0.0.1:0", bind=True)
     pub = Publisher(sub.endpoint)
     pub.wait_subscribed("frame/", 5.0)
-    port = _free_port()
+    port = free_port()
     rate = 200.0 if recording.name == "Qualisys.c3d" else 120.0
     n = int(seconds * rate)
     per_run: dict[str, list[tuple[float, float, int]]] = {"driver": [], "qtm_rt": []}

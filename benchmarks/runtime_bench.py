@@ -50,6 +50,7 @@ sys.path.insert(0, str(REPO))
 
 from coach_live import wire  # noqa: E402
 from coach_live.model import Motion  # noqa: E402
+from coach_live.runtime.supervisor import free_ports  # noqa: E402
 
 RATES = (120, 240, 1000)
 PERFORMERS = (1, 3)
@@ -223,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             eps = {k: f"ipc://{tmp}/{k}" for k in ("frames", "feedback", "control")}
         else:
             eps = {k: f"tcp://127.0.0.1:{port}" for k, port in zip(("frames", "feedback", "control"),
-                                                                    _free_ports(3))}
+                                                                    free_ports(3))}
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         def start_engine() -> subprocess.Popen:
             proc = subprocess.Popen([sys.executable, "-c", _ENGINE, eps["frames"], eps["feedback"],
@@ -272,18 +273,6 @@ def main(argv: list[str] | None = None) -> int:
         machine = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()}
         Path(args.json).write_text(json.dumps([{**r, **machine} for r in rows], indent=1))
     return 0
-
-
-def _free_ports(n: int) -> list[int]:
-    import socket
-
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 if __name__ == "__main__":

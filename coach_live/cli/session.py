@@ -189,7 +189,8 @@ def _shown(argv: list[str]) -> str:
 
 def with_free_ports(cfg: SessionConfig) -> None:
     """Give every TCP endpoint of ``cfg`` a free port on its host, each a different one."""
-    tcp = {key: urlsplit(ep).hostname for key, ep in cfg.endpoints.items() if urlsplit(ep).scheme == "tcp"}
+    parts = {key: urlsplit(ep) for key, ep in cfg.endpoints.items()}
+    tcp = {key: p.hostname for key, p in parts.items() if p.scheme == "tcp"}
     for (key, host), port in zip(tcp.items(), free_ports(len(tcp))):
         cfg.endpoints[key] = f"tcp://{host}:{port}"
 
