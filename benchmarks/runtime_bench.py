@@ -133,7 +133,7 @@ def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, ra
     seconds after the driver stopped (the engine fell behind; the caller restarts it)."""
     _control(eps["control"], {"cmd": "load_expert", "expert": str(expert_path)})
     before = _control(eps["control"], {"cmd": "stats"})["stats"]
-    cpu_before = _cpu_s(engine_pid)
+    cpu_before = cpu_seconds(engine_pid)
     lost_before = sum(t.lost for t in sub.counters.streams.values())
     learner = resampled(motion, rate, min(motion.duration, 12.0))
     tasks, results = driver
@@ -162,7 +162,7 @@ def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, ra
                 lat.append(now - capture_ns)
     sent = results.get(timeout=120)
     after = _control(eps["control"], {"cmd": "stats"})["stats"]
-    cpu = _cpu_s(engine_pid) - cpu_before
+    cpu = cpu_seconds(engine_pid) - cpu_before
     published = after["feedback"] - before["feedback"]
     engine_drops = (after["lost"] - before["lost"]) + (after["dropped"] - before["dropped"])
     arr = np.array(lat, dtype=np.float64) / 1e6
@@ -179,7 +179,7 @@ def run_one(eps: dict, sub, driver: tuple, motion: Motion, expert_path: Path, ra
             "engine_cpu_us_per_frame": round(cpu * 1e6 / max(after["frames"] - before["frames"], 1), 1)}
 
 
-def _cpu_s(pid: int) -> float:
+def cpu_seconds(pid: int) -> float:
     """CPU seconds process ``pid`` has run so far, all its threads (ZeroMQ's I/O thread too).
 
     Linux's scheduler statistics count nanoseconds; ``psutil`` (clock ticks, 10 ms) elsewhere.

@@ -287,6 +287,21 @@ def _json(d: dict) -> bytes:
     return json.dumps(d, default=default, separators=(",", ":")).encode()
 
 
+#: The process name of a session's one engine (``status/engine``); each of several engines (the
+#: session config's ``[[engines]]``) is ``engine-<name>`` (``status/engine-a``).
+ENGINE_PROCESS = "engine"
+
+
+def engine_process(name: str = ENGINE_PROCESS) -> str:
+    """The process name (``status/<process>``) of the engine called ``name``."""
+    return ENGINE_PROCESS if name == ENGINE_PROCESS else f"{ENGINE_PROCESS}-{name}"
+
+
+def is_engine_process(process: str) -> bool:
+    """Whether ``status/<process>`` is an engine's status (the only one, or one of several)."""
+    return process == ENGINE_PROCESS or process.startswith(ENGINE_PROCESS + "-")
+
+
 def encode_status(process: str, status: dict, *, seq: int = 0, send_ns: int | None = None) -> bytes:
     """``status/<process>``: a health summary (JSON object), sent once a second."""
     return _pack("status", _topic("status", process), _json(status), seq=seq, capture_ns=0,

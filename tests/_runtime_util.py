@@ -9,11 +9,16 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import zmq
+
+if TYPE_CHECKING:
+    from coach_live.engine.config import EngineConfig
+    from coach_live.model import Feedback, Motion
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -149,6 +154,62 @@ def wait_status(sub, timeout_s: float = 20.0):
         if m is not None and m.kind == "status":
             return m
     raise AssertionError(f"no status message within {timeout_s} s")
+
+
+# --- live == offline, bit for bit ---------------------------------------------------------------
+
+FIELDS = ("learner", "expert", "expert_velocity", "diff", "distance", "tempo", "timing", "enabled")
+SCALARS = ("performer_id", "seq", "frame", "time_s", "expert_frame", "joints", "rep_id", "progress",
+           "level", "sensitivity", "directive")
+
+
+def offline_feedback(expert_path: Path, motion: Motion, pid: str = "p1",
+                     config: EngineConfig | None = None) -> list[Feedback]:
+    """The offline comparison of ``motion`` (as performer ``pid``) with the expert file: what the
+    live engine must publish, row for row."""
+    from coach_live.engine.expert import Expert
+    from coach_live.engine.offline import compare_motion
+
+    motion.meta["performer_id"] = pid
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return compare_motion(Expert.load(expert_path), motion, config)
+
+
+def same_rows(live: list[Feedback], offline: list[Feedback], tmp: Path, skip: tuple[str, ...] = ()) -> None:
+    """Same feedback, bit for bit (all but the capture timestamp, which is this host's clock)."""
+    from coach_live.engine.offline import write_diff
+
+    assert len(live) == len(offline) > 100
+    for a, b in zip(live, offline):
+        for f in FIELDS:
+            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+            assert x.tobytes() == y.astype(x.dtype).tobytes(), f
+        for f in SCALARS:
+            if f not in skip:
+                assert getattr(a, f) == getattr(b, f), f
+        assert np.asarray(a.score).tobytes() == np.asarray(b.score).tobytes()
+        assert [(r.name, r.visible, r.origin.tobytes(), r.vector.tobytes()) for r in a.arrows] == \
+            [(r.name, r.visible, np.asarray(r.origin, float).tobytes(), np.asarray(r.vector, float).tobytes())
+             for r in b.arrows]
+        assert a.events == b.events
+    write_diff(live, tmp / "live.csv")
+    write_diff(offline, tmp / "offline.csv")
+    assert (tmp / "live.csv").read_bytes() == (tmp / "offline.csv").read_bytes()
+
+
+def collect_feedback(sub, pids: set[str], timeout_s: float = 60.0) -> dict[str, list[Feedback]]:
+    """Feedback per performer until each performer's feedback stream ends."""
+    out: dict[str, list[Feedback]] = {p: [] for p in pids}
+    open_ = set(pids)
+    while open_:
+        m = sub.recv(timeout_s)
+        assert m is not None, f"no feedback for {sorted(open_)} within {timeout_s} s"
+        if m.kind == "feedback":
+            out[m.name].append(m.body)
+        elif m.kind == "end":
+            open_.discard(m.name)
+    return out
 
 
 # --- bundled real data: CMU 02_05 (package data), so that these tests run on a fresh clone ----

@@ -11,7 +11,6 @@ from __future__ import annotations
 import signal
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,17 +20,15 @@ import zmq
 from coach_live import wire
 from coach_live.engine.config import EngineConfig
 from coach_live.engine.expert import Expert
-from coach_live.engine.offline import compare_motion, write_diff
 from coach_live.io import save_motion
 from coach_live.io.session import SessionReader
-from coach_live.model import Feedback, Motion
+from coach_live.model import Motion
 from coach_live.runtime.bus import Publisher, Subscriber
 from coach_live.runtime.engine_proc import EngineProcess
 from _runtime_util import cmu_expert, cmu_learner, control, ipc, join, start, stop, wait_for, wait_status
-FIELDS = ("learner", "expert", "expert_velocity", "diff", "distance", "tempo", "timing", "enabled")
-SCALARS = ("performer_id", "seq", "frame", "time_s", "expert_frame", "joints", "rep_id", "progress",
-           "level", "sensitivity", "directive")
-
+from _runtime_util import offline_feedback as _offline
+from _runtime_util import collect_feedback as _collect
+from _runtime_util import same_rows as _same_rows
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 
@@ -45,47 +42,6 @@ def lab(tmp_path_factory):
         out[f"learner{k}"] = cmu_learner(k)
     save_motion(out["learner1"], d / "learner1.session")
     out["session"] = d / "learner1.session"
-    return out
-
-
-def _offline(expert_path: Path, motion: Motion, pid: str = "p1", config: EngineConfig | None = None) -> list[Feedback]:
-    motion.meta["performer_id"] = pid
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return compare_motion(Expert.load(expert_path), motion, config)
-
-
-def _same_rows(live: list[Feedback], offline: list[Feedback], tmp: Path, skip: tuple[str, ...] = ()) -> None:
-    """Same feedback, bit for bit (all but the capture timestamp, which is this host's clock)."""
-    assert len(live) == len(offline) > 100
-    for a, b in zip(live, offline):
-        for f in FIELDS:
-            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
-            assert x.tobytes() == y.astype(x.dtype).tobytes(), f
-        for f in SCALARS:
-            if f not in skip:
-                assert getattr(a, f) == getattr(b, f), f
-        assert np.asarray(a.score).tobytes() == np.asarray(b.score).tobytes()
-        assert [(r.name, r.visible, r.origin.tobytes(), r.vector.tobytes()) for r in a.arrows] == \
-            [(r.name, r.visible, np.asarray(r.origin, float).tobytes(), np.asarray(r.vector, float).tobytes())
-             for r in b.arrows]
-        assert a.events == b.events
-    write_diff(live, tmp / "live.csv")
-    write_diff(offline, tmp / "offline.csv")
-    assert (tmp / "live.csv").read_bytes() == (tmp / "offline.csv").read_bytes()
-
-
-def _collect(sub: Subscriber, pids: set[str], timeout_s: float = 60.0) -> dict[str, list[Feedback]]:
-    """Feedback per performer until each performer's feedback stream ends."""
-    out: dict[str, list[Feedback]] = {p: [] for p in pids}
-    open_ = set(pids)
-    while open_:
-        m = sub.recv(timeout_s)
-        assert m is not None, f"no feedback for {sorted(open_)} within {timeout_s} s"
-        if m.kind == "feedback":
-            out[m.name].append(m.body)
-        elif m.kind == "end":
-            open_.discard(m.name)
     return out
 
 

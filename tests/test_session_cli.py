@@ -32,7 +32,7 @@ from coach_live.paths import bundled_data_dir, configs_dir
 from coach_live.runtime.session_config import load_session_config
 from coach_live.runtime.supervisor import free_port, free_ports
 
-SHIPPED = ("optical_lab", "xsens_suit", "three_athletes", "replay")
+SHIPPED = ("optical_lab", "xsens_suit", "three_athletes", "replay", "team")
 TRIAL = bundled_data_dir() / "cmu_02_05.c3d"
 
 
@@ -224,7 +224,9 @@ def test_each_shipped_config_passes_check_and_says_what_would_run(capsys, name):
                 "xsens_suit": ["engine", "recorder", "sim-athlete", "driver-athlete"],
                 "three_athletes": ["engine", "recorder", "sim-p1", "sim-p2", "sim-p3", "driver-p1", "driver-p2",
                                    "driver-p3"],
-                "replay": ["engine", "replay-p1"]}[name]
+                "replay": ["engine", "replay-p1"],
+                "team": ["broker", "engine-a", "engine-b", "recorder", "replay-p1", "replay-p2", "replay-p3",
+                         "replay-p4"]}[name]
     assert names == expected
     assert all(" coach-live " in ln for ln in out if ln.startswith("  ") and not ln.startswith("  ("))
 
@@ -515,6 +517,33 @@ def test_live_sessions_side_by_side_restart_what_dies_fail_for_good_and_stop_cle
     assert errors[0].startswith("coach-live session: error: replay-p1 failed for good: 2 failures within 60 s, the "
                                 "last exit code 2: coach-live replay: error: ")
     assert "is not a coach_live session file" in errors[0]
+
+
+@pytest.mark.timeout(300)
+def test_a_team_session_runs_two_engines_each_serving_its_own_athletes(tmp_path):
+    """The shipped team config (a copy on free ports): broker, engine-a serving p1 and p2,
+    engine-b serving p3 and p4, four replays; every athlete's feedback reaches the recording,
+    each engine's status lists its own athletes only, and Ctrl-C stops all of it."""
+    take = tmp_path / "take.session"
+    session = Session(tmp_path, str(_runnable_copy("team", tmp_path)), "--record", str(take))
+    try:
+        session.wait_line(r"^session running", timeout_s=120)
+        _wait(lambda: {f"feedback/{p}" for p in ("p1", "p2", "p3", "p4")} <= set(_topics(take))
+              and {"status/engine-a", "status/engine-b"} <= set(_topics(take)), "every athlete's feedback",
+              session, timeout_s=120)
+        session.proc.send_signal(signal.SIGINT)
+        assert session.finish() == 130, session.text()
+    finally:
+        session.kill()
+    served: dict[str, set[str]] = {}
+    for _t, data in SessionReader.open(take).records():
+        msg = wire.decode(data)
+        if msg.kind == "status" and msg.name.startswith("engine"):
+            served.setdefault(msg.name, set()).update(msg.body["performers"])
+    assert served == {"engine-a": {"p1", "p2"}, "engine-b": {"p3", "p4"}}
+    stopped = session.wait_line(r"^session stopped \(interrupted\): (.*)$").group(1)
+    assert [n for n, _r in re.findall(r"(\S+) \(\S+, (\d+) restarts\)", stopped)] == [
+        "broker", "engine-a", "engine-b", "recorder", "replay-p1", "replay-p2", "replay-p3", "replay-p4"]
 
 
 def _restarts(take: Path, session: Session) -> dict[str, int]:

@@ -2,8 +2,8 @@
 through the running engine, to re-zero the heading or to restart its calibration; or have the
 engine store a performer's last repetition (or a marked span) as a named expert.
 
-The request goes to the engine's control socket (``--control``, default the session config's;
-its CurveZMQ client keys); the driver commands are forwarded to the driver (docs/protocol.md,
+The request goes to the engine's control socket (``--control``, default the session config's,
+or with ``[[engines]]`` that of the engine serving ``--performer``; its CurveZMQ client keys); the driver commands are forwarded to the driver (docs/protocol.md,
 *Commands to drivers*).  One line says what became of it; exit code 2 when the engine refused it,
 does not answer within ``--timeout``, or no driver of the performer listens for commands.
 """
@@ -11,8 +11,12 @@ does not answer within ``--timeout``, or no driver of the performer listens for 
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from ..errors import CoachLiveError
+
+if TYPE_CHECKING:
+    from ..runtime.session_config import SessionConfig
 
 #: The longest wait for the engine's answer (a larger number overflows the socket's timer).
 MAX_TIMEOUT_S = 3600.0
@@ -102,6 +106,21 @@ def _captured(reply: dict) -> str:
             f"{reply['frames']} frames at {reply['rate_hz']:g} Hz -> {reply['path']}{loaded}")
 
 
+def _control_endpoint(cfg: SessionConfig, performer: str | None) -> str:
+    """The control endpoint of the engine serving ``performer`` (the session config's
+    ``[[engines]]`` shard the performers; without them there is one engine)."""
+    if not cfg.sharded:
+        return cfg.control_endpoint(cfg.engines[0])
+    if performer is None:
+        raise CoachLiveError(f"{cfg.path} shards the performers across engines "
+                             f"{', '.join(e.name for e in cfg.engines)}; name the performer: --performer ID")
+    engine = cfg.engine_for(performer)
+    if engine is None:
+        raise CoachLiveError(f"no engine of {cfg.path} serves performer {performer!r}; "
+                             f"its [[engines]] serve {', '.join(p for e in cfg.engines for p in e.performers or ())}")
+    return cfg.control_endpoint(engine)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..runtime.control import ControlClient, driver_command_outcome
     from ..runtime.session_config import load_session_config
@@ -121,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
             request["performer"] = args.performer
         if getattr(args, "segments", None):
             request["segments"] = args.segments
-    with ControlClient(args.control or cfg.endpoints["control"], keys=cfg.client_keys()) as client:
+    with ControlClient(args.control or _control_endpoint(cfg, args.performer), keys=cfg.client_keys()) as client:
         reply = client.request(request, args.timeout)
     if args.cmd == "capture_expert":
         print(_captured(reply))

@@ -18,8 +18,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--expert", metavar="NAME|FILE",
                         help="default expert (a stored expert's name or an expert file)")
     parser.add_argument("--config", metavar="TOML", help="session config (endpoints, keys, experts per performer)")
-    parser.add_argument("--frames", metavar="EP", help="frame input endpoint (bound unless --connect-frames)")
-    parser.add_argument("--feedback", metavar="EP", help="feedback output endpoint (bound unless --connect-feedback)")
+    parser.add_argument("--engine", metavar="NAME",
+                        help="which of the session config's [[engines]] this process is (its performers "
+                             "and control endpoint); needed when the config has several")
+    parser.add_argument("--frames", metavar="EP", help="frame input endpoint (bound unless --connect-frames; "
+                        "default: the config's frames endpoint, or with [broker] enabled the broker's back end, connected)")
+    parser.add_argument("--feedback", metavar="EP", help="feedback output endpoint (bound unless --connect-feedback; "
+                        "default: the config's feedback endpoint, or with [broker] enabled the broker's front end, connected)")
     parser.add_argument("--control", metavar="EP", help="control (REQ/REP, JSON) endpoint, bound")
     parser.add_argument("--connect-frames", action="store_true",
                         help="connect the frame input instead of binding it (e.g. to a broker's back end)")
@@ -44,26 +49,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
+    spec = cfg.engine_named(args.engine)
     config = _engine_config(cfg, args.lag)
     from ..runtime.engine_proc import EngineProcess
 
+    frames, feedback, connect_frames, connect_feedback = _meeting_points(cfg, args)
     stop = stop_on_signals()
     engine = EngineProcess(
-        args.expert or cfg.expert, performers=cfg.performers, placements=cfg.placements,
+        args.expert or cfg.expert, name=spec.name, serves=spec.performers,
+        # the experts of this engine's performers only: each engine of a team loads its own
+        performers={pid: e for pid, e in cfg.performers.items() if spec.performers is None or pid in spec.performers},
+        placements=cfg.placements,
         config=config, limits=cfg.engine_limits,
-        frames=args.frames or cfg.endpoints["frames"], feedback=args.feedback or cfg.endpoints["feedback"],
-        control=args.control or cfg.endpoints["control"], frames_bind=not args.connect_frames,
-        feedback_bind=not args.connect_feedback, server_keys=cfg.server_keys(),
+        frames=frames, feedback=feedback, control=args.control or cfg.control_endpoint(spec),
+        frames_bind=not connect_frames, feedback_bind=not connect_feedback, server_keys=cfg.server_keys(),
         client_keys=cfg.client_keys(), expert_dirs=[*cfg.expert_dirs, *args.expert_dir],
         stale_after_s=_stale_limit(args.stale_after if args.stale_after is not None else cfg.stale_after_s),
         capture_s=_capture_seconds(args.capture_s if args.capture_s is not None else cfg.capture_s),
         # behind a broker the frames are already where every subscriber is; mirroring would loop
-        mirror_frames=not (args.no_mirror or args.connect_frames))
+        mirror_frames=not (args.no_mirror or connect_frames))
     eps = engine.endpoints()
+    serves = "" if spec.performers is None else f", serving {', '.join(spec.performers)}"
     print(f"coach-live engine: frames {eps['frames']}, feedback {eps['feedback']}, "
-          f"control {eps['control']}, lag {engine.config.lag} frames", flush=True)
+          f"control {eps['control']}, lag {engine.config.lag} frames{serves}", flush=True)
     engine.run(stop)
     return 0
+
+
+def _meeting_points(cfg: SessionConfig, args: argparse.Namespace) -> tuple[str, str, bool, bool]:
+    """Frame input and output endpoints, and whether each connects: the flags, else the config's
+    own (bound), or with ``[broker]`` enabled the broker's back and front ends (connected), where
+    a session's drivers and subscribers meet every engine, one on another host too."""
+    if cfg.broker:
+        frames, feedback, connect = cfg.endpoints["broker_backend"], cfg.endpoints["broker_frontend"], True
+    else:
+        frames, feedback, connect = cfg.endpoints["frames"], cfg.endpoints["feedback"], False
+    return (args.frames or frames, args.feedback or feedback,
+            args.connect_frames or (connect and not args.frames), args.connect_feedback or (connect and not args.feedback))
 
 
 def _engine_config(cfg: SessionConfig, lag: int | None) -> EngineConfig:

@@ -12,7 +12,8 @@ required process fails for good (exit code 2 and that reason in one line).
 While it runs, a status table (per process: state, restarts, rate, dropped, latency; per
 performer: expert, repetition, last score) is redrawn twice a second on a terminal; to a pipe or
 a log it writes one line per change instead.  Its numbers are what the processes publish already:
-``status/engine`` and the driver status the engine relays (``status/drive-*``), and the
+``status/engine`` (each engine's ``status/engine-<name>`` when ``[[engines]]`` shards the
+performers), the driver status the engine relays (``status/drive-*``), and the
 repetition events (``event/<performer>``), all on the engine's output (or the broker's back end).
 
 ``--check`` starts nothing: it validates the config, the recordings and devices it names, the
@@ -33,6 +34,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 from urllib.parse import urlsplit
 
+from .. import wire
 from ..errors import CoachLiveError
 from ..runtime.session_config import DriverSpec, SessionConfig, load_session_config
 from ..runtime.supervisor import ENGINE_READY_S, ProcessSpec, RestartPolicy, Supervisor, free_ports, raise_on_signals
@@ -85,20 +87,20 @@ class Wiring:
     """Where each kind of process meets the others (with a broker, everyone meets there)."""
 
     frames_out: str      #: where drivers and replays publish
-    engine: list[str]    #: the engine's endpoint options
+    engine: list[str]    #: the engines' frame and output endpoint options (each adds its --control)
     subscribe: str       #: where the recorder, viewer, drivers' commands and the status table listen
-    control: str
     binds: list[str] = field(default_factory=list)   #: the endpoints the session binds
 
 
 def wiring(cfg: SessionConfig) -> Wiring:
     ep = cfg.endpoints
+    controls = [cfg.control_endpoint(e) for e in cfg.engines if not e.remote]
     if cfg.broker:
         return Wiring(ep["broker_frontend"], ["--frames", ep["broker_backend"], "--connect-frames", "--feedback",
-                                              ep["broker_frontend"], "--connect-feedback", "--control", ep["control"]],
-                      ep["broker_backend"], ep["control"], [ep["broker_frontend"], ep["broker_backend"], ep["control"]])
-    return Wiring(ep["frames"], ["--frames", ep["frames"], "--feedback", ep["feedback"], "--control", ep["control"]],
-                  ep["feedback"], ep["control"], [ep["frames"], ep["feedback"], ep["control"]])
+                                              ep["broker_frontend"], "--connect-feedback"],
+                      ep["broker_backend"], [ep["broker_frontend"], ep["broker_backend"], *controls])
+    return Wiring(ep["frames"], ["--frames", ep["frames"], "--feedback", ep["feedback"]],
+                  ep["feedback"], [ep["frames"], ep["feedback"], *controls])
 
 
 def recording_path(cfg: SessionConfig, override: str | None) -> Path | None:
@@ -116,8 +118,7 @@ def plan(cfg: SessionConfig, recording: Path | None, *, window: bool) -> list[li
     a viewer window."""
     w = wiring(cfg)
     config = ["--config", str(cfg.path.absolute())]
-    stages = [_broker(cfg, config), [_spec(e.name, "engine", ["engine", *w.engine, *config], ready_s=ENGINE_READY_S)
-                                     for e in cfg.engines], _recorder(recording, w, config),
+    stages = [_broker(cfg, config), _engines(cfg, w, config), _recorder(recording, w, config),
               [_spec(f"sim-{d.performer}", "simulator", ["simulate", d.simulator.kind,
                                                          str(d.simulator.recording.absolute()), *d.simulator.args],
                      required=d.required) for d in cfg.drivers if d.simulator is not None]]
@@ -141,6 +142,14 @@ def _broker(cfg: SessionConfig, config: list[str]) -> list[ProcessSpec]:
                                        "--backend", cfg.endpoints["broker_backend"], *config])]
 
 
+def _engines(cfg: SessionConfig, w: Wiring, config: list[str]) -> list[ProcessSpec]:
+    """The engine processes this host runs: the only one, or each ``[[engines]]`` entry that is
+    not ``remote`` (started on its own host)."""
+    return [_spec(e.process, "engine", ["engine", *w.engine, "--control", cfg.control_endpoint(e),
+                                        *(["--engine", e.name] if cfg.sharded else []), *config], ready_s=ENGINE_READY_S)
+            for e in cfg.engines if not e.remote]
+
+
 def _recorder(recording: Path | None, w: Wiring, config: list[str]) -> list[ProcessSpec]:
     """The recorder: the first start writes ``recording`` (which :func:`run` found absent), each
     restart the next segment of it (never an existing file)."""
@@ -162,12 +171,21 @@ def _viewer(cfg: SessionConfig, w: Wiring, config: list[str], window: bool) -> l
     view = cfg.viewer
     if view is None or not (window or view.mode == "headless"):
         return []
-    argv = ["view", "--feedback", w.subscribe, "--control", w.control, *config, *view.args]
+    argv = ["view", "--feedback", w.subscribe, "--control", _viewer_control(cfg, view.args), *config, *view.args]
     if view.mode == "headless":
         return [_spec("viewer", "viewer", [*argv, "--headless", "--snapshot", str(view.snapshot.absolute()), "--at",
                                            f"{view.at_s:g}"], restart=False, required=False, ready_text=None,
                       finishes=True)]
     return [_spec("viewer", "viewer", argv, ready_text=None, required=False, ends_session=True)]
+
+
+def _viewer_control(cfg: SessionConfig, args: list[str]) -> str:
+    """The control endpoint of the engine serving the performer the viewer shows (its
+    ``--performer``, else the first driver's or replay's), where its toggles go."""
+    shown = next((args[k + 1] for k, a in enumerate(args[:-1]) if a == "--performer"), None)
+    shown = shown or next((x.performer for x in (*cfg.drivers, *cfg.replays)), None)
+    engine = cfg.engine_for(shown) if shown else None
+    return cfg.control_endpoint(engine or cfg.engines[0])
 
 
 def _spec(name: str, role: str, args: list[str], *, required: bool = True, restart: bool = True,
@@ -188,11 +206,16 @@ def _shown(argv: list[str]) -> str:
 
 
 def with_free_ports(cfg: SessionConfig) -> None:
-    """Give every TCP endpoint of ``cfg`` a free port on its host, each a different one."""
+    """Give every TCP endpoint of ``cfg`` (the engines' own control endpoints too) a free port
+    on its host, each a different one."""
     parts = {key: urlsplit(ep) for key, ep in cfg.endpoints.items()}
     tcp = {key: p.hostname for key, p in parts.items() if p.scheme == "tcp"}
-    for (key, host), port in zip(tcp.items(), free_ports(len(tcp))):
+    own = [e for e in cfg.engines if e.control is not None and urlsplit(e.control).scheme == "tcp"]
+    ports = free_ports(len(tcp) + len(own))
+    for (key, host), port in zip(tcp.items(), ports):
         cfg.endpoints[key] = f"tcp://{host}:{port}"
+    for engine, port in zip(own, ports[len(tcp):]):
+        engine.control = f"tcp://{urlsplit(engine.control).hostname}:{port}"
 
 
 # ---------------------------------------------------------------------- --check
@@ -385,7 +408,7 @@ class StatusBoard:
         self.sub = Subscriber(endpoint, ("status/", "event/"), keys=keys)
         self.sup, self.tty, self.out = sup, tty, out
         self.performers = list(performers)
-        self.engine: dict = {}
+        self.engines: dict[str, dict] = {}   #: process name (engine, engine-a, ...) → its last status
         self.drivers: dict[str, dict] = {}
         self.reps: dict[str, int] = {}
         self.scores: dict[str, float | None] = {}
@@ -406,8 +429,8 @@ class StatusBoard:
             msg = self.sub.recv(left)
             if msg is None:
                 return
-            if msg.kind == "status" and msg.topic == "status/engine" and isinstance(msg.body, dict):
-                self.engine = msg.body
+            if msg.kind == "status" and wire.is_engine_process(msg.name) and isinstance(msg.body, dict):
+                self.engines[msg.name] = msg.body
             elif msg.kind == "status" and isinstance(msg.body, dict) and isinstance(msg.body.get("performer"), str):
                 self.drivers[msg.body["performer"]] = msg.body
             elif msg.kind == "event":
@@ -434,8 +457,12 @@ class StatusBoard:
         for child in self.sup.children:
             rate, dropped, latency = self._numbers(child.name, child.spec.role)
             rows.append(f"{child.name:<14} {child.state:<11} {child.restarts:>8} {rate:>8} {dropped:>8} {latency:>12}")
+        for name in sorted(set(self.engines) - {child.name for child in self.sup.children}):
+            rate, dropped, latency = self._numbers(name, "engine")     # an engine on another host
+            rows.append(f"{name:<14} {'remote':<11} {'-':>8} {rate:>8} {dropped:>8} {latency:>12}")
         rows += ["", f"{'performer':<14} {'expert':<28} {'repetition':>10} {'last score':>10}"]
-        perfs = self.engine.get("performers", {}) if isinstance(self.engine.get("performers"), dict) else {}
+        perfs = {pid: info for e in self.engines.values() if isinstance(e.get("performers"), dict)
+                 for pid, info in e["performers"].items()}
         for pid in self.performers:
             expert = perfs.get(pid, {}).get("expert", "") if isinstance(perfs.get(pid), dict) else ""
             rows.append(f"{pid:<14} {_expert_label(expert):<28} {self.reps.get(pid, '-')!s:>10} "
@@ -444,7 +471,7 @@ class StatusBoard:
 
     def _numbers(self, name: str, role: str) -> tuple[str, str, str]:
         if role == "engine":
-            e = self.engine
+            e = self.engines.get(name, {})
             return (_num(e.get("fps"), ".1f"), _num(e.get("dropped"), "d"),
                     f"{_num(e.get('latency_p50_ms'), '.1f')}/{_num(e.get('latency_p99_ms'), '.1f')}")
         if role.startswith("driver"):
@@ -518,6 +545,9 @@ def _check(cfg: SessionConfig, stages: list[list[ProcessSpec]], recording: Path 
     print(f"session '{cfg.name or cfg.path}': {len(specs)} processes, in this order:")
     for spec in specs:
         print(f"  {spec.name:<12} {_shown(spec.argv(1))}")
+    for engine in (e for e in cfg.engines if e.remote):
+        print(f"  {engine.process:<12} on its own host (remote): coach-live engine --config {cfg.path.name} "
+              f"--engine {engine.name}")
     if cfg.viewer is not None and cfg.viewer.mode == "window" and not window:
         print("  (no display here: the viewer window would not start)")
     for line in found:

@@ -358,7 +358,7 @@ def session_takes(path: str | Path, performer: str | None = None) -> RecordedTak
         try:
             topic, kind, _, _ = wire.peek(data)
             family, _, name = topic.partition("/")
-            if topic == "status/engine":
+            if family == "status" and wire.is_engine_process(name):   # the (or an) engine's settings
                 body = wire.decode(data).body
                 settings = body.get("settings", settings) if isinstance(body, dict) else settings
                 continue

@@ -157,7 +157,7 @@ class SessionData:
     truncated: bool
     ignored_bytes: int
     corrupt: str                     # why reading stopped early inside a chunk ('' if it did not)
-    engine_status: dict              # the last status/engine message (counters), {} if none
+    engine_status: dict              # the engines' last status (counters, summed over engines), {} if none
 
     @property
     def duration_s(self) -> float:
@@ -191,11 +191,24 @@ def read_session(path: str | Path) -> SessionData:
     except FormatError as exc:
         corrupt = str(exc)
     return SessionData(Path(path), list(reader.segments), dict(reader.meta), performers, count, first, last, errors,
-                       reader.truncated or bool(corrupt), reader.ignored_bytes, corrupt, status)
+                       reader.truncated or bool(corrupt), reader.ignored_bytes, corrupt, _merged(status))
+
+
+def _merged(statuses: dict[str, dict]) -> dict:
+    """One status for the session: the engine's last, or with several engines (``[[engines]]``)
+    the whole-number counters of each one's last status summed."""
+    if len(statuses) <= 1:
+        return next(iter(statuses.values()), {})
+    out: dict = {}
+    for body in statuses.values():
+        for key, value in body.items():
+            if isinstance(value, int) and not isinstance(value, bool):
+                out[key] = out.get(key, 0) + value
+    return out
 
 
 def _take(msg: wire.Message, index: int, who, status: dict) -> None:
-    """File one decoded message under its performer (or the engine's status)."""
+    """File one decoded message under its performer (or, by process, an engine's status)."""
     if msg.kind == "frame":
         who(msg.name).frame(msg.body.time_s)
     elif msg.kind == "feedback":
@@ -208,9 +221,8 @@ def _take(msg: wire.Message, index: int, who, status: dict) -> None:
         who(msg.name).end_of_feedback()
     elif msg.kind == "hello" and isinstance(msg.body.get("rate_hz"), (int, float)):
         who(msg.name).hello_rate_hz = float(msg.body["rate_hz"])
-    elif msg.kind == "status" and msg.name == "engine" and isinstance(msg.body, dict):
-        status.clear()
-        status.update(msg.body)
+    elif msg.kind == "status" and wire.is_engine_process(msg.name) and isinstance(msg.body, dict):
+        status[msg.name] = msg.body
         perfs = msg.body.get("performers")
         for pid, info in (perfs.items() if isinstance(perfs, dict) else ()):
             if isinstance(info, dict):

@@ -3,7 +3,8 @@
 Sockets (endpoints from flags or the session config):
 
 - frames: SUB on ``frame/``, ``hello/`` and ``status/drive-`` (bound by default; drivers connect),
-- output: PUB of ``feedback/<id>``, ``event/<id>``, ``status/engine`` and ``command/<id>``
+- output: PUB of ``feedback/<id>``, ``event/<id>``, ``status/engine`` (``status/engine-<name>``
+  for one of several engines) and ``command/<id>``
   (bound by default); it also republishes every frame/hello/end and driver status it received,
   so a recorder connected here has the whole session in one place, and a viewer or tap sees the
   drivers' health,
@@ -15,6 +16,11 @@ undecodable messages, late (reordered) frames and comparator errors are counted,
 ``status/engine`` once a second, and dropped.  An end-of-stream message on ``frame/<id>``
 flushes that performer's comparator (``finish()``), forwards an end on ``feedback/<id>`` and
 starts the performer afresh, so a replayed file gives exactly the offline comparison.
+
+Several engines (a team; the session config's ``[[engines]]``): an engine given ``serves``
+subscribes to exactly those performers' frames and hellos, so behind a broker each frame reaches
+the one engine serving its performer; it publishes its status as ``status/engine-<name>``
+(``name``), refuses (counted) any other performer and answers control requests for its own only.
 
 Peers are not trusted to behave (:mod:`.limits`): at most ``limits.max_performers`` performer
 ids are served (the rest are refused and counted); a frame whose ``time_s`` goes back (a device
@@ -103,7 +109,6 @@ from .limits import CLOCK_RESET, TIME_JUMP, EngineLimits, StreamTime
 from .security import CurveKeys
 from .stats import LatencyWindow, RateMeter, SequenceTracker
 
-PROCESS = "engine"
 _BATCH = 256  # frames handled before the control socket is looked at again
 #: Largest control request read (JSON); a longer one is answered with an error.
 CONTROL_MAX_BYTES = 64 * 1024
@@ -172,7 +177,12 @@ class EngineProcess:
                  mirror_frames: bool = True, status_period_s: float = 1.0,
                  placements: Mapping[str, str] | None = None, limits: EngineLimits | None = None,
                  expert_dirs: Sequence[str | Path] = (), stale_after_s: float | None = STALE_AFTER_S,
-                 capture_s: float = CAPTURE_S) -> None:
+                 capture_s: float = CAPTURE_S, name: str = wire.ENGINE_PROCESS,
+                 serves: Sequence[str] | None = None) -> None:
+        #: ``status/<process>``: "engine", or "engine-<name>" for one of several engines
+        self.process = wire.engine_process(name)
+        #: the performers this engine serves (None: every one that streams to it)
+        self.serves = None if serves is None else frozenset(serves)
         self.default_expert = expert
         self.capture_s = check_capture_seconds(capture_s)
         #: folders ``load_expert`` may read files from (resolved: a symlink out of one is refused)
@@ -199,7 +209,7 @@ class EngineProcess:
                                  "performers to experts in the session config ([performers.<id>])")
         def keys_for(bind: bool) -> CurveKeys | None:
             return server_keys if bind else client_keys
-        self.sub = Subscriber(frames, ("frame/", "hello/", DRIVER_STATUS), bind=frames_bind,
+        self.sub = Subscriber(frames, _subscriptions(self.serves), bind=frames_bind,
                               keys=keys_for(frames_bind), hwm=100_000, max_message_bytes=_SOCKET_MAX_BYTES)
         self.pub = Publisher(feedback, bind=feedback_bind, keys=keys_for(feedback_bind), hwm=10_000)
         self.rep = open_socket(zmq.REP, control, bind=True, keys=server_keys,
@@ -253,6 +263,11 @@ class EngineProcess:
         has no expert or would exceed ``limits.max_performers``."""
         perf = self.performers.get(pid)
         if perf is None:
+            if self.serves is not None and pid not in self.serves:
+                self.refused += 1
+                self.last_error = (f"performer '{pid}' is not served by {self.process} (it serves "
+                                   f"{', '.join(sorted(self.serves))}; [[engines]] in the session config)")
+                return None
             spec = self.mapping.get(pid, self.default_expert)
             if spec is None:
                 self.unassigned += 1
@@ -474,6 +489,8 @@ class EngineProcess:
         if pid is None:
             return list(self.performers.values())
         perf = self._performer(str(pid))
+        if perf is None and self.serves is not None and str(pid) not in self.serves:
+            raise CoachLiveError(self.last_error)
         if perf is None and self.mapping.get(str(pid), self.default_expert) is not None:
             raise CoachLiveError(self._refusal(str(pid)))
         if perf is None:
@@ -672,7 +689,7 @@ class EngineProcess:
         late = sum(p.seq.late for p in self.performers.values())
         jumps = sum(p.seq.jumps for p in self.performers.values())
         errors = sum(p.errors for p in self.performers.values())
-        return {"process": PROCESS, "uptime_s": round(time.monotonic() - self._started, 3),
+        return {"process": self.process, "uptime_s": round(time.monotonic() - self._started, 3),
                 "fps": round(self.frame_rate.rate, 2), "feedback_fps": round(self.feedback_rate.rate, 2),
                 "latency_p50_ms": p50, "latency_p99_ms": p99,
                 "frames": sum(p.frames for p in self.performers.values()),
@@ -722,7 +739,7 @@ class EngineProcess:
                     status = self.stats()
                     if self.notices:
                         status["notices"], self.notices = self.notices, []
-                    self.pub.send_status(PROCESS, status)
+                    self.pub.send_status(self.process, status)
                     next_status = time.monotonic() + self.status_period_s
         finally:
             self.close()
@@ -731,6 +748,14 @@ class EngineProcess:
         self.sub.close()
         self.pub.close(100)
         self.rep.close(0)
+
+
+def _subscriptions(serves: frozenset[str] | None) -> list[str]:
+    """The frame socket's topic prefixes: every stream, or exactly the served performers' (the
+    NUL that ends a topic keeps ``frame/p1`` from matching ``frame/p10``), and driver status."""
+    if serves is None:
+        return ["frame/", "hello/", DRIVER_STATUS]
+    return [*(f"{family}/{pid}\x00" for pid in sorted(serves) for family in ("frame", "hello")), DRIVER_STATUS]
 
 
 def _apply(comp: Comparator, key: str, value: Any) -> None:

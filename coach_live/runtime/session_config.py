@@ -60,10 +60,29 @@ them; docs/session.md)::
     loop = true
     required = true
 
-The ``[engine]`` table is the one engine process (:attr:`SessionConfig.engines` lists it, serving
-every performer).  Sharding performers across engine processes (issue 13) will add an
-``[[engines]]`` list whose entries take ``[engine]``'s keys plus ``performers = [...]``; a
-config with ``[engine]`` keeps meaning one engine for all.
+Without ``[[engines]]`` the session has one engine process serving every performer, with
+the ``[engine]`` settings.  ``[[engines]]`` shards the performers across engine processes (a
+team: one process per core, or per host); each entry names one, and ``[engine]`` /
+``[engine.settings]`` / ``[performers.<id>]`` stay the settings all of them share::
+
+    [broker]
+    enabled = true              # needed by several engines: drivers publish to the broker,
+                                # each engine subscribes there to its own performers only
+    [[engines]]
+    name = "a"                  # the process engine-a, its status on status/engine-a
+    performers = ["p1", "p2"]   # the performers it serves (each performer at most one engine)
+    control = "tcp://127.0.0.1:5572"   # its own control socket (needed with several engines)
+    [[engines]]
+    name = "b"
+    performers = ["p3", "p4"]
+    control = "tcp://10.0.0.12:5572"
+    remote = true               # runs on another host: 'coach-live engine --config THIS --engine b'
+                                # there; the session here does not start it
+
+An engine subscribes to exactly its performers' topics (``frame/<id>``, ``hello/<id>``), so the
+broker sends each frame to one engine only; a frame for a performer no engine serves reaches
+none.  Between hosts the broker and the control sockets bind beyond loopback, which needs
+``[security] keys_dir`` (CurveZMQ; docs/session.md, *Several engines and hosts*).
 
 Keys are strict: a misspelt key is an error naming the closest valid one.  Paths are relative
 to the config file.  Command-line flags override the file.
@@ -72,12 +91,14 @@ to the config file.  Command-line flags override the file.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..config import check_keys, load_toml
 from ..errors import CoachLiveError, ConfigError
+from ..wire import engine_process
 from .bus import (BROKER_BACKEND, BROKER_FRONTEND, CONTROL_ENDPOINT, FEEDBACK_ENDPOINT,
                   FRAMES_ENDPOINT)
 from .limits import EngineLimits
@@ -147,11 +168,20 @@ class ViewerSpec:
 
 @dataclass
 class EngineSpec:
-    """One engine process.  Today a session has exactly one, from ``[engine]``, serving every
-    performer (``performers`` None); a later ``[[engines]]`` list gives each its own performers."""
+    """One engine process: the session's only one (``name`` "engine", serving every performer:
+    ``performers`` None), or an ``[[engines]]`` entry serving ``performers`` only."""
 
     name: str = "engine"
     performers: list[str] | None = None
+    #: its control endpoint (None: ``[endpoints] control``)
+    control: str | None = None
+    #: True: it runs on another host, started there (``coach-live engine --engine NAME``)
+    remote: bool = False
+
+    @property
+    def process(self) -> str:
+        """The process name: its ``status/<process>`` topic and its row in the session's table."""
+        return engine_process(self.name)
 
 
 @dataclass
@@ -178,7 +208,7 @@ class SessionConfig:
     lag: int | None = None
     #: ``[engine] stale_after_s``: feedback whose frame is older is dropped (0: never; None: the default)
     stale_after_s: float | None = None
-    #: the engine processes (one, from ``[engine]``)
+    #: the engine processes (one serving everyone, unless ``[[engines]]`` shards the performers)
     engines: list[EngineSpec] = field(default_factory=lambda: [EngineSpec()])
     #: ``[broker] enabled``
     broker: bool = False
@@ -195,6 +225,37 @@ class SessionConfig:
     def client_keys(self) -> CurveKeys | None:
         """Keys for the connecting side, or None when the config names no key folder."""
         return load_keys(self.keys_dir, "client", self.client) if self.keys_dir else None
+
+    @property
+    def sharded(self) -> bool:
+        """Whether ``[[engines]]`` names the engine processes (each serving its performers)."""
+        return any(e.performers is not None for e in self.engines)
+
+    def control_endpoint(self, engine: EngineSpec) -> str:
+        """Where ``engine`` answers control requests."""
+        return engine.control or self.endpoints["control"]
+
+    def engine_named(self, name: str | None) -> EngineSpec:
+        """The engine ``coach-live engine --engine NAME`` runs (None: the only one); ConfigError
+        naming the choices when ``name`` is not one or is needed."""
+        names = [e.name for e in self.engines]
+        if name is None:
+            if len(self.engines) > 1:
+                raise ConfigError(f"{self.path} shards the performers across engines {', '.join(names)}; "
+                                  "say which this process is: --engine NAME")
+            return self.engines[0]
+        for engine in self.engines:
+            if engine.name == name:
+                return engine
+        where = f"{self.path}" if self.path else "the default config (no --config)"
+        raise ConfigError(f"--engine {name!r}: {where} has no such engine; it has {', '.join(names)}")
+
+    def engine_for(self, performer: str) -> EngineSpec | None:
+        """The engine serving ``performer`` (None: none does)."""
+        for engine in self.engines:
+            if engine.performers is None or performer in engine.performers:
+                return engine
+        return None
 
     def engine_config(self) -> EngineConfig | None:
         """The ``[engine.settings]`` table, with ``[engine] lag`` when given, as an EngineConfig,
@@ -230,13 +291,13 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
     p = Path(path)
     doc = load_toml(p)
     where = f"session config '{p}'"
-    check_keys(doc, {"name", "description", "endpoints", "security", "engine", "performers", "broker",
-                     "recorder", "viewer", "drivers", "replays"}, where)
+    check_keys(doc, {"name", "description", "endpoints", "security", "engine", "engines", "performers",
+                     "broker", "recorder", "viewer", "drivers", "replays"}, where)
     cfg = SessionConfig(path=p, name=str(doc.get("name", "")))
     for table in ("endpoints", "security", "engine", "performers", "broker", "recorder", "viewer"):
         if table in doc and not isinstance(doc[table], dict):
             raise ConfigError(f"'{table}' in {where} must be a table ([{table}])")
-    for table in ("drivers", "replays"):
+    for table in ("drivers", "replays", "engines"):
         if table in doc and not (isinstance(doc[table], list) and all(isinstance(t, dict) for t in doc[table])):
             raise ConfigError(f"'{table}' in {where} must be a list of tables ([[{table}]])")
     eps = doc.get("endpoints", {})
@@ -308,7 +369,63 @@ def load_session_config(path: str | Path | None) -> SessionConfig:
                                   f"use one of {', '.join(PLACEMENTS)}")
             cfg.placements[pid] = placement
     _processes(doc, cfg, p, where)
+    if "engines" in doc:
+        cfg.engines = _engines(doc["engines"], cfg, where)
     return cfg
+
+
+#: An ``[[engines]]`` name: it becomes a process name and a topic (``status/engine-<name>``).
+_ENGINE_NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
+
+
+def _engines(tables: list[dict], cfg: SessionConfig, where: str) -> list[EngineSpec]:
+    """The ``[[engines]]`` list: names, performers (each served by one engine), control endpoints."""
+    if not tables:
+        raise ConfigError(f"[[engines]] of {where} is empty; drop it (one engine serves everyone) or add an entry")
+    engines: list[EngineSpec] = []
+    served: dict[str, str] = {}
+    for k, table in enumerate(tables):
+        w = f"[[engines]] entry {k + 1} of {where}"
+        check_keys(table, {"name", "performers", "control", "remote"}, w)
+        for key in ("name", "performers"):
+            if key not in table:
+                raise ConfigError(f"{w} has no '{key}'; add " + ('name = "a"' if key == "name" else 'performers = ["p1"]'))
+        name = _str(table, "name", w)
+        if not _ENGINE_NAME.fullmatch(name):
+            raise ConfigError(f"name {name!r} in {w} is invalid: use 1-32 lower-case letters, digits, _ or -, "
+                              "starting with a letter or digit (e.g. \"a\", \"host2\")")
+        if any(e.name == name for e in engines):
+            raise ConfigError(f"engine name {name!r} is used twice in [[engines]] of {where}")
+        perfs = table["performers"]
+        if not isinstance(perfs, list) or not perfs or not all(isinstance(x, str) and x for x in perfs):
+            raise ConfigError(f"'performers' in {w} must be a non-empty list of performer ids, "
+                              f"e.g. [\"p1\", \"p2\"], not {perfs!r}")
+        for pid in perfs:
+            if pid in served:
+                raise ConfigError(f"performer {pid!r} is served by both engine {served[pid]!r} and {name!r} "
+                                  f"in [[engines]] of {where}; give each performer one engine")
+            served[pid] = name
+        control = _str(table, "control", w) if "control" in table else None
+        engines.append(EngineSpec(name=name, performers=list(perfs), control=control,
+                                  remote=_bool(table, "remote", w, False)))
+    if len(engines) > 1:
+        missing = [e.name for e in engines if e.control is None]
+        if missing:
+            raise ConfigError(f"engine {', '.join(map(repr, missing))} in [[engines]] of {where} has no 'control'; "
+                              "with several engines each needs its own, e.g. control = \"tcp://127.0.0.1:5572\"")
+        if not cfg.broker:
+            raise ConfigError(f"{where} has several [[engines]] but no broker: drivers meet every engine at the "
+                              "broker; add [broker] enabled = true")
+    controls = [cfg.control_endpoint(e) for e in engines]
+    twice = sorted({c for c in controls if controls.count(c) > 1})
+    if twice:
+        raise ConfigError(f"control endpoint {', '.join(twice)} is given to more than one engine in {where}")
+    streamed = [d.performer for d in cfg.drivers] + [r.performer for r in cfg.replays if r.session.suffix != ".session"]
+    unserved = sorted({*cfg.performers, *cfg.placements, *streamed} - set(served))   # a session keeps its own ids
+    if unserved:
+        raise ConfigError(f"performer {', '.join(unserved)} is served by no engine in [[engines]] of {where}; "
+                          "add it to one entry's performers")
+    return engines
 
 
 def _processes(doc: dict, cfg: SessionConfig, p: Path, where: str) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import CoachLiveError
 from ..model import Feedback, RepetitionEvent
-from ..wire import COMMAND_OPS
+from ..wire import COMMAND_OPS, is_engine_process
 from .hud import LAST_SCORES, HudInfo
 
 if TYPE_CHECKING:
@@ -203,7 +203,7 @@ def read_session(path: str | Path, performer: str | None = None) -> tuple[list[F
             msg = wire.decode(data)
         except CoachLiveError:
             continue
-        if msg.kind == "status" and msg.name == "engine" and isinstance(msg.body, dict):
+        if msg.kind == "status" and is_engine_process(msg.name) and isinstance(msg.body, dict):
             experts.update(_engine_experts(msg.body))
         if msg.kind != "feedback":
             continue
@@ -353,6 +353,7 @@ class LiveSource:
         self.skipped = 0
         self.received = 0
         self.engine_status: dict = {}
+        self._engine_process: str | None = None  #: the engine whose status is shown
         self._last_seq: int | None = None
         self.last_rep: tuple[int, float] | None = None
         self.rep_scores: deque[tuple[int, float]] = deque(maxlen=LAST_SCORES)
@@ -370,7 +371,7 @@ class LiveSource:
         while (msg := self.side.recv(0.0)) is not None:
             if msg.kind == "status":
                 self.last_status_wall = now
-                if isinstance(msg.body, dict) and msg.name == "engine":
+                if isinstance(msg.body, dict) and is_engine_process(msg.name) and self._serves_shown(msg):
                     self.engine_status = msg.body
             elif msg.kind == "event" and msg.name == (self.performer or msg.name):  # the performer shown
                 self.anchors.event(msg.body)
@@ -415,6 +416,14 @@ class LiveSource:
     def rep_anchor(self, fb: Feedback) -> tuple[float, int] | None:
         """The anchor of ``fb``'s repetition while it is under way (None: between repetitions)."""
         return self.anchors.anchor(fb)
+
+    def _serves_shown(self, msg) -> bool:
+        """Whether an engine status is the one to show: from the engine serving the performer on
+        screen (several engines each report their own performers), or the first seen."""
+        listed = msg.body.get("performers")
+        if isinstance(listed, dict) and self.performer in listed:
+            self._engine_process = msg.name
+        return msg.name == (self._engine_process or msg.name)
 
     def expert_spec(self) -> str | None:
         """The expert the engine compares this performer with (from its status), if known yet."""
