@@ -8,8 +8,8 @@ after the driver, would otherwise never learn them), publishes every frame on
 
 It also listens for operator commands (heading reset, recalibration): the engine publishes them
 as ``command/<performer>`` on its output socket, which the driver process subscribes to
-(``--commands``, default the session config's feedback endpoint; ``--no-commands`` turns it
-off).  The engine's control socket stays the one place commands come from, and a driver opens
+(``--commands``, default the session config's feedback endpoint, or its broker's back end;
+``--no-commands`` turns it off).  The engine's control socket stays the one place commands come from, and a driver opens
 no listening socket of its own: the subscriber connects, with the session's client keys and the
 same loopback rule as every socket.  Connecting never waits for a peer, so a driver with no
 engine streams on, and ZeroMQ reconnects (and subscribes again) when an engine restarts.  The
@@ -84,9 +84,10 @@ class DriverPublisher(Publisher):
 
 
 def open_frames_publisher(args: argparse.Namespace) -> DriverPublisher:
-    """The publisher for ``--frames`` (default: the ``--config`` session's frames endpoint), with that
-    session's CurveZMQ keys (server keys with ``--bind``), and its command subscriber (``--commands``,
-    default the session's feedback endpoint, with the client keys); refuses a non-loopback endpoint
+    """The publisher for ``--frames`` (default: the ``--config`` session's frames endpoint, or with
+    ``[broker]`` enabled its broker's front end unless ``--bind``), with that session's CurveZMQ
+    keys (server keys with ``--bind``), and its command subscriber (``--commands``, default the
+    session's feedback endpoint or broker back end, with the client keys); refuses a non-loopback endpoint
     without keys.  Opened before the device is touched, so a bad endpoint or missing keys stop the
     driver first."""
     from coach_live.runtime.session_config import load_session_config
@@ -94,8 +95,8 @@ def open_frames_publisher(args: argparse.Namespace) -> DriverPublisher:
     cfg = load_session_config(getattr(args, "config", None))
     bind = bool(getattr(args, "bind", False))
     listen = not getattr(args, "no_commands", False)
-    frames = args.frames or cfg.endpoints["frames"]
-    commands = (getattr(args, "commands", None) or _engine_output(cfg.endpoints["feedback"], frames, bind)) \
+    frames = args.frames or (cfg.endpoints["frames"] if bind else cfg.publish_at)
+    commands = (getattr(args, "commands", None) or _engine_output(cfg.subscribe_at, frames, bind)) \
         if listen else None
     return DriverPublisher(frames, bind=bind, keys=cfg.server_keys() if bind else cfg.client_keys(),
                            commands=commands, command_keys=cfg.client_keys() if listen else None)

@@ -238,3 +238,31 @@ def test_the_status_table_has_a_row_per_engine_and_every_engines_athletes(tmp_pa
         ["performer", "expert", "repetition", "last", "score"],
         ["p1", "serve", "-", "-"],
         ["p3", "smash", "-", "-"]]
+
+
+def test_with_a_broker_every_command_meets_the_engines_there(tmp_path):
+    """A viewer, recorder, tap or driver started on its own with a broker config (a screen or
+    capture PC of a multi-host lab) subscribes at the broker's back end and publishes at its
+    front end; the viewer's toggles go to the engine of the performer it shows."""
+    import argparse
+
+    from drivers.publish import open_frames_publisher
+
+    front, back, frames, feedback = (f"tcp://127.0.0.1:{p}" for p in free_ports(4))
+    text = TWO + f'[endpoints]\nbroker_frontend = "{front}"\nbroker_backend = "{back}"\n' \
+                 f'frames = "{frames}"\nfeedback = "{feedback}"\n'
+    cfg = load_session_config(_write(tmp_path, text))
+    assert (cfg.publish_at, cfg.subscribe_at) == (front, back)
+    assert [cfg.control_for(p) for p in ("p3", "p1", None, "p9")] == [
+        "tcp://127.0.0.1:7102", "tcp://127.0.0.1:7101", "tcp://127.0.0.1:7101", "tcp://127.0.0.1:7101"]
+    alone = load_session_config(_write(tmp_path, f'[endpoints]\nframes = "{frames}"\nfeedback = "{feedback}"\n'))
+    assert (alone.publish_at, alone.subscribe_at) == (frames, feedback)       # no broker: the engine's own
+    path = _write(tmp_path, text)
+    for bind, expected_frames in ((False, front), (True, frames)):
+        pub = open_frames_publisher(argparse.Namespace(config=str(path), frames=None, bind=bind, commands=None,
+                                                       no_commands=False))
+        try:
+            assert pub.endpoint == expected_frames
+            assert pub.commands.endpoint == back
+        finally:
+            pub.close(0)

@@ -20,7 +20,7 @@ from ..runtime.session_config import load_session_config
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", metavar="EP",
                         help="endpoint to subscribe at (repeatable; default: the engine's output, the session "
-                             "config's feedback endpoint)")
+                             "config's feedback endpoint, or its broker's back end)")
     parser.add_argument("--performer", action="append", metavar="ID",
                         help="only this performer (repeatable; default: every performer seen)")
     parser.add_argument("--max-performers", type=int, default=None, metavar="N",
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime.lsl_outlet import LslBridge
 
     cfg = load_session_config(args.config)
-    endpoints = args.connect or [cfg.endpoints["feedback"]]
+    endpoints = args.connect or [cfg.subscribe_at]
     stop = stop_on_signals()
     bridge = LslBridge(endpoints, keys=cfg.client_keys(), prefix=args.prefix, performers=args.performer,
                        max_performers=args.max_performers)

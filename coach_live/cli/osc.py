@@ -44,10 +44,10 @@ def run(args: argparse.Namespace) -> int:
               "that network can read these messages or send forged ones to the receiver", file=sys.stderr)
     cfg = load_session_config(args.config)
     stop = stop_on_signals()
-    bridge = OscBridge(args.connect or [cfg.endpoints["feedback"]], target, args.performer or (),
+    bridge = OscBridge(args.connect or [cfg.subscribe_at], target, args.performer or (),
                        keys=cfg.client_keys(), max_rate_hz=args.max_rate, refresh_s=args.refresh,
                        bundles=not args.no_bundles)
-    print(f"osc: {', '.join(args.connect or [cfg.endpoints['feedback']])} -> {args.to}", flush=True)
+    print(f"osc: {', '.join(args.connect or [cfg.subscribe_at])} -> {args.to}", flush=True)
     bridge.run(stop, count=args.count)
     s = bridge.stats
     print(f"osc: {s.feedback} feedback and {s.events} event messages in, {s.messages} OSC messages out in "

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime.recorder import Recorder
 
     stop = stop_on_signals()
-    rec = Recorder(args.output, args.connect or [cfg.endpoints["feedback"]], topics=args.topic or ("",),
+    rec = Recorder(args.output, args.connect or [cfg.subscribe_at], topics=args.topic or ("",),
                    keys=cfg.client_keys())
     print(f"coach-live record: writing {args.output}", file=sys.stderr, flush=True)
     rec.run(stop, max_s=args.duration)

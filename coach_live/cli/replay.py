@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     records = load_records(args.session, args.topic or DEFAULT_TOPICS, args.performer)
     stop = stop_on_signals()
-    pub = Publisher(args.frames or cfg.endpoints["frames"], bind=args.bind,
+    pub = Publisher(args.frames or (cfg.endpoints["frames"] if args.bind else cfg.publish_at), bind=args.bind,
                     keys=cfg.server_keys() if args.bind else cfg.client_keys(), hwm=100_000)
     try:
         if not pub.wait_subscribed("frame/", args.wait):

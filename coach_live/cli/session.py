@@ -183,9 +183,7 @@ def _viewer_control(cfg: SessionConfig, args: list[str]) -> str:
     """The control endpoint of the engine serving the performer the viewer shows (its
     ``--performer``, else the first driver's or replay's), where its toggles go."""
     shown = next((args[k + 1] for k, a in enumerate(args[:-1]) if a == "--performer"), None)
-    shown = shown or next((x.performer for x in (*cfg.drivers, *cfg.replays)), None)
-    engine = cfg.engine_for(shown) if shown else None
-    return cfg.control_endpoint(engine or cfg.engines[0])
+    return cfg.control_for(shown or next((x.performer for x in (*cfg.drivers, *cfg.replays)), None))
 
 
 def _spec(name: str, role: str, args: list[str], *, required: bool = True, restart: bool = True,

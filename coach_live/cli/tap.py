@@ -23,6 +23,6 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime.tap import Tap
 
     stop = stop_on_signals()
-    tap = Tap(args.connect or [cfg.endpoints["feedback"]], args.topic or ("",), keys=cfg.client_keys())
+    tap = Tap(args.connect or [cfg.subscribe_at], args.topic or ("",), keys=cfg.client_keys())
     tap.run(lambda line: print(line, flush=True), stop, count=args.count, quiet=args.quiet)
     return 0

@@ -41,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ..runtime.bus import CONTROL_ENDPOINT, FEEDBACK_ENDPOINT
 
     parser.add_argument("--feedback", default=None, metavar="EP",
-                        help="engine feedback endpoint to subscribe to (default: the session config's, "
-                             f"else {FEEDBACK_ENDPOINT})")
+                        help="engine feedback endpoint to subscribe to (default: the session config's, or "
+                             f"its broker's back end with [broker] enabled, else {FEEDBACK_ENDPOINT})")
     parser.add_argument("--control", default=None, metavar="EP",
                         help="engine control endpoint for sensitivity/level/joint changes (default: the "
-                             f"session config's, else {CONTROL_ENDPOINT})")
+                             f"session config's, that of the engine serving --performer, else {CONTROL_ENDPOINT})")
     parser.add_argument("--config", metavar="SESSION.toml",
                         help="session config: endpoints and CurveZMQ keys ([security] keys_dir)")
     parser.add_argument("--performer", metavar="ID", help="show this performer only (default: any)")
@@ -125,8 +125,8 @@ def _source(args: argparse.Namespace) -> tuple[object, ExpertTime]:
     from ..runtime.session_config import load_session_config
 
     cfg = load_session_config(args.config)
-    source = LiveSource(args.feedback or cfg.endpoints["feedback"], args.performer,
-                        control=args.control or cfg.endpoints["control"], keys=cfg.client_keys())
+    source = LiveSource(args.feedback or cfg.subscribe_at, args.performer,
+                        control=args.control or cfg.control_for(args.performer), keys=cfg.client_keys())
     return source, ExpertTime(clip, resolve)
 
 

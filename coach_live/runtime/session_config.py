@@ -231,9 +231,27 @@ class SessionConfig:
         """Whether ``[[engines]]`` names the engine processes (each serving its performers)."""
         return any(e.performers is not None for e in self.engines)
 
+    @property
+    def publish_at(self) -> str:
+        """Where drivers and replays publish frames: the broker's front end when ``[broker]`` is
+        enabled (every engine takes its performers there), else the engine's frames endpoint."""
+        return self.endpoints["broker_frontend" if self.broker else "frames"]
+
+    @property
+    def subscribe_at(self) -> str:
+        """Where viewers, recorders, taps and bridges subscribe: the broker's back end when
+        ``[broker]`` is enabled (every engine's output is there), else the engine's feedback endpoint."""
+        return self.endpoints["broker_backend" if self.broker else "feedback"]
+
     def control_endpoint(self, engine: EngineSpec) -> str:
         """Where ``engine`` answers control requests."""
         return engine.control or self.endpoints["control"]
+
+    def control_for(self, performer: str | None) -> str:
+        """The control endpoint of the engine serving ``performer`` (None, or one no engine
+        serves: the first engine's)."""
+        engine = self.engine_for(performer) if performer is not None else None
+        return self.control_endpoint(engine or self.engines[0])
 
     def engine_named(self, name: str | None) -> EngineSpec:
         """The engine ``coach-live engine --engine NAME`` runs (None: the only one); ConfigError
