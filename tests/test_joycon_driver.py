@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import threading
+import time
 import types
 
 import numpy as np
@@ -227,9 +228,10 @@ def test_suit_publishes_frames_over_zeromq(tmp_path):
     t.start()
     try:
         msgs = []
+        deadline = time.monotonic() + 60    # a hang guard: the start (suit, fusion, sockets) is slow under load
         while len(msgs) < 10:
-            m = sub.recv(5.0)
-            assert m is not None, "no frames published"
+            m = sub.recv(max(deadline - time.monotonic(), 0.0))
+            assert m is not None, f"{len(msgs)} of 10 frames published within 60 s"
             if m.kind == "frame":
                 msgs.append(m)
     finally:

@@ -84,6 +84,7 @@ def test_natnet_030_receives_the_recording(recording, bitstream):
                                                                  for m in f.labeled_markers]))
         client.on_data_description_received_event.handlers.append(models.append)
         with client:
+            _deep_receive_buffers(client)
             assert client.protocol_version == Version(bitstream[0], bitstream[1], 0, 0)
             assert client.server_info.application_name == "Motive"
             client.request_modeldef()
@@ -97,6 +98,21 @@ def test_natnet_030_receives_the_recording(recording, bitstream):
         ms = models[0].marker_sets[0]
         assert ms.name == recording.set_name and list(ms.marker_names) == list(recording.labels)
         _check_markers(recording, frames)
+
+
+def _deep_receive_buffers(client) -> None:
+    """Give natnet 0.3.0's UDP sockets room for the whole recording.  Its client polls from this
+    process, where the simulator's thread also runs: when a loaded machine leaves the process
+    without a core for half a second, the simulator sends the overdue frames in one burst, and a
+    default receive buffer (212,992 bytes, about 90 datagrams by the kernel's accounting) drops
+    the rest of it, which is the machine's doing, not the peer's or ours."""
+    import socket
+
+    for sock in (client._NatNetClient__data_socket, client._NatNetClient__command_socket):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, 8 << 20)   # past rmem_max (root)
+        except (OSError, AttributeError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)        # up to rmem_max
 
 
 _SDK_CHILD = textwrap.dedent("""
