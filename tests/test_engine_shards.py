@@ -266,3 +266,47 @@ def test_with_a_broker_every_command_meets_the_engines_there(tmp_path):
             assert pub.commands.endpoint == back
         finally:
             pub.close(0)
+
+
+def test_a_recorded_team_session_reports_every_engines_counters_and_experts(tmp_path):
+    """The session report of a recording with two engines' status: the counters of each one's
+    last status summed, every performer's expert known (before: the last engine's only)."""
+    from coach_live import wire
+    from coach_live.io.session import SessionWriter
+    from coach_live.report.session_data import read_session
+
+    path = tmp_path / "team.session"
+    statuses = [("engine-a", {"dropped": 1, "lost": 0, "performers": {"p1": {"expert": "serve"}}}),
+                ("engine-b", {"dropped": 2, "lost": 4, "performers": {"p3": {"expert": "smash"}}}),
+                ("engine-a", {"dropped": 5, "lost": 1, "performers": {"p1": {"expert": "serve"}}})]   # a's latest
+    with SessionWriter(path) as w:
+        for k, (process, body) in enumerate(statuses):
+            w.write(1_000 + k, wire.encode_status(process, body, seq=k))
+    data = read_session(path)
+    assert (data.engine_status["dropped"], data.engine_status["lost"]) == (5 + 2, 1 + 4)
+    assert {pid: p.experts for pid, p in data.performers.items()} == {"p1": ["serve"], "p3": ["smash"]}
+
+
+def test_the_live_viewer_shows_the_status_of_the_engine_serving_its_performer(tmp_path):
+    """Two engines' statuses on one socket (a broker's back end): the viewer of p3 keeps engine
+    b's, whichever arrives last."""
+    from coach_live.runtime.supervisor import free_port
+    from coach_live.viewer.sources import LiveSource
+
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    pub = Publisher(endpoint, bind=True)
+    source = LiveSource(endpoint, "p3")
+    try:
+        def poll_until(seen: set) -> bool:
+            source.poll()
+            return source.engine_status.get("mark") in seen
+        assert pub.wait_subscribed("status/", 10)
+        pub.send_status("engine-b", {"mark": "b1", "performers": {"p3": {"expert": "smash"}}})
+        wait_for(lambda: poll_until({"b1"}), 10)
+        pub.send_status("engine-a", {"mark": "a1", "performers": {"p1": {"expert": "serve"}}})
+        pub.send_status("engine-b", {"mark": "b2", "performers": {"p3": {"expert": "smash"}}})
+        wait_for(lambda: poll_until({"b2", "a1"}), 10)
+        assert source.engine_status["mark"] == "b2" and source.expert_spec() == "smash"
+    finally:
+        source.close()
+        pub.close(0)
