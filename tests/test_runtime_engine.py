@@ -231,9 +231,13 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         wait_for(lambda: recorder.poll() is not None or "status" in _recorded_kinds(session), 30)
         assert recorder.poll() is None, recorder.communicate()
         seq = send_until_feedback(0, 20)
+        before_kill = [m.seq for m in seen]
+        # the kill comes once the recorder has what the viewer saw: a SIGKILLed publisher loses
+        # what it still queued for one subscriber after writing it to another (ZeroMQ keeps a
+        # queue per peer), and this test is about the recorder keeping what it has, not that
+        wait_for(lambda: _recorded_up_to(session, max(before_kill), seq), 30)
         engine.send_signal(signal.SIGKILL)
         engine.wait(10)
-        before_kill = [m.seq for m in seen]
         engine, eps2 = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
         n_before = len(seen)
         send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
@@ -253,6 +257,19 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         stop(engine)
         if recorder.poll() is None:
             stop(recorder)
+
+
+def _recorded_up_to(session: Path, feedback_seq: int, frames: int) -> bool:
+    """Whether a running recorder has written feedback 0..``feedback_seq`` (those the engine
+    published) and ``frames`` frames, so far."""
+    from coach_live.errors import FormatError
+
+    try:
+        recorded = [wire.peek(d) for _, d in SessionReader.open(session).records()]
+    except (FileNotFoundError, FormatError):
+        return False
+    feedback = {seq for _t, kind, seq, _f in recorded if kind == "feedback"}
+    return feedback_seq in feedback and sum(kind == "frame" for _t, kind, _s, _f in recorded) >= frames
 
 
 def _recorded_kinds(session: Path) -> list[str]:
