@@ -237,23 +237,18 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
         deadline = time.monotonic() + seconds + warmup + 60
         counters = {pid: sub.counters for pid, sub in subs.items()}
         while open_ and time.monotonic() < deadline:
-            for sock, _ev in poller.poll(1000):
+            for sock, data in _arrivals(poller, 1000):
+                now = time.monotonic_ns()
                 pid = owner[sock]
-                while True:
-                    try:
-                        data = sock.recv(zmq.NOBLOCK)
-                    except zmq.Again:
-                        break
-                    now = time.monotonic_ns()
-                    topic, kind, seq, _flags = wire.peek(data)
-                    if kind == "end" and topic.startswith("feedback/"):
-                        open_.discard(pid)
-                    elif kind == "feedback":
-                        counters[pid].observe(topic, seq)
-                        received += 1
-                        capture_ns = wire.timestamps(data)[0]
-                        if capture_ns >= measure_from:
-                            lat.append(now - capture_ns)
+                topic, kind, seq, _flags = wire.peek(data)
+                if kind == "end" and topic.startswith("feedback/"):
+                    open_.discard(pid)
+                elif kind == "feedback":
+                    counters[pid].observe(topic, seq)
+                    received += 1
+                    capture_ns = wire.timestamps(data)[0]
+                    if capture_ns >= measure_from:
+                        lat.append(now - capture_ns)
         wall = time.monotonic() - t0
         sent = results.get(timeout=120)
         cpu = {name: cpu_seconds(pid) - cpu0[name] for name, pid in pids_cpu.items()}
@@ -290,26 +285,31 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
             "cpu_cores_by_process": {k: round(v / wall, 3) for k, v in sorted(cpu.items())}}
 
 
+def _arrivals(poller, timeout_ms: int):
+    """(socket, message) for everything queued on the poller's ready sockets after one poll."""
+    import zmq
+
+    for sock, _ev in poller.poll(timeout_ms):
+        while True:
+            try:
+                yield sock, sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+
+
 def _statuses_reached(subs: dict, poller, owner: dict, engines: set[str], timeout_s: float = 30.0) -> None:
     """Wait until every subscriber has had a status from every engine: then its feedback
     subscription (sent before ``status/``) has reached them all through the broker."""
-    import zmq
-
     seen = {pid: set() for pid in subs}
     deadline = time.monotonic() + timeout_s
     while any(s != engines for s in seen.values()):
         if time.monotonic() > deadline:
             raise RuntimeError(f"subscribers without every engine's status: "
                                f"{sorted(p for p, s in seen.items() if s != engines)}")
-        for sock, _ev in poller.poll(200):
-            while True:
-                try:
-                    data = sock.recv(zmq.NOBLOCK)
-                except zmq.Again:
-                    break
-                topic, kind, _seq, _flags = wire.peek(data)
-                if kind == "status":
-                    seen[owner[sock]].add(topic.partition("/")[2])
+        for sock, data in _arrivals(poller, 200):
+            topic, kind, _seq, _flags = wire.peek(data)
+            if kind == "status":
+                seen[owner[sock]].add(topic.partition("/")[2])
 
 
 def main(argv: list[str] | None = None) -> int:
