@@ -53,6 +53,30 @@ def test_mannequins_and_ghost_at_projected_positions(viewer, pose):
     assert empty.sum() < body.sum() - 0.6
 
 
+def test_ghost_is_one_translucent_surface(viewer, pose, monkeypatch):
+    """Over the background the ghost is its near surface alone, blended once: mid-bone (where
+    no other part overlaps) the background shows through it by 1 - alpha; the bone's far side,
+    were back faces drawn, would blend a second layer and leave (1 - alpha)^2.  Found from two
+    renders that differ only in the background."""
+    from coach_live.viewer import renderer as R
+    from coach_live.viewer.scene import GHOST_RGBA
+
+    joints, expert = pose
+    learner = expert + np.array([0.5, 0.0, 0.0])
+    viewer.state.sensitivity = 10.0
+    viewer.camera.follow = False
+    fb = feedback(joints, expert, learner)
+    images = []
+    for bg in ((0.0, 0.0, 0.0), (0.6, 0.6, 0.6)):
+        monkeypatch.setattr(R, "BACKGROUND", bg)
+        images.append(viewer.draw(fb).astype(np.float64) / 255.0)
+    lv = viewer.renderer.views["learner"]
+    bones = [("r_knee", "r_ankle"), ("l_knee", "l_ankle")]  # the shins: nothing else on their line of sight
+    spot = lv.project(np.array([(expert[joints.index(a)] + expert[joints.index(b)]) / 2 for a, b in bones]))
+    through = [float(np.median((images[1] - images[0])[int(round(y)), int(round(x))]) / 0.6) for x, y in spot]
+    assert np.allclose(through, 1.0 - GHOST_RGBA[3], atol=0.04), through
+
+
 def test_green_arrow_starts_at_displaced_joint_and_points_along_it(viewer, pose):
     joints, expert = pose
     learner = expert.copy()

@@ -9,7 +9,10 @@ then the HUD (laid out first, so the bodies are fitted clear of it: the cue bann
 directive over the learner view, the own-time indicator in the expert view, each view's title
 and colour legend, the view buttons), the timeline with its repetitions, and the control
 panel.  Each primitive type (spheres, capsule bodies, arrow shafts, arrow heads, HUD quads) is
-one instanced draw call per view.  :meth:`Renderer.describe` says what the last frame drew
+one instanced draw call per view.  Every mesh is closed or capped and wound counter-clockwise
+seen from outside, so back faces are culled: a software rasteriser pays for every triangle it
+sets up and shades, the translucent ghost blends one surface instead of two, and an arrow drawn
+without the depth test shows its outside instead of whichever face came last.  :meth:`Renderer.describe` says what the last frame drew
 (the ``--scene`` JSON), from the same projection the frame used.
 """
 
@@ -36,6 +39,8 @@ from .scene import (EXPERT_ARROW_RGBA, FAST_RGB, GHOST_RGBA, LEARNER_ARROW_RGBA,
 #: One background for both views, cleared once for the whole window (Mesa clears a whole
 #: framebuffer with its fast path but a scissored part of it by drawing a quad), and a line between them.
 BACKGROUND = (0.115, 0.13, 0.155)
+#: The state every mesh is drawn with (see the module): depth-tested, back faces culled.
+MESH_STATE = moderngl.DEPTH_TEST | moderngl.CULL_FACE
 DIVIDER_RGBA = (0.32, 0.34, 0.38, 1.0)
 DIVIDER_PX = 2.0
 #: The expert's path is drawn with at most this many tube segments (its points a subset of the path's).
@@ -380,7 +385,7 @@ class Renderer:
         self.drawn = drawn
         ctx.scissor = None
         ctx.viewport = (0, 0, w, h)
-        ctx.disable(moderngl.DEPTH_TEST)
+        ctx.disable(MESH_STATE)
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         rows = quads.array()
@@ -465,7 +470,7 @@ class Renderer:
         info = self.views[name] = ViewInfo(name, vp, view, proj, body)
         eye = -view[:3, :3].T @ view[:3, 3]
         drawn["camera"][name] = {"eye": eye.tolist(), **cam}
-        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.enable(MESH_STATE)
         self.line_prog["u_vp"].write((proj @ view).T.astype("f4").tobytes())  # column-major for GLSL
         self.line_prog["u_color"].value = GRID_RGBA
         self.grid_vao.render(moderngl.LINES)
@@ -493,7 +498,7 @@ class Renderer:
             drawn["implements"].append({"panel": name, "name": what, "grip": px[0].tolist(), "tip": px[1].tolist(),
                                         "grip_m": ends[0].tolist(), "tip_m": ends[1].tolist(),
                                         "length_m": float(np.linalg.norm(ends[1] - ends[0]))})
-        ctx.disable(moderngl.DEPTH_TEST)  # paths and arrows are never hidden behind the body
+        ctx.disable(moderngl.DEPTH_TEST)  # paths and arrows are never hidden behind the body (still culled)
         self.mesh_prog["u_ambient"].value = 0.6
         p = scene.path_in(name)
         if p is not None:
@@ -506,10 +511,13 @@ class Renderer:
         self.cylinders.draw(shafts)
         self.cones.draw(heads)
         if arrows:  # one projection for all: starts, then ends
-            ends = info.project(np.array([a.origin for a in arrows] + [a.origin + a.vector for a in arrows]))
-            for a, start, end in zip(arrows, ends[:len(arrows)], ends[len(arrows):]):
-                drawn["arrows"].append({"panel": name, "joint": a.name, "role": role, "start": start.tolist(),
-                                        "end": end.tolist(), "length_m": float(np.linalg.norm(a.vector))})
+            origins = np.array([a.origin for a in arrows], dtype=np.float64)
+            vectors = np.array([a.vector for a in arrows], dtype=np.float64)
+            ends = info.project(np.vstack([origins, origins + vectors])).tolist()
+            for a, start, end, length in zip(arrows, ends[:len(arrows)], ends[len(arrows):],
+                                             np.linalg.norm(vectors, axis=1).tolist()):
+                drawn["arrows"].append({"panel": name, "joint": a.name, "role": role, "start": start,
+                                        "end": end, "length_m": length})
 
     def _mesh_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
         """Set the mesh shader's camera: its matrix and a headlight-ish key light fixed to it."""
@@ -573,7 +581,7 @@ class Renderer:
             cells[i][f"{role}_bbox"] = box
         ctx = self.ctx
         ctx.viewport, ctx.scissor = (0, 0, *size), None
-        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        ctx.disable(MESH_STATE | moderngl.BLEND)
         rows = [(x, y, tw, th, (x - x0) / w, (y1 - y) / h, (x + tw - x0) / w, (y1 - y - th) / h, 1.0, 1.0, 1.0, 1.0)
                 for _, _, (x, y, tw, th) in thumbs]
         data = np.asarray(rows, dtype=np.float32).tobytes()
@@ -610,7 +618,7 @@ class Renderer:
             held = ff.implements.get(role)
             extra = held[1] if held is not None else np.zeros((0, 3))
             view, proj = thumbnail_camera(body, camera, tw / th, extra)
-            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.enable(MESH_STATE)
             self._mesh_camera(view, proj)
             self.cylinders.draw(bone_instances(body))
             self.spheres.draw(sphere_instances(body))
@@ -618,7 +626,7 @@ class Renderer:
                 self._shaft(extra)
             boxes[(i, role)] = body_bbox(ViewInfo(role, (x, y, tw, th), view, proj, body), body)
         ctx.scissor = None
-        ctx.disable(moderngl.DEPTH_TEST)
+        ctx.disable(MESH_STATE)
         self._strip = (key, fbo, (x0, y1, w, h), thumbs, boxes)
         target.use()
 
@@ -859,17 +867,22 @@ class Renderer:
 
 def body_bbox(info: ViewInfo, body: Body) -> list[float] | None:
     """[x0, y0, x1, y1] window pixels around a body as drawn by ``info``'s camera: every joint
-    sphere and bone end, each widened by its radius along the camera's right and up axes."""
-    right, up = info.view[0, :3], info.view[1, :3]
+    sphere and bone end, each widened by its radius along the camera's right and up axes.  Those
+    axes keep a point's depth, so a radius r at clip w spans r * proj[0, 0] / w (across) and
+    r * proj[1, 1] / w (up) of the view's half size: one projection of the centres, exact."""
     centres = np.vstack([body.centres, body.bone_a, body.bone_b])
-    radii = np.concatenate([body.radii, body.bone_radii, body.bone_radii])[:, None]
-    ok = np.isfinite(centres).all(axis=1)
-    c, r = centres[ok], radii[ok]
-    if not len(c):
+    radii = np.concatenate([body.radii, body.bone_radii, body.bone_radii])
+    m = info.proj @ info.view
+    hom = centres @ m[:, :3].T + m[:, 3]
+    w = hom[:, 3]
+    seen = np.isfinite(hom).all(axis=1) & (w > 1e-9)  # known, and in front of the camera
+    if not seen.any():
         return None
-    px = info.project(np.vstack([c + r * right, c - r * right, c + r * up, c - r * up]))
-    px = px[np.isfinite(px).all(axis=1)]
-    return [float(px[:, 0].min()), float(px[:, 1].min()), float(px[:, 0].max()), float(px[:, 1].max())] if len(px) else None
+    hom, w, r = hom[seen], w[seen], radii[seen]
+    x0, y0, vw, vh = info.viewport
+    px, py = x0 + (hom[:, 0] / w + 1.0) * 0.5 * vw, y0 + (1.0 - hom[:, 1] / w) * 0.5 * vh
+    dx, dy = r * info.proj[0, 0] * 0.5 * vw / w, r * info.proj[1, 1] * 0.5 * vh / w
+    return [float((px - dx).min()), float((py - dy).min()), float((px + dx).max()), float((py + dy).max())]
 
 
 def thumbnail_camera(body: Body, camera: OrbitCamera, aspect: float,

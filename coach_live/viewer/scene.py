@@ -208,24 +208,32 @@ def waiting_joints(fb: Feedback, learner_speed: np.ndarray | None) -> np.ndarray
     return np.nan_to_num(np.asarray(learner_speed, dtype=np.float64), nan=np.inf) < STILL_SPEED
 
 
+@functools.lru_cache(maxsize=32)
+def _skeleton_parts(joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(joint radii, bone parent indices, bone child indices, bone radii) of ``joints``' mannequin
+    (read-only): found once per skeleton instead of for each of the three bodies of every frame."""
+    index = {j: i for i, j in enumerate(joints)}
+    pairs = [(index[p], index[c]) for p, c in Skeleton(joints).bones()]
+    parts = (np.array([JOINT_RADIUS.get(j, DEFAULT_JOINT_RADIUS) for j in joints], dtype=np.float64),
+             np.array([p for p, _ in pairs], dtype=np.int64), np.array([c for _, c in pairs], dtype=np.int64),
+             np.array([BONE_RADIUS.get(joints[c], DEFAULT_BONE_RADIUS) for _, c in pairs], dtype=np.float64))
+    for a in parts:
+        a.setflags(write=False)
+    return parts
+
+
 def build_body(joints: tuple[str, ...], positions: np.ndarray, rgb: np.ndarray) -> Body:
-    """An opaque mannequin for ``positions`` (J, 3); ``rgb`` is (3,) or per joint (J, 3)."""
+    """An opaque mannequin for ``positions`` (J, 3); ``rgb`` is (3,) or per joint (J, 3).  A bone
+    is drawn only when both its joints are known; it takes its distal joint's (timing) colour."""
+    joints = tuple(joints)
     pos = np.asarray(positions, dtype=np.float64)
     rgb = np.broadcast_to(np.asarray(rgb, dtype=np.float64), (len(joints), 3))
     colours = np.hstack([rgb, np.ones((len(joints), 1))])
-    radii = np.array([JOINT_RADIUS.get(j, DEFAULT_JOINT_RADIUS) for j in joints])
-    sk = Skeleton(joints)
-    index = {j: i for i, j in enumerate(joints)}
-    pairs = [(index[p], index[c]) for p, c in sk.bones()
-             if np.isfinite(pos[index[p]]).all() and np.isfinite(pos[index[c]]).all()]
-    pi = np.array([p for p, _ in pairs], dtype=np.int64)
-    ci = np.array([c for _, c in pairs], dtype=np.int64)
-    bone_r = np.array([BONE_RADIUS.get(joints[c], DEFAULT_BONE_RADIUS) for c in ci])
-    bone_col = (colours[pi] + colours[ci]) / 2.0 if len(pairs) else np.zeros((0, 4))
-    if len(pairs):
-        bone_col[:, :3] = colours[ci, :3]  # a limb part takes its distal joint's timing colour
-    return Body(tuple(joints), pos, radii, colours, pos[pi].reshape(-1, 3), pos[ci].reshape(-1, 3),
-                bone_r, bone_col.reshape(-1, 4))
+    radii, parent, child, bone_radii = _skeleton_parts(joints)
+    known = np.isfinite(pos).all(axis=1)
+    drawn = known[parent] & known[child]
+    pi, ci = parent[drawn], child[drawn]
+    return Body(joints, pos, radii, colours, pos[pi], pos[ci], bone_radii[drawn], colours[ci])
 
 
 def _recoloured(body: Body, rgba: np.ndarray) -> Body:
@@ -298,8 +306,9 @@ def learner_arrows(fb: Feedback, state: ViewState) -> list[Arrow3D]:
             continue
         if np.isfinite(length) and length > 1e-6 and length >= state.sensitivity:
             out.append(Arrow3D(name, origin, vector))
-    if state.top_arrows > 0:  # the longest first, the rest left out
-        out = sorted(out, key=lambda a: -float(np.linalg.norm(a.vector)))[:state.top_arrows]
+    if state.top_arrows > 0 and out:  # the longest first (equals in group order), the rest left out
+        lengths = np.linalg.norm(np.array([a.vector for a in out], dtype=np.float64), axis=1)
+        out = [out[k] for k in np.argsort(-lengths, kind="stable")[:state.top_arrows]]
     return out
 
 
@@ -310,15 +319,12 @@ def expert_arrows(joints: tuple[str, ...], positions: np.ndarray, velocity: np.n
     usable = np.isfinite(positions).all(axis=1) & np.isfinite(velocity).all(axis=1)
     names, members, member = _groups(tuple(joints), state.level)
     origins, vels, has = _group_means(member, usable, positions, velocity)
-    out = []
-    for g, name in enumerate(names):
-        if members[g] <= state.hidden_joints or not has[g]:
-            continue
-        vector = vels[g] * EXPERT_ARROW_SECONDS
-        length = float(np.linalg.norm(vector))
-        if length >= MIN_EXPERT_ARROW:
-            out.append(Arrow3D(name, origins[g], vector * min(1.0, MAX_EXPERT_ARROW / length)))
-    return out
+    vectors = vels * EXPERT_ARROW_SECONDS
+    lengths = np.linalg.norm(vectors, axis=1)
+    shown = has & (lengths >= MIN_EXPERT_ARROW)
+    capped = vectors * np.minimum(1.0, MAX_EXPERT_ARROW / np.where(shown, lengths, 1.0))[:, None]
+    return [Arrow3D(name, origins[g], capped[g]) for g, name in enumerate(names)
+            if shown[g] and not members[g] <= state.hidden_joints]
 
 
 class History(Protocol):
@@ -332,13 +338,18 @@ class History(Protocol):
     def angle_series(self, fb: Feedback, name: str) -> np.ndarray: ...
 
 
+def longest_arrow(arrows: list[Arrow3D]) -> Arrow3D:
+    """The longest of ``arrows`` (not empty; the first of equals)."""
+    return arrows[int(np.argmax(np.linalg.norm(np.array([a.vector for a in arrows], dtype=np.float64), axis=1)))]
+
+
 def path_limb(joints: tuple[str, ...], arrows: list[Arrow3D], state: ViewState) -> tuple[str, list[int]] | None:
     """(limb name, joint indices) of the limb whose path is drawn: the longest difference arrow's
     own group at limb level, else the limb holding that group's outermost joint (None without
     arrows)."""
     if not arrows:
         return None
-    longest = max(arrows, key=lambda a: float(np.linalg.norm(a.vector)))
+    longest = longest_arrow(arrows)
     sk = Skeleton(joints)
     limbs = sk.groups("limb")
     name: str | None = longest.name
@@ -368,7 +379,7 @@ def build_scene(fb: Feedback, state: ViewState, expert_pose: ExpertPose | None =
         path = history.expert_path(fb, limb[1], fb.expert_frame)
         if expert_pose is not None and expert_pose.frame is not None and expert_pose.frame != fb.expert_frame:
             own_path = history.expert_path(fb, limb[1], expert_pose.frame)
-    longest = max(arrows, key=lambda a: float(np.linalg.norm(a.vector))).name if limb is not None else ""
+    longest = longest_arrow(arrows).name if limb is not None else ""
     readout = readout_for(limb[0] if limb is not None else None, joints, longest,
                           state.angle if history is not None else "")
     series = None
