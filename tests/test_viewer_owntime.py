@@ -4,6 +4,8 @@ toggle, and the pictures (real offscreen GL, the real engine, real ZeroMQ)."""
 from __future__ import annotations
 
 import argparse
+import itertools
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -261,8 +263,11 @@ def test_live_source_anchors_from_the_event_socket_and_names_the_engines_expert(
     pub, src = Publisher(ep, bind=True), LiveSource(ep, "p1")
 
     def until(sent, done) -> None:
-        """Send ``sent()`` until ``done()`` holds after the source has read what arrived."""
-        for _ in range(500):
+        """Send ``sent()`` until ``done()`` holds after the source has read what arrived.  Bounded
+        by time, not by sends: the events come on their own socket, and a loaded machine can pass
+        them on after many feedback messages (a 30 s guard, not a synchronisation delay)."""
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
             sent()
             if src.wait(0.02):
                 src.poll()
@@ -278,7 +283,7 @@ def test_live_source_anchors_from_the_event_socket_and_names_the_engines_expert(
               lambda: src.current is not None and src.engine_status.get("n") == 0)
         assert src.expert_spec() == "strike"
         pub.send_event(RepetitionEvent("p1", 2, "start", 1.0, 1.0))
-        sent = iter(_fb(clip, 1.0 + k / RATE, 10 + k, rep_id=2) for k in range(500))
+        sent = (_fb(clip, 1.0 + k / RATE, 10 + k % 80, rep_id=2) for k in itertools.count())  # as many as it takes
         until(lambda: pub.send_feedback(next(sent)), lambda: src.rep_anchor(src.current) is not None)
         first = src.current
         assert src.rep_anchor(first) == (first.time_s, first.expert_frame)

@@ -17,6 +17,14 @@ from coach_live import wire
 from coach_live.errors import CoachLiveError
 
 
+def _for_up_to(seconds: float):
+    """Loop iterations until ``seconds`` have passed: the hang guard of a polling loop, which
+    stops as soon as what it waits for is there (a loaded machine may take a while)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        yield
+
+
 def _feedbacks(n: int = 12):
     joints, expert = real_pose()
     out = []
@@ -104,29 +112,29 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         assert "waiting for data" in src.connection_state(now)
         fbs = _feedbacks(3)
         got = None
-        for _ in range(200):                               # until the subscription has joined
+        for _ in _for_up_to(30.0):                         # until the subscription has joined
             fbs[0].capture_ns = time.monotonic_ns()
             pub.send_feedback(fbs[0])
-            time.sleep(0.01)
+            src.wait(0.01)
             if (got := src.poll()) is not None:
                 break
         assert got is not None and got.seq == 0
         for fb in fbs[1:]:
             pub.send_feedback(fb)
-        for _ in range(200):
+        for _ in _for_up_to(30.0):
             if src.poll() is not None and src.current.seq == 2:
                 break
-            time.sleep(0.01)
+            src.wait(0.01)
         assert src.current.seq == 2 and src.latencies_ms and src.latencies_ms[0] >= 0
         seen = src.last_fb_wall
         assert src.connection_state(seen) == ""
         assert "engine not running" in src.connection_state(seen + STALE_S + 1)
         pub.send_status("engine", {"frames": 3, "lost": 2, "late": 1, "dropped": 1})  # dropped counts the late one
-        for _ in range(200):
+        for _ in _for_up_to(30.0):
             src.poll(seen + STALE_S + 1)
             if src.last_status_wall is not None:
                 break
-            time.sleep(0.01)
+            src.wait(0.01)
         assert "stopped" in src.connection_state(seen + STALE_S + 1.5)
         from coach_live.viewer.hud import HudInfo
 
@@ -136,11 +144,11 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         from coach_live.model import RepetitionEvent
 
         pub.send_event(RepetitionEvent("p1", 3, "end", 1.0, 0.0, 1.0, 0.2, 64.0))
-        for _ in range(200):
+        for _ in _for_up_to(30.0):
             src.poll()
             if src.last_rep is not None:
                 break
-            time.sleep(0.01)
+            src.wait(0.01)
         assert src.last_rep == (3, 64.0)
     finally:
         src.close()
