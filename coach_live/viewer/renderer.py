@@ -9,11 +9,12 @@ then the HUD (laid out first, so the bodies are fitted clear of it: the cue bann
 directive over the learner view, the own-time indicator in the expert view, each view's title
 and colour legend, the view buttons), the timeline with its repetitions, and the control
 panel.  Each primitive type (spheres, capsule bodies, arrow shafts, arrow heads, HUD quads) is
-one instanced draw call per view.  Every mesh is closed or capped and wound counter-clockwise
-seen from outside, so back faces are culled: a software rasteriser pays for every triangle it
-sets up and shades, the translucent ghost blends one surface instead of two, and an arrow drawn
-without the depth test shows its outside instead of whichever face came last.  :meth:`Renderer.describe` says what the last frame drew
-(the ``--scene`` JSON), from the same projection the frame used.
+one instanced draw call per view.  Every unit mesh is wound counter-clockwise seen from
+outside (the open cylinders' ends sit in a joint sphere or under an arrow head), so back faces
+are culled: a software rasteriser pays for every triangle it sets up and shades, the
+translucent ghost blends one surface instead of two, and an arrow drawn without the depth test
+shows its outside instead of whichever face came last.  :meth:`Renderer.describe` says what
+the last frame drew (the ``--scene`` JSON), from the same projection the frame used.
 """
 
 from __future__ import annotations
