@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -46,6 +48,14 @@ def feedback(joints: tuple[str, ...], expert: np.ndarray, learner: np.ndarray, *
                     tempo=np.ones(n) if tempo is None else np.asarray(tempo, float),
                     timing=np.full(n, TIMING_OK) if timing is None else np.asarray(timing),
                     enabled=np.ones(n, dtype=bool))
+
+
+def for_up_to(seconds: float):
+    """Loop iterations until ``seconds`` have passed: the hang guard of a polling loop, which
+    stops as soon as what it waits for is there (a loaded machine may take a while)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        yield
 
 
 def rgb_at(img: np.ndarray, xy: np.ndarray, r: int = 1) -> np.ndarray:

@@ -7,6 +7,7 @@ import threading
 
 import pytest
 
+from _runtime_util import wait_for
 from conftest import shared_file
 from coach_live.errors import DeviceError
 from drivers.hid_socket import SocketTransport, parse_tcp_endpoint, serve_transport
@@ -62,11 +63,7 @@ def test_socket_transport_carries_reports_both_ways(recording):
         assert all((b - a) & 0xFF == 1 for a, b in zip(seqs, seqs[1:]))
         assert t.write(b"\x02\x01\x02") == 3
         assert t.send_feature_report(b"\x80\x01") == 2
-        deadline = threading.Event()
-        for _ in range(100):                       # the write reaches the device
-            if served.device.writes:
-                break
-            deadline.wait(0.01)
+        wait_for(lambda: served.device.writes, every_s=0.01)  # the write reaches the device
         assert served.device.writes == [b"\x02\x01\x02"]
         assert t.get_feature_report(0x09, 20)[0] == 0x09
         assert t.get_feature_report(0x42, 20) == b""     # a report the device lacks

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from _viewer_util import SIZE, feedback, real_pose, rgb_at, write_session
+from _viewer_util import SIZE, feedback, for_up_to, real_pose, rgb_at, write_session
 from coach_live.model import RepetitionEvent
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.controls import Panel, handle_key
@@ -266,8 +265,7 @@ def test_live_source_anchors_from_the_event_socket_and_names_the_engines_expert(
         """Send ``sent()`` until ``done()`` holds after the source has read what arrived.  Bounded
         by time, not by sends: the events come on their own socket, and a loaded machine can pass
         them on after many feedback messages (a 30 s guard, not a synchronisation delay)."""
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
+        for _ in for_up_to(30.0):
             sent()
             if src.wait(0.02):
                 src.poll()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _viewer_util import feedback, green_mask, in_viewport, is_green, real_pose, rgb_at, without_overlays, SIZE
+from _viewer_util import feedback, for_up_to, green_mask, in_viewport, is_green, real_pose, rgb_at, without_overlays, SIZE
 from coach_live.model import TIMING_FAST, TIMING_SLOW
 from coach_live.viewer.camera import OrbitCamera
 from coach_live.viewer.hud import HudInfo
@@ -258,7 +258,7 @@ def test_paced_loop_shows_every_live_feedback_it_is_sent(viewer, pose, tmp_path)
     src = LiveSource(ep, "p1")
     fbs = [feedback(joints, expert, expert + 0.01 * k, seq=k) for k in range(6)]
     try:
-        for _ in range(300):                       # until the subscription has joined
+        for _ in for_up_to(30.0):                  # until the subscription has joined
             pub.send_feedback(fbs[0])
             if src.wait(0.01) and src.poll() is not None:
                 break

@@ -12,17 +12,9 @@ import numpy as np
 import pytest
 import zmq
 
-from _viewer_util import feedback, green_mask, real_pose
+from _viewer_util import feedback, for_up_to, green_mask, real_pose
 from coach_live import wire
 from coach_live.errors import CoachLiveError
-
-
-def _for_up_to(seconds: float):
-    """Loop iterations until ``seconds`` have passed: the hang guard of a polling loop, which
-    stops as soon as what it waits for is there (a loaded machine may take a while)."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        yield
 
 
 def _feedbacks(n: int = 12):
@@ -112,7 +104,7 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         assert "waiting for data" in src.connection_state(now)
         fbs = _feedbacks(3)
         got = None
-        for _ in _for_up_to(30.0):                         # until the subscription has joined
+        for _ in for_up_to(30.0):                         # until the subscription has joined
             fbs[0].capture_ns = time.monotonic_ns()
             pub.send_feedback(fbs[0])
             src.wait(0.01)
@@ -121,7 +113,7 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         assert got is not None and got.seq == 0
         for fb in fbs[1:]:
             pub.send_feedback(fb)
-        for _ in _for_up_to(30.0):
+        for _ in for_up_to(30.0):
             if src.poll() is not None and src.current.seq == 2:
                 break
             src.wait(0.01)
@@ -130,7 +122,7 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         assert src.connection_state(seen) == ""
         assert "engine not running" in src.connection_state(seen + STALE_S + 1)
         pub.send_status("engine", {"frames": 3, "lost": 2, "late": 1, "dropped": 1})  # dropped counts the late one
-        for _ in _for_up_to(30.0):
+        for _ in for_up_to(30.0):
             src.poll(seen + STALE_S + 1)
             if src.last_status_wall is not None:
                 break
@@ -144,7 +136,7 @@ def test_live_source_newest_feedback_and_connection_states(tmp_path):
         from coach_live.model import RepetitionEvent
 
         pub.send_event(RepetitionEvent("p1", 3, "end", 1.0, 0.0, 1.0, 0.2, 64.0))
-        for _ in _for_up_to(30.0):
+        for _ in for_up_to(30.0):
             src.poll()
             if src.last_rep is not None:
                 break
@@ -318,7 +310,7 @@ def test_view_config_endpoints_without_keys_are_refused_in_one_line(tmp_path):
 def _joined(pub, src, fb) -> None:
     """Publish ``fb`` until the subscriber has joined (ZeroMQ's slow joiner) and taken it, then
     take any copy still in flight, so that nothing is left unread."""
-    for _ in range(300):
+    for _ in for_up_to(30.0):
         pub.send_feedback(fb)
         if src.wait(0.01) and src.poll() is not None:
             while src.wait(0.05):
@@ -338,7 +330,7 @@ def test_live_source_wait_wakes_on_a_message_and_times_out_without(tmp_path):
         assert src.wait(0.02) is False         # nothing published: the wait runs out
         fbs = _feedbacks(3)
         _joined(pub, src, fbs[0])
-        for _ in range(300):                   # the reopened socket rejoins, then the wait sees the new one
+        for _ in for_up_to(30.0):              # the reopened socket rejoins, then the wait sees the new one
             pub.send_feedback(fbs[1])
             if src.wait(0.01):
                 break
