@@ -74,4 +74,6 @@ def test_the_calibration_burst_is_dropped_as_stale_and_kept_out_of_latency(tmp_p
     assert len(received) == st["feedback"] and len(received) + st["stale"] == len(offline)
     assert {fb.frame for fb in received} <= {fb.frame for fb in offline}
     assert min(fb.frame for fb in received) > 0  # the oldest outputs are the ones dropped
+    # each output is judged at its own turn, so none counted is older than the limit (plus the
+    # sender's clock offset, a transport delay on one host, and its own encode and send)
     assert st["latency_p99_ms"] is not None and st["latency_p99_ms"] <= limit_ms

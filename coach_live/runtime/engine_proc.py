@@ -347,33 +347,36 @@ class EngineProcess:
 
     def _publish(self, perf: _Performer, outputs: list[Feedback]) -> None:
         """Publish ``outputs`` but the stale ones (counted, see :data:`STALE_AFTER_S`).  Latency is
-        each published output's age when sent (now − its ``capture_ns``, as a viewer measures
-        it); the segment's first release is the warm-up, kept out of the steady-state window."""
+        each published output's age once sent (then − its ``capture_ns``, as a viewer measures
+        it); the segment's first release is the warm-up, kept out of the steady-state window.
+        Each output is judged stale at its own turn in the loop, not at the loop's start: one
+        counted in the latency was at most the limit old when judged, however long the release
+        (or a preempted engine) took before it."""
         if not outputs:
             return
-        now = time.monotonic_ns()
+        start = time.monotonic_ns()
         warmup, perf.warm = not perf.warm, True
-        limit, sent = self._stale_ns, []
+        limit, sent, ages = self._stale_ns, 0, []
         offset = perf.clock_offset_ns or 0
         for fb in outputs:
-            if limit is not None and fb.capture_ns > 0 and now - fb.capture_ns - offset > limit:
+            if limit is not None and fb.capture_ns > 0 and time.monotonic_ns() - fb.capture_ns - offset > limit:
                 perf.stale += 1
             else:
                 self.pub.send_raw(wire.encode_feedback(fb))
-                sent.append(fb.capture_ns)
+                sent += 1
+                if fb.capture_ns > 0:
+                    ages.append(time.monotonic_ns() - fb.capture_ns)
             for ev in fb.events:  # a repetition's start, end and score are news however late
                 self.pub.send_event(ev)
                 perf.take.note(ev)
-        perf.feedback += len(sent)
-        self.feedback_rate.tick(len(sent))
+        perf.feedback += sent
+        self.feedback_rate.tick(sent)
         if warmup:
             oldest = min((fb.capture_ns for fb in outputs if fb.capture_ns > 0), default=0)
-            perf.warmup_ms = round((now - oldest) / 1e6, 3) if oldest else None
+            perf.warmup_ms = round((start - oldest) / 1e6, 3) if oldest else None
             return
-        done = time.monotonic_ns()
-        for capture_ns in sent:
-            if capture_ns > 0:
-                self.latency.add(done - capture_ns)
+        for age in ages:
+            self.latency.add(age)
 
     def handle(self, data: bytes) -> None:
         """Process one received message (public so tests and benchmarks can drive it directly)."""
