@@ -100,8 +100,8 @@ def test_mtw_knee_angle_follows_the_sensors(mtw, side, record_property):
     ours, theirs = knee_from_joints(m, side), knee_from_sensors(folder, side, still_slice(m))
     rms = float(np.sqrt(np.mean((ours - theirs) ** 2)))
     corr = float(np.corrcoef(ours, theirs)[0, 1])
-    record_property(f"mtw_{side}_knee_rms_deg", rms)
-    record_property(f"mtw_{side}_knee_corr", corr)
+    record_property(f"mtw_{side}_knee_rms_deg", float(rms))
+    record_property(f"mtw_{side}_knee_corr", float(corr))
     print(f"MTw {side} knee: RMS {rms:.2f} deg, correlation {corr:.4f} against the sensors' relative rotation")
     assert rms < 7.0 and corr > 0.96
     assert np.abs(ours[still_slice(m)]).max() < 2.0                 # about 0° standing

@@ -75,7 +75,7 @@ def test_noise_free_chain_reproduces_the_recording(rec, tmp_path, record_propert
     # the recording's own joint centres: the chain is off by exactly what rigid segments leave
     real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / RATE)
     floor = _floor(syn, body, n_pre / RATE)
-    record_property("cmu_dribble_chain_error_cm", 100 * real.mean())
+    record_property("cmu_dribble_chain_error_cm", float(100 * real.mean()))
     print(f"CMU dribble noise-free chain: mean {100 * real.mean():.2f} cm, rigid-segment floor "
           f"{100 * floor.mean():.2f} cm (rigid-body reproduction {1000 * rigid.mean():.3f} mm)")
     assert real.shape[0] >= len(rec.times) - 5
@@ -88,7 +88,7 @@ def test_noisy_raw_chain_stays_within_3cm(rec, tmp_path, record_property):
     # sensor noise and host fusion on top of the floor rigid segments leave (previous test)
     fused, _ = _errors(frames, body, syn.rigid, skip_s=n_pre / RATE)
     real, _ = _errors(frames, body, syn.reference, skip_s=n_pre / RATE)
-    record_property("cmu_dribble_noisy_chain_error_cm", 100 * real.mean())
+    record_property("cmu_dribble_noisy_chain_error_cm", float(100 * real.mean()))
     print(f"CMU dribble noisy raw chain (host Madgwick): mean {100 * real.mean():.2f} cm "
           f"({100 * fused.mean():.2f} cm from the rigid body)")
     assert fused.mean() < 0.03 and real.mean() < _floor(syn, body, n_pre / RATE).mean() + 0.03

@@ -71,7 +71,7 @@ def test_inertial_learner_gets_the_optical_arrows(chain, record_property):
     inertial += comp.finish()
     assert len(inertial) >= len(optical) - 3
     d = _arrow_differences(optical, inertial)
-    record_property("arrow_difference_cm", 100 * d.mean())
+    record_property("arrow_difference_cm", float(100 * d.mean()))
     print(f"arrows inertial vs optical: mean {100 * d.mean():.2f} cm, p95 {100 * np.percentile(d, 95):.2f} cm")
     assert len(d) > 100 and d.mean() < 0.03 and np.percentile(d, 95) < 0.03
 
@@ -153,7 +153,7 @@ def test_engine_places_an_inertial_learner_every_frame(chain, tmp_path, record_p
     assert len(fb["ine"]) >= len(fb["opt"]) - 3
     d = _arrow_differences(fb["opt"], fb["ine"])
     wrong = _arrow_differences(fb["opt"], fb["pinned"])
-    record_property("engine_arrow_difference_cm", 100 * d.mean())
+    record_property("engine_arrow_difference_cm", float(100 * d.mean()))
     print(f"engine, inertial vs optical arrows: mean {100 * d.mean():.2f} cm, p95 "
           f"{100 * np.percentile(d, 95):.2f} cm; placed once: mean {100 * wrong.mean():.2f} cm, "
           f"p95 {100 * np.percentile(wrong, 95):.2f} cm")

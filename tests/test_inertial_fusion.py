@@ -51,7 +51,7 @@ def test_orientation_rmse_on_broad_trial_02(broad, method, record_property):
     s = SLICE
     q = filter_recording(broad["t"][s], broad["imu_gyr"][s], broad["imu_acc"][s], broad["imu_mag"][s], method)
     rmse = heading_aligned_rmse_deg(q, broad["opt_quat"][s], broad["movement"][s])
-    record_property(f"broad02_rmse_deg_{method}", rmse)
+    record_property(f"broad02_rmse_deg_{method}", float(rmse))
     print(f"BROAD 02 (60 s) {method}: {rmse:.3f} deg")
     assert rmse <= TARGET_DEG[method]
     # and the metric can fail: a filter without corrections drifts away
