@@ -228,14 +228,14 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
     try:
         join(driver, viewer, "frame/")
         # the recorder has the engine's status on disk: its subscription reached the engine
-        wait_for(lambda: recorder.poll() is not None or "status" in _recorded_kinds(session), 30)
+        wait_for(lambda: recorder.poll() is not None or "status" in [k for k, _ in _recorded(session)], 30)
         assert recorder.poll() is None, recorder.communicate()
         seq = send_until_feedback(0, 20)
         before_kill = [m.seq for m in seen]
         # the kill comes once the recorder has what the viewer saw: a SIGKILLed publisher loses
         # what it still queued for one subscriber after writing it to another (ZeroMQ keeps a
         # queue per peer), and this test is about the recorder keeping what it has, not that
-        wait_for(lambda: _recorded_up_to(session, max(before_kill), seq), 30)
+        wait_for(lambda: _recorded_has(session, before_kill, seq), 30)
         engine.send_signal(signal.SIGKILL)
         engine.wait(10)
         engine, eps2 = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
@@ -259,27 +259,22 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
             stop(recorder)
 
 
-def _recorded_up_to(session: Path, feedback_seq: int, frames: int) -> bool:
-    """Whether a running recorder has written feedback 0..``feedback_seq`` (those the engine
-    published) and ``frames`` frames, so far."""
+def _recorded(session: Path) -> list[tuple[str, int]]:
+    """(kind, seq) of the messages a running recorder has written so far (none before its header)."""
     from coach_live.errors import FormatError
 
     try:
-        recorded = [wire.peek(d) for _, d in SessionReader.open(session).records()]
-    except (FileNotFoundError, FormatError):
-        return False
-    feedback = {seq for _t, kind, seq, _f in recorded if kind == "feedback"}
-    return feedback_seq in feedback and sum(kind == "frame" for _t, kind, _s, _f in recorded) >= frames
-
-
-def _recorded_kinds(session: Path) -> list[str]:
-    """Kinds of the messages a running recorder has written so far (none before its header)."""
-    from coach_live.errors import FormatError
-
-    try:
-        return [wire.decode(d).kind for _, d in SessionReader.open(session).records()]
+        return [wire.peek(d)[1:3] for _, d in SessionReader.open(session).records()]
     except (FileNotFoundError, FormatError):
         return []
+
+
+def _recorded_has(session: Path, feedback_seqs: list[int], frames: int) -> bool:
+    """Whether a running recorder has written every feedback in ``feedback_seqs`` and at least
+    ``frames`` frames, so far."""
+    recorded = _recorded(session)
+    feedback = {seq for kind, seq in recorded if kind == "feedback"}
+    return set(feedback_seqs) <= feedback and sum(kind == "frame" for kind, _ in recorded) >= frames
 
 
 def test_control_requests_change_the_live_comparator(lab, tmp_path):

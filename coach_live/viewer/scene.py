@@ -343,13 +343,12 @@ def longest_arrow(arrows: list[Arrow3D]) -> Arrow3D:
     return arrows[int(np.argmax(np.linalg.norm(np.array([a.vector for a in arrows], dtype=np.float64), axis=1)))]
 
 
-def path_limb(joints: tuple[str, ...], arrows: list[Arrow3D], state: ViewState) -> tuple[str, list[int]] | None:
-    """(limb name, joint indices) of the limb whose path is drawn: the longest difference arrow's
-    own group at limb level, else the limb holding that group's outermost joint (None without
-    arrows)."""
-    if not arrows:
+def path_limb(joints: tuple[str, ...], longest: Arrow3D | None, state: ViewState) -> tuple[str, list[int]] | None:
+    """(limb name, joint indices) of the limb whose path is drawn: the ``longest`` difference
+    arrow's own group at limb level, else the limb holding that group's outermost joint (None
+    without an arrow)."""
+    if longest is None:
         return None
-    longest = longest_arrow(arrows)
     sk = Skeleton(joints)
     limbs = sk.groups("limb")
     name: str | None = longest.name
@@ -373,14 +372,14 @@ def build_scene(fb: Feedback, state: ViewState, expert_pose: ExpertPose | None =
     shown = aligned if expert_pose is None else build_body(joints, expert_pose.positions, BODY_RGB)
     pose = expert_pose or ExpertPose(fb.expert, fb.expert_velocity)
     arrows = learner_arrows(fb, state)
-    limb = path_limb(joints, arrows, state) if (history is not None and not fb.cue) else None
+    longest = longest_arrow(arrows) if (arrows and history is not None and not fb.cue) else None
+    limb = path_limb(joints, longest, state)
     path = own_path = None
     if limb is not None and state.show_path:
         path = history.expert_path(fb, limb[1], fb.expert_frame)
         if expert_pose is not None and expert_pose.frame is not None and expert_pose.frame != fb.expert_frame:
             own_path = history.expert_path(fb, limb[1], expert_pose.frame)
-    longest = longest_arrow(arrows).name if limb is not None else ""
-    readout = readout_for(limb[0] if limb is not None else None, joints, longest,
+    readout = readout_for(limb[0] if limb is not None else None, joints, longest.name if limb is not None else "",
                           state.angle if history is not None else "")
     series = None
     if readout is not None:
