@@ -11,7 +11,9 @@ the steady-state latency percentiles never include an output the limit would hav
 
 from __future__ import annotations
 
+import time
 import warnings
+from dataclasses import replace
 
 import pytest
 
@@ -19,7 +21,7 @@ from coach_live.engine.expert import Expert
 from coach_live.engine.offline import compare_motion
 from coach_live.io import save_motion
 from coach_live.runtime.bus import Subscriber
-from _runtime_util import cmu_expert, cmu_learner, control, finish, ipc, start, stop, wait_for
+from _runtime_util import cmu_expert, cmu_learner, control, finish, ipc, offline_feedback, start, stop, wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -77,3 +79,50 @@ def test_the_calibration_burst_is_dropped_as_stale_and_kept_out_of_latency(tmp_p
     # each output is judged at its own turn, so none counted is older than the limit (plus the
     # sender's clock offset, a transport delay on one host, and its own encode and send)
     assert st["latency_p99_ms"] is not None and st["latency_p99_ms"] <= limit_ms
+
+
+class _SlowSends:
+    """The engine's publisher with every send taking ``delay_s`` of real time (a congested socket
+    or an engine preempted mid-release); it keeps the longest send it saw."""
+
+    def __init__(self, pub, delay_s: float) -> None:
+        self.pub, self.delay_ns, self.longest_ns = pub, int(delay_s * 1e9), 0
+
+    def send_raw(self, data: bytes) -> None:
+        t0 = time.monotonic_ns()
+        self.pub.send_raw(data)
+        while time.monotonic_ns() - t0 < self.delay_ns:
+            pass  # busy: the send itself is slow (nothing here waits for another thread)
+        self.longest_ns = max(self.longest_ns, time.monotonic_ns() - t0)
+
+    def __getattr__(self, name: str):
+        return getattr(self.pub, name)
+
+
+def test_each_output_of_a_release_is_judged_stale_at_its_own_turn(tmp_path):
+    """One release of ten outputs captured 100 ms ago, each send taking 50 ms, a 250 ms limit:
+    the first few go out, and once the release has taken the rest past the limit they are
+    dropped and counted.  Judging the whole release at its start (the old ``_publish``) sent all
+    ten and counted latencies up to 600 ms."""
+    from coach_live.runtime.engine_proc import EngineProcess
+
+    cmu_expert(1, tmp_path / "dj1.npz")
+    outputs = offline_feedback(tmp_path / "dj1.npz", cmu_learner(1))[100:110]
+    assert len(outputs) == 10
+    engine = EngineProcess(str(tmp_path / "dj1.npz"), frames=ipc(tmp_path, "f"), feedback=ipc(tmp_path, "b"),
+                           control=ipc(tmp_path, "c"), stale_after_s=0.25)
+    try:
+        slow = engine.pub = _SlowSends(engine.pub, 0.05)
+        perf = engine._performer("p1")
+        perf.warm, perf.clock_offset_ns = True, 0  # a steady-state release, on this host's clock
+        captured = time.monotonic_ns() - 100_000_000
+        engine._publish(perf, [replace(fb, capture_ns=captured, events=[]) for fb in outputs])
+        slowest = slow.longest_ns / 1e6
+    finally:
+        engine.close()
+    assert perf.feedback + perf.stale == 10
+    assert 1 <= perf.feedback < 10 and perf.stale >= 1, (perf.feedback, perf.stale)
+    # an output counted was at most the limit old when judged; its count is taken after its own
+    # send (50 ms, or longer on a loaded machine), plus its encode: 100 ms spare for that
+    (oldest_ms,) = engine.latency.percentiles_ms((100,))
+    assert oldest_ms <= 250 + slowest + 100, (oldest_ms, slowest)
