@@ -95,10 +95,16 @@ def format_output_config(pairs: list[tuple[int, int]]) -> str:
 
 def run_chain(recordings, body, *, raw: bool = False, speed: float = 4.0, precision: int = 0,
               calibration_s: float = 2.0, filter: str = "madgwick", tmpdir: str = "/tmp",
-              timeout_s: float = 60.0, heading: str | float = "movement"):
+              timeout_s: float = 60.0, heading: str | float = "movement", max_wait_s: float = 60.0):
     """Stream recordings through virtual MTis on ptys into an XbusDriver until they are all sent.
 
     Returns (frames, driver, simulators).  The first recording is the driver's reference sensor.
+    Every sensor streams its whole recording, so none is ever stalled: the driver waits for each
+    up to ``max_wait_s`` of stream time (a minute).  The driver's own default (0.1 s) suits a live
+    suit; here the simulators share this process and its GIL with the test, and on a loaded
+    machine one sensor's thread can fall a quarter second (wall) behind the reference's, which
+    at 4x playback is a second of stream: a driver judging it stalled builds frames from its
+    stale orientation and the chain's accuracy checks fail for a correct program.
     """
     import time
 
@@ -110,8 +116,7 @@ def run_chain(recordings, body, *, raw: bool = False, speed: float = 4.0, precis
     for s in sims:
         s.start()
     devices = [MtiDevice(s.path, s.rec.sensor_id, precision=precision, quaternion=not raw) for s in sims]
-    # playback runs faster than real time, so allow a proportionally longer wait for stragglers
-    driver = XbusDriver(devices, body, "p1", filter=filter, calibration_s=calibration_s, max_wait_s=0.25 * speed,
+    driver = XbusDriver(devices, body, "p1", filter=filter, calibration_s=calibration_s, max_wait_s=max_wait_s,
                         heading=heading)
     frames = []
     try:
