@@ -60,6 +60,10 @@ _EVENT_KINDS = {"start": 0, "end": 1}
 _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
 _ARROW = struct.Struct("<6dB")
 _U16 = struct.Struct("<H")
+_F64 = struct.Struct("<d")
+_F8, _I1, _U1, _BOOL = np.dtype(np.float64), np.dtype(np.int8), np.dtype(np.uint8), np.dtype(np.bool_)
+_WIRE_F8 = np.dtype("<f8")  #: floats on the wire (read as such on any host, then native)
+_LEVEL_CODES = {name: i for i, name in enumerate(GROUP_LEVELS)}
 _ARROW_BYTES = np.arange(_ARROW.size)
 _ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 _JOINT_BLOCKS: dict[tuple[str, ...], tuple[bytes, int]] = {}
@@ -184,19 +188,51 @@ def _arrows_block(arrows: Sequence[Arrow]) -> bytes:
         return _U16.pack(0)
     if isinstance(arrows, ArrowSet):                 # the engine's arrays, no Arrow objects
         names, shown = tuple(arrows.names), arrows.visible
-        values = np.hstack([np.asarray(arrows.origins, dtype="<f8").reshape(-1, 3),
-                            np.asarray(arrows.vectors, dtype="<f8").reshape(-1, 3)]).ravel()
+        origins, vectors = _rows3(arrows.origins), _rows3(arrows.vectors)
+        size = origins.size + vectors.size
     else:
-        names, shown = tuple([a.name for a in arrows]), [bool(a.visible) for a in arrows]
-        values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype="<f8")
-    if values.shape != (6 * len(names),):
-        raise ValueError(f"{len(names)} arrows carry {values.size} coordinates, expected 3 for each origin "
-                         "and 3 for each vector")
+        names, shown = tuple([a.name for a in arrows]), np.array([bool(a.visible) for a in arrows])
+        values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype=_F8)
+        size = values.size
+        if size == 6 * len(names):
+            origins, vectors = values.reshape(-1, 2, 3).transpose(1, 0, 2)
+    if size != 6 * len(names) or origins.shape != (len(names), 3) or vectors.shape != (len(names), 3):
+        raise ValueError(f"{len(names)} arrows carry {size} coordinates, expected 3 for each origin and 3 "
+                         "for each vector")
+    shown = _checked(shown, (len(names),), _BOOL)
     template, floats, visible = _arrow_layout(names)
-    buf = template.copy()
-    buf[floats] = values.view(np.uint8)
-    buf[visible] = shown
-    return buf.tobytes()
+    return _kernels().arrow_rows(template, floats, visible, origins, vectors, shown).tobytes()
+
+
+def _rows3(a: Any) -> np.ndarray:
+    """``a`` as float64 rows of three (a flat array of 3k numbers is k rows)."""
+    if type(a) is not np.ndarray or (a.dtype is not _F8 and a.dtype != _F8) or a.ndim != 2:
+        a = np.asarray(a, dtype=_F8).reshape(-1, 3)
+    return a
+
+
+def _checked(a: Any, shape: tuple[int, ...], dtype: type | np.dtype) -> np.ndarray:
+    """``a`` as an array of ``dtype`` (as it is when it already is one: the compiled writers read
+    any strides), ValueError unless of ``shape``."""
+    if type(a) is not np.ndarray or (a.dtype is not dtype and a.dtype != dtype):  # `is`: the usual case, fast
+        a = np.asarray(a, dtype=dtype)
+    if a.shape != shape:
+        raise ValueError(f"array has shape {a.shape}, expected {shape}; give one "
+                         f"{'row' if len(shape) > 1 else 'value'} per joint of the message")
+    return a
+
+
+def _kernels() -> Any:
+    """:mod:`coach_live.wire_kernels`, imported on first use (only encoders of feedback need numba)."""
+    global _WIRE_KERNELS
+    if _WIRE_KERNELS is None:
+        from . import wire_kernels
+
+        _WIRE_KERNELS = wire_kernels
+    return _WIRE_KERNELS
+
+
+_WIRE_KERNELS: Any = None
 
 
 def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int, send_ns: int | None,
@@ -205,20 +241,6 @@ def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int,
                           SOURCE_KINDS.get(source, 0), flags, joints, seq, capture_ns,
                           time.monotonic_ns() if send_ns is None else send_ns, len(payload))
     return b"".join((topic, header, payload))
-
-
-def _f64(a: np.ndarray, shape: tuple[int, ...]) -> bytes:
-    arr = np.ascontiguousarray(a, dtype="<f8")
-    if arr.shape != shape:
-        raise ValueError(f"array has shape {arr.shape}, expected {shape}; give one row per joint of the message")
-    return arr.tobytes()
-
-
-def _u8(a: np.ndarray | None, n: int, dtype: str = "u1") -> bytes:
-    arr = np.ascontiguousarray(a, dtype=dtype)
-    if arr.shape != (n,):
-        raise ValueError(f"array has shape {arr.shape}, expected {(n,)}; give one value per joint of the message")
-    return arr.tobytes()
 
 
 def _text(s: str) -> bytes:
@@ -242,10 +264,11 @@ def encode_frame(frame: Frame, *, send_ns: int | None = None) -> bytes:
     """``frame/<performer_id>``: one sample of joint centres."""
     n = len(frame.joints)
     block, flags = _joints_block(frame.joints)
-    parts = [block, struct.pack("<d", frame.time_s), _f64(frame.positions, (n, 3)), _u8(frame.valid, n)]
+    parts = [block, struct.pack("<d", frame.time_s), _checked(frame.positions, (n, 3), _F8).tobytes(),
+             _checked(frame.valid, (n,), _U1).tobytes()]
     if frame.estimated is not None:
         flags |= FLAG_ESTIMATED
-        parts.append(_u8(frame.estimated, n))
+        parts.append(_checked(frame.estimated, (n,), _U1).tobytes())
     return _pack("frame", _topic("frame", frame.performer_id), b"".join(parts), seq=frame.seq,
                  capture_ns=frame.capture_ns, send_ns=send_ns, source=frame.source, flags=flags,
                  joints=n)
@@ -255,15 +278,18 @@ def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "
     """``feedback/<performer_id>``: the engine's verdict for one output frame."""
     n = len(fb.joints)
     block, flags = _joints_block(fb.joints)
-    if fb.level not in GROUP_LEVELS:
+    level = _LEVEL_CODES.get(fb.level) if isinstance(fb.level, str) else None
+    if level is None:
         raise ValueError(f"feedback level {fb.level!r}: use one of {', '.join(GROUP_LEVELS)}")
+    rows = _kernels().joint_rows(
+        _checked(fb.learner, (n, 3), _F8), _checked(fb.expert, (n, 3), _F8),
+        _checked(fb.expert_velocity, (n, 3), _F8), _checked(fb.diff, (n, 3), _F8),
+        _checked(fb.distance, (n,), _F8), _checked(fb.tempo, (n,), _F8), _checked(fb.timing, (n,), _I1),
+        _checked(fb.enabled, (n,), _BOOL))
     parts = [block,
              _FB_SCALARS.pack(fb.frame, fb.time_s, fb.expert_frame, fb.rep_id, fb.progress, fb.score,
-                              fb.sensitivity, GROUP_LEVELS.index(fb.level)),
-             _f64(fb.learner, (n, 3)), _f64(fb.expert, (n, 3)), _f64(fb.expert_velocity, (n, 3)),
-             _f64(fb.diff, (n, 3)), _f64(fb.distance, (n,)), _f64(fb.tempo, (n,)),
-             _u8(fb.timing, n, "i1"), _u8(fb.enabled, n),
-             _text(fb.directive), _arrows_block(fb.arrows), _U16.pack(len(fb.events))]
+                              fb.sensitivity, level),
+             rows.tobytes(), _text(fb.directive), _arrows_block(fb.arrows), _U16.pack(len(fb.events))]
     parts += [_event_record(ev) for ev in fb.events]
     parts.append(_text(fb.cue))  # since 1.1
     parts.append(_FB_BODY.pack(float(fb.body_tempo), int(fb.body_timing)))  # since 1.2
@@ -571,11 +597,12 @@ def decode(data: bytes) -> Message:
     body: Any
     if kind == "frame":
         joints = _read_joints(r, flags, count)
-        (time_s,) = struct.unpack("<d", r.take(8))
-        n = len(joints)
-        body = Frame(performer_id=name, seq=seq, time_s=time_s, capture_ns=capture_ns, joints=joints,
-                     positions=r.f64(n, 3), valid=r.array(n, "u1").astype(bool), source=source_name,
-                     estimated=r.array(n, "u1").astype(bool) if flags & FLAG_ESTIMATED else None)
+        n, estimated = len(joints), flags & FLAG_ESTIMATED
+        rest = r.take(8 + 25 * n + (n if estimated else 0))  # time, positions, valid (, estimated): one check
+        body = Frame(performer_id=name, seq=seq, time_s=_F64.unpack_from(rest)[0], capture_ns=capture_ns,
+                     joints=joints, positions=np.frombuffer(rest, _WIRE_F8, 3 * n, 8).reshape(n, 3).astype(np.float64),
+                     valid=np.frombuffer(rest, _U1, n, 8 + 24 * n).astype(bool), source=source_name,
+                     estimated=np.frombuffer(rest, _U1, n, 8 + 25 * n).astype(bool) if estimated else None)
     elif kind == "feedback":
         joints = _read_joints(r, flags, count)
         n = len(joints)

@@ -70,6 +70,29 @@ def test_feedback_round_trip_bit_for_bit():
     assert all(_same(a.origin, b.origin) and _same(a.vector, b.vector) for a, b in zip(fb.arrows, g.arrows))
 
 
+def test_feedback_arrays_of_any_layout_are_their_values_in_row_order():
+    """The encoder's compiled writers read arrays of any strides: a Fortran-ordered learner, a
+    strided diff view, an arrow set whose origins are a column slice, and int64 timing give the
+    bytes of their C-ordered copies (row by row, docs/protocol.md), not of their memory order."""
+    n = len(JOINTS)
+    fb = _feedback()
+    wide = RNG.normal(size=(n, 6))
+    arrows = ArrowSet(["a", "b", "c"], RNG.normal(size=(3, 6))[:, ::2], RNG.normal(size=(3, 3)).T,
+                      np.array([True, False, True]))
+    odd = Feedback(**{**fb.__dict__, "learner": np.asfortranarray(fb.learner), "diff": wide[:, ::2],
+                      "timing": fb.timing.astype(np.int64), "arrows": arrows})
+    plain = Feedback(**{**odd.__dict__, "learner": fb.learner.copy(), "diff": np.ascontiguousarray(wide[:, ::2]),
+                        "timing": fb.timing.astype(np.int8),
+                        "arrows": ArrowSet(["a", "b", "c"], np.ascontiguousarray(arrows.origins),
+                                           np.ascontiguousarray(arrows.vectors), arrows.visible)})
+    data = wire.encode_feedback(odd, send_ns=1)
+    assert data == wire.encode_feedback(plain, send_ns=1)
+    assert data.find(np.ascontiguousarray(wide[:, ::2]).tobytes()) > 0
+    assert data.find(struct.pack("<B", 1) + b"b" + struct.pack("<6dB", *arrows.origins[1], *arrows.vectors[1], 0)) > 0
+    g = wire.decode(data).body
+    assert _same(g.learner, fb.learner) and _same(g.diff, wide[:, ::2]) and np.array_equal(g.timing, fb.timing)
+
+
 def test_event_status_hello_end_round_trip():
     ev = RepetitionEvent("p3", 1, "start", 0.5, 0.5)
     m = wire.decode(wire.encode_event(ev, seq=9))
@@ -278,3 +301,17 @@ def test_a_1_0_feedback_without_a_cue_still_decodes_with_an_empty_cue():
         wire.decode(_hand_written_message(1, _hand_written_cue_payload(with_cue=False)))
     with pytest.raises(DecodeError, match="trailing"):  # a 1.0 label on a cue-carrying payload
         wire.decode(_hand_written_message(0, _hand_written_cue_payload(with_cue=True)))
+
+
+def test_decoding_processes_never_import_numba():
+    """Drivers, taps and viewer sources import the codec to encode frames and decode anything;
+    only a feedback encoder (the engine) needs the compiled writers (``coach_live.wire_kernels``),
+    imported on its first use, so the others start without loading numba."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from coach_live import wire; from coach_live.model import Frame; import numpy as np; "
+            "f = Frame('p1', 0, 0.0, 0, ('chest',), np.zeros((1, 3)), np.ones(1, bool)); "
+            "wire.decode(wire.encode_frame(f)); print(sorted(m for m in sys.modules if m.startswith('numba')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.split() == ["[]"], (out.stdout, out.stderr)

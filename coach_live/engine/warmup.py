@@ -4,8 +4,8 @@ The per-frame kernels (``coach_live.jit``) are compiled the first time they run 
 (seconds) and loaded from numba's on-disk cache after that (tens of milliseconds).  Either way
 the cost must not land on an athlete's first frames, so the engine process streams a short
 stretch of the expert's own motion through a throwaway :class:`Comparator` when it loads an
-expert: every kernel the live path uses is then ready, including the ones for a joint missing
-from a frame.
+expert, and encodes its feedback: every kernel the live path uses is then ready, including the
+ones for a joint missing from a frame and the feedback encoder's (:mod:`coach_live.wire_kernels`).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from .. import wire
 from ..model import Frame
 from .comparator import Comparator
 from .config import EngineConfig
@@ -22,7 +23,8 @@ from .expert import Expert
 
 def warm_up(expert: Expert, config: EngineConfig | None = None) -> float:
     """Run the calibration window plus a second of ``expert`` (looped if shorter) through a
-    throwaway comparator, a few frames with one joint missing; returns the seconds it took."""
+    throwaway comparator, a few frames with one joint missing, and encode its feedback; returns
+    the seconds it took."""
     t0 = time.perf_counter()
     comp = Comparator(expert, config)
     rate = expert.rate_hz
@@ -36,6 +38,8 @@ def warm_up(expert: Expert, config: EngineConfig | None = None) -> float:
         p = pos[k % len(pos)].copy()
         if missing:
             p[-1] = np.nan
-        comp.update(Frame("warm-up", k, k / rate, 0, expert.joints, p, gap if missing else valid))
-    comp.finish()
+        for fb in comp.update(Frame("warm-up", k, k / rate, 0, expert.joints, p, gap if missing else valid)):
+            wire.encode_feedback(fb)
+    for fb in comp.finish():
+        wire.encode_feedback(fb)
     return time.perf_counter() - t0
