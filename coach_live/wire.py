@@ -23,6 +23,7 @@ import re
 import struct
 import time
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any, Sequence
 
 import numpy as np
@@ -61,8 +62,9 @@ _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
 _ARROW = struct.Struct("<6dB")
 _U16 = struct.Struct("<H")
 _F64 = struct.Struct("<d")
-_F8, _I1, _U1, _BOOL = np.dtype(np.float64), np.dtype(np.int8), np.dtype(np.uint8), np.dtype(np.bool_)
-_WIRE_F8 = np.dtype("<f8")  #: floats on the wire (read as such on any host, then native)
+#: the wire's array types: little-endian float64, int8 and bytes (on a little-endian host "<f8" is
+#: numpy's float64 itself, so native arrays pass :func:`_checked` without a copy)
+_F8, _I1, _U1, _BOOL = np.dtype("<f8"), np.dtype(np.int8), np.dtype(np.uint8), np.dtype(np.bool_)
 _LEVEL_CODES = {name: i for i, name in enumerate(GROUP_LEVELS)}
 _ARROW_BYTES = np.arange(_ARROW.size)
 _ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -194,12 +196,13 @@ def _arrows_block(arrows: Sequence[Arrow]) -> bytes:
         names, shown = tuple([a.name for a in arrows]), np.array([bool(a.visible) for a in arrows])
         values = np.concatenate([x for a in arrows for x in (a.origin, a.vector)], dtype=_F8)
         size = values.size
+        origins = vectors = values                   # reshaped below once the size is right
         if size == 6 * len(names):
             origins, vectors = values.reshape(-1, 2, 3).transpose(1, 0, 2)
     if size != 6 * len(names) or origins.shape != (len(names), 3) or vectors.shape != (len(names), 3):
         raise ValueError(f"{len(names)} arrows carry {size} coordinates, expected 3 for each origin and 3 "
                          "for each vector")
-    shown = _checked(shown, (len(names),), _BOOL)
+    shown = _flags(shown, len(names), "arrow")
     template, floats, visible = _arrow_layout(names)
     return _kernels().arrow_rows(template, floats, visible, origins, vectors, shown).tobytes()
 
@@ -211,18 +214,30 @@ def _rows3(a: Any) -> np.ndarray:
     return a
 
 
-def _checked(a: Any, shape: tuple[int, ...], dtype: type | np.dtype) -> np.ndarray:
+def _checked(a: Any, shape: tuple[int, ...], dtype: np.dtype, per: str = "joint") -> np.ndarray:
     """``a`` as an array of ``dtype`` (as it is when it already is one: the compiled writers read
-    any strides), ValueError unless of ``shape``."""
-    if type(a) is not np.ndarray or (a.dtype is not dtype and a.dtype != dtype):  # `is`: the usual case, fast
-        a = np.asarray(a, dtype=dtype)
+    any strides; otherwise converted as numpy casts, a scalar becoming one value), ValueError
+    unless of ``shape`` (one row or value ``per`` joint or arrow)."""
+    if type(a) is not np.ndarray or (a.dtype is not dtype and a.dtype != dtype) or not a.ndim:
+        a = np.ascontiguousarray(a, dtype=dtype)
     if a.shape != shape:
         raise ValueError(f"array has shape {a.shape}, expected {shape}; give one "
-                         f"{'row' if len(shape) > 1 else 'value'} per joint of the message")
+                         f"{'row' if len(shape) > 1 else 'value'} per {per} of the message")
     return a
 
 
-def _kernels() -> Any:
+def _flags(a: Any, n: int, per: str = "joint") -> np.ndarray:
+    """Flag bytes (enabled, visible): a bool array as it is (0 or 1 on the wire), anything else
+    cast to u8 as numpy casts it."""
+    if type(a) is np.ndarray and a.dtype is _BOOL and a.shape == (n,):
+        return a
+    return _checked(a, (n,), _U1, per)
+
+
+_WIRE_KERNELS: ModuleType | None = None
+
+
+def _kernels() -> ModuleType:
     """:mod:`coach_live.wire_kernels`, imported on first use (only encoders of feedback need numba)."""
     global _WIRE_KERNELS
     if _WIRE_KERNELS is None:
@@ -230,9 +245,6 @@ def _kernels() -> Any:
 
         _WIRE_KERNELS = wire_kernels
     return _WIRE_KERNELS
-
-
-_WIRE_KERNELS: Any = None
 
 
 def _pack(kind: str, topic: bytes, payload: bytes, *, seq: int, capture_ns: int, send_ns: int | None,
@@ -264,11 +276,11 @@ def encode_frame(frame: Frame, *, send_ns: int | None = None) -> bytes:
     """``frame/<performer_id>``: one sample of joint centres."""
     n = len(frame.joints)
     block, flags = _joints_block(frame.joints)
-    parts = [block, struct.pack("<d", frame.time_s), _checked(frame.positions, (n, 3), _F8).tobytes(),
-             _checked(frame.valid, (n,), _U1).tobytes()]
+    parts = [block, _F64.pack(frame.time_s), _checked(frame.positions, (n, 3), _F8).tobytes(),
+             _flags(frame.valid, n).tobytes()]
     if frame.estimated is not None:
         flags |= FLAG_ESTIMATED
-        parts.append(_checked(frame.estimated, (n,), _U1).tobytes())
+        parts.append(_flags(frame.estimated, n).tobytes())
     return _pack("frame", _topic("frame", frame.performer_id), b"".join(parts), seq=frame.seq,
                  capture_ns=frame.capture_ns, send_ns=send_ns, source=frame.source, flags=flags,
                  joints=n)
@@ -281,11 +293,11 @@ def encode_feedback(fb: Feedback, *, send_ns: int | None = None, source: str = "
     level = _LEVEL_CODES.get(fb.level) if isinstance(fb.level, str) else None
     if level is None:
         raise ValueError(f"feedback level {fb.level!r}: use one of {', '.join(GROUP_LEVELS)}")
-    rows = _kernels().joint_rows(
-        _checked(fb.learner, (n, 3), _F8), _checked(fb.expert, (n, 3), _F8),
-        _checked(fb.expert_velocity, (n, 3), _F8), _checked(fb.diff, (n, 3), _F8),
-        _checked(fb.distance, (n,), _F8), _checked(fb.tempo, (n,), _F8), _checked(fb.timing, (n,), _I1),
-        _checked(fb.enabled, (n,), _BOOL))
+    arrays = (_checked(fb.learner, (n, 3), _F8), _checked(fb.expert, (n, 3), _F8),
+              _checked(fb.expert_velocity, (n, 3), _F8), _checked(fb.diff, (n, 3), _F8),
+              _checked(fb.distance, (n,), _F8), _checked(fb.tempo, (n,), _F8), _checked(fb.timing, (n,), _I1),
+              _flags(fb.enabled, n))
+    rows = _kernels().joint_rows(*arrays)
     parts = [block,
              _FB_SCALARS.pack(fb.frame, fb.time_s, fb.expert_frame, fb.rep_id, fb.progress, fb.score,
                               fb.sensitivity, level),
@@ -600,7 +612,7 @@ def decode(data: bytes) -> Message:
         n, estimated = len(joints), flags & FLAG_ESTIMATED
         rest = r.take(8 + 25 * n + (n if estimated else 0))  # time, positions, valid (, estimated): one check
         body = Frame(performer_id=name, seq=seq, time_s=_F64.unpack_from(rest)[0], capture_ns=capture_ns,
-                     joints=joints, positions=np.frombuffer(rest, _WIRE_F8, 3 * n, 8).reshape(n, 3).astype(np.float64),
+                     joints=joints, positions=np.frombuffer(rest, _F8, 3 * n, 8).reshape(n, 3).astype(np.float64),
                      valid=np.frombuffer(rest, _U1, n, 8 + 24 * n).astype(bool), source=source_name,
                      estimated=np.frombuffer(rest, _U1, n, 8 + 25 * n).astype(bool) if estimated else None)
     elif kind == "feedback":

@@ -2,13 +2,15 @@
 
 A feedback message carries eight per-joint arrays and one record per arrow (``docs/protocol.md``).
 Written with numpy, that is about twenty small calls per message (a conversion, a shape check
-and a ``tobytes`` per array, a stack and two scatters for the arrows): 35-80 µs of the engine's
-time per output frame, a fifth of all it spends on a frame.  Compiled, each block is one call
-that writes the bytes in order.  The bytes are the same as numpy's ``tobytes`` of the arrays in
-little-endian order (``tests/test_wire.py`` and ``tests/test_wire_golden.py`` pin them), so this
+and a ``tobytes`` per array, a stack and two scatters for the arrows): 45 µs of the engine's
+~210 µs per frame.  Compiled, each block is one call that writes the bytes in order.  The bytes
+are those of numpy's ``tobytes`` of the arrays in the wire's little-endian order
+(``tests/test_wire.py`` pins them against messages written by hand from the docs), so this
 module refuses to load on a big-endian host rather than write the other byte order.
 
-Kept apart from :mod:`coach_live.wire` so that processes that only decode (drivers, viewer
+For :mod:`coach_live.wire` only, which checks and converts the arrays first; the kernels check
+the shapes again (numba does not check bounds), so a wrong call is a ValueError, never a write
+out of bounds.  Kept apart from the codec so that processes that only decode (drivers, viewer
 sources, taps) never import numba: :func:`coach_live.wire.encode_feedback` imports it on first use.
 """
 
@@ -24,11 +26,15 @@ if sys.byteorder != "little":  # the kernels write native floats; the wire forma
     raise ImportError("coach_live's feedback encoder writes little-endian floats natively; this host "
                       "is big-endian")
 
+_FLOATS_PER_ARROW = 6
+
 
 @kernel
-def _put_rows(f: np.ndarray, at: int, rows: np.ndarray) -> None:
+def _put_rows(f: np.ndarray, at: int, rows: np.ndarray, n: int) -> None:
     """``rows`` ((n, 3), any layout) into ``f`` from ``at`` on, row by row."""
-    for j in range(rows.shape[0]):
+    if rows.shape[0] != n or rows.shape[1] != 3:
+        raise ValueError("feedback arrays of different joint counts")
+    for j in range(n):
         for c in range(3):
             f[at + 3 * j + c] = rows[j, c]
 
@@ -38,20 +44,22 @@ def joint_rows(learner: np.ndarray, expert: np.ndarray, velocity: np.ndarray, di
                distance: np.ndarray, tempo: np.ndarray, timing: np.ndarray, enabled: np.ndarray) -> np.ndarray:
     """The per-joint block of a feedback message: learner, expert, expert velocity and diff
     ((n, 3) float64 each, row by row), distance and tempo ((n,) float64), timing (int8) and
-    enabled (one byte, 0 or 1), as bytes.  Arrays of other layouts or strides are read the same."""
+    enabled (u8 or bool, one byte each), as bytes.  Arrays of any strides are read the same."""
     n = distance.shape[0]
+    if tempo.shape[0] != n or timing.shape[0] != n or enabled.shape[0] != n:
+        raise ValueError("feedback arrays of different joint counts")
     floats = 14 * 8 * n
     out = np.empty(floats + 2 * n, np.uint8)
     f = out[:floats].view(np.float64)
-    _put_rows(f, 0, learner)
-    _put_rows(f, 3 * n, expert)
-    _put_rows(f, 6 * n, velocity)
-    _put_rows(f, 9 * n, diff)
+    _put_rows(f, 0, learner, n)
+    _put_rows(f, 3 * n, expert, n)
+    _put_rows(f, 6 * n, velocity, n)
+    _put_rows(f, 9 * n, diff, n)
     for j in range(n):
         f[12 * n + j] = distance[j]
         f[13 * n + j] = tempo[j]
     for j in range(n):
-        out[floats + j] = np.uint8(np.int8(timing[j]))
+        out[floats + j] = np.uint8(timing[j])       # int8 two's complement: -1 is 255
         out[floats + n + j] = np.uint8(enabled[j])
     return out
 
@@ -61,16 +69,24 @@ def arrow_rows(template: np.ndarray, floats_at: np.ndarray, visible_at: np.ndarr
                vectors: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """The arrows block: ``template`` (count, name lengths and names in place, see
     ``wire._arrow_layout``) with each arrow's origin and vector (6 float64, at ``floats_at``, 48
-    offsets per arrow) and its visible byte (at ``visible_at``) filled in."""
+    offsets per arrow) and its visible byte (u8 or bool, at ``visible_at``) filled in."""
+    k = origins.shape[0]
+    if (origins.shape[1] != 3 or vectors.shape[0] != k or vectors.shape[1] != 3 or visible.shape[0] != k
+            or visible_at.shape[0] != k or floats_at.shape[0] != 8 * _FLOATS_PER_ARROW * k):
+        raise ValueError("an arrows layout of another count of arrows")
     out = template.copy()
-    values = np.empty(6 * origins.shape[0], np.float64)
-    for i in range(origins.shape[0]):
+    values = np.empty(_FLOATS_PER_ARROW * k, np.float64)
+    for i in range(k):
         for c in range(3):
             values[6 * i + c] = origins[i, c]
             values[6 * i + 3 + c] = vectors[i, c]
     raw = values.view(np.uint8)
     for b in range(floats_at.shape[0]):
+        if not 0 <= floats_at[b] < out.shape[0]:
+            raise ValueError("an arrows layout beyond its template")
         out[floats_at[b]] = raw[b]
-    for i in range(visible_at.shape[0]):
-        out[visible_at[i]] = 1 if visible[i] else 0
+    for i in range(k):
+        if not 0 <= visible_at[i] < out.shape[0]:
+            raise ValueError("an arrows layout beyond its template")
+        out[visible_at[i]] = np.uint8(visible[i])
     return out

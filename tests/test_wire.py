@@ -278,6 +278,45 @@ def test_feedback_1_2_layout_is_the_documented_bytes_with_cue_and_body_timing_af
     assert _same(got.body.expert, fb.expert) and got.body.events == fb.events
 
 
+@pytest.mark.parametrize("variant", [
+    {"learner": lambda a: a.astype(np.float32)},              # exact in float32: the same numbers
+    {"expert": lambda a: a.astype(">f8")},                     # big-endian input, little-endian wire
+    {"diff": np.asfortranarray, "expert_velocity": lambda a: np.zeros((3, 2)).T},
+    {"distance": lambda a: a.tolist(), "tempo": lambda a: np.array([[1.0, 9.0], [1.0, 9.0]])[:, 0]},
+    {"timing": lambda a: a.astype(np.int64), "enabled": lambda a: a.astype(np.uint8)},
+    {"timing": lambda a: a.tolist(), "enabled": lambda a: a.tolist()},
+], ids=["float32", "big-endian", "strided", "lists-and-views", "int64-uint8", "python-lists"])
+def test_feedback_arrays_in_any_representation_are_the_documented_bytes(variant):
+    """The same values as arrays of other dtypes, byte orders, strides, or as lists, encode to
+    the bytes written by hand from docs/protocol.md (numpy's casts, as the codec always did)."""
+    fb = _cue_feedback("1.2 m back to the start")
+    fb = Feedback(**{**fb.__dict__, **{k: f(getattr(fb, k)) for k, f in variant.items()}})
+    expected = _hand_written_message(2, _hand_written_cue_payload(with_cue=True, with_body=True))
+    assert wire.encode_feedback(fb, send_ns=77) == expected
+
+
+def test_feedback_flags_are_the_bytes_given_and_an_empty_message_encodes():
+    """An enabled flag given as a byte other than 0/1 travels as that byte (u8 on the wire, any
+    non-zero is true when decoded), a float as numpy casts it; a feedback without joints or
+    arrows is a valid message; a scalar for a one-joint array is that one value."""
+    fb = _cue_feedback("1.2 m back to the start")
+    payload = _hand_written_cue_payload(with_cue=True, with_body=True)
+    at = payload.index(struct.pack("<2b2B", 0, -1, 1, 0)) + 2    # the enabled bytes
+    two = Feedback(**{**fb.__dict__, "enabled": np.array([2, 0], np.uint8)})
+    assert wire.encode_feedback(two, send_ns=77) == _hand_written_message(2, payload[:at] + b"\x02\x00" + payload[at + 2:])
+    assert wire.decode(wire.encode_feedback(two)).body.enabled.tolist() == [True, False]
+    half = Feedback(**{**fb.__dict__, "enabled": np.array([1.5, 0.5])})
+    assert wire.encode_feedback(half, send_ns=77) == _hand_written_message(2, payload[:at] + b"\x01\x00" + payload[at + 2:])
+    empty = _feedback(())
+    empty = Feedback(**{**empty.__dict__, "arrows": ArrowSet([], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool))})
+    got = wire.decode(wire.encode_feedback(empty)).body
+    assert got.joints == () and got.learner.shape == (0, 3) and list(got.arrows) == []
+    one = _feedback(("chest",))
+    one = Feedback(**{**one.__dict__, "distance": 0.5, "enabled": True, "timing": -1})
+    got = wire.decode(wire.encode_feedback(one)).body
+    assert got.distance.tolist() == [0.5] and got.enabled.tolist() == [True] and got.timing.tolist() == [-1]
+
+
 def test_a_1_1_feedback_decodes_with_the_whole_body_summary_ok():
     """A 1.1 payload ends after the cue: it decodes with tempo 1.0 / ok; labelled 1.2 it lacks
     the summary (truncated); an unknown whole-body timing code is refused."""
@@ -310,8 +349,11 @@ def test_decoding_processes_never_import_numba():
     import subprocess
     import sys
 
+    feedback = _hand_written_message(2, _hand_written_cue_payload(with_cue=True, with_body=True))
     code = ("import sys; from coach_live import wire; from coach_live.model import Frame; import numpy as np; "
             "f = Frame('p1', 0, 0.0, 0, ('chest',), np.zeros((1, 3)), np.ones(1, bool)); "
-            "wire.decode(wire.encode_frame(f)); print(sorted(m for m in sys.modules if m.startswith('numba')))")
+            "wire.decode(wire.encode_frame(f)); "
+            f"assert wire.decode(bytes.fromhex('{feedback.hex()}')).body.cue == '1.2 m back to the start'; "
+            "print(sorted(m for m in sys.modules if m.startswith('numba')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.split() == ["[]"], (out.stdout, out.stderr)
