@@ -242,6 +242,11 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         n_before = len(seen)
         send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
         assert len(seen) >= n_before + 20
+        # the recorder (another process, as starved as any on a loaded machine) may still hold the
+        # new engine's messages in its socket when the viewer has its 20: stopping it then would
+        # lose them, which is not what this test is about; a recorder that never reconnected
+        # writes none and fails below
+        wait_for(lambda: any(kind == "frame" and s >= seq + 50 for kind, s in _recorded(session)), 30)
         stop(recorder)
         assert recorder.returncode == 0
         recorded = [wire.decode(d) for _, d in SessionReader.open(session).records()]
