@@ -329,3 +329,33 @@ def test_free_ports_are_distinct_loopback_ports_free_to_bind():
         finally:
             for s in held:
                 s.close()
+
+
+def test_a_restarted_child_is_quoted_in_its_own_words_even_when_it_speaks_first(
+        sup, monkeypatch):
+    """The supervisor writes a ``--- start N`` header into the log, then starts the child, which
+    appends to the same file.  A parent descheduled right after the fork (a loaded machine) must
+    still report the child's own last words: here every child is let speak, and exit, before
+    ``Popen`` returns to the supervisor.  (A header left in the supervisor's file buffer was
+    flushed after the child's output, and the reason quoted the header's last lines instead.)"""
+    from coach_live.runtime import supervisor as sv
+
+    real = subprocess.Popen
+
+    def popen_then_wait_for_the_child(*args, **kwargs):
+        proc = real(*args, **kwargs)
+        proc.wait(30)  # the child has written everything and exited before the supervisor goes on
+        return proc
+
+    monkeypatch.setattr(sv.subprocess, "Popen", popen_then_wait_for_the_child)
+    crash = _py("""
+        import sys
+        print("child ready", flush=True)
+        print("device unplugged", file=sys.stderr, flush=True)
+        sys.exit(3)
+    """)
+    child = sup.start(ProcessSpec("drv", fixed(crash), ready_text="child ready", restart=True))
+    reason = _reason(sup)
+    assert child.starts == 4
+    assert reason.startswith("drv failed for good: 4 failures within 60 s, the last exit code 3: "
+                             "child ready | device unplugged (log: "), reason

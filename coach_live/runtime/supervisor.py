@@ -309,6 +309,9 @@ class Supervisor:
         with child.log.open("ab") as fh:
             if child.starts > 1:
                 fh.write(f"--- start {child.starts}: {' '.join(argv)}\n".encode())
+                # on disk before the child starts: the child appends to the same file through its own
+                # descriptor, and a header still in this buffer would land after its first words
+                fh.flush()
             child._log_from = child._scanned = fh.tell()
             child._errored = False
             if child.starts == 1:
