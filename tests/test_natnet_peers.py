@@ -116,7 +116,7 @@ def _deep_receive_buffers(client) -> None:
 
 
 _SDK_CHILD = textwrap.dedent("""
-    import json, os, sys, time
+    import json, os, socket, sys, time
     from natnetsdk.NatNetClient import NatNetClient
     port, out_path, n_frames = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
     c = NatNetClient()
@@ -143,6 +143,14 @@ _SDK_CHILD = textwrap.dedent("""
         return off, dd
     c._NatNetClient__unpack_data_descriptions = grab_dd
     ok = c.run()
+    # room for the whole recording, as for natnet 0.3.0 (_deep_receive_buffers): this client decodes
+    # in pure Python; on a loaded machine it fell behind the 1x stream and the default buffer
+    # dropped ten frames in every twenty-odd (one suite run in seventeen beside another)
+    for sock in (c.data_socket, c.command_socket):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, 8 << 20)
+        except (OSError, AttributeError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     deadline = time.monotonic() + 20
     while not c.connected() and time.monotonic() < deadline:
         time.sleep(0.01)
