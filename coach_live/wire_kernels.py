@@ -78,8 +78,8 @@ def arrow_rows(template: np.ndarray, floats_at: np.ndarray, visible_at: np.ndarr
     values = np.empty(_FLOATS_PER_ARROW * k, np.float64)
     for i in range(k):
         for c in range(3):
-            values[6 * i + c] = origins[i, c]
-            values[6 * i + 3 + c] = vectors[i, c]
+            values[_FLOATS_PER_ARROW * i + c] = origins[i, c]
+            values[_FLOATS_PER_ARROW * i + 3 + c] = vectors[i, c]
     raw = values.view(np.uint8)
     for b in range(floats_at.shape[0]):
         if not 0 <= floats_at[b] < out.shape[0]:
