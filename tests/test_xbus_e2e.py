@@ -227,6 +227,41 @@ def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_p
         after = _frames_for(driver, 0.8)
         assert after and not after[-1].estimated[knee]
         assert driver.stats.reconnects == 1
+        # the replugged sensor's clock stood still for the second it was away: put back on the
+        # suit's time base, it is current again (not a second behind the reference)
+        assert abs(driver.latest["pelvis"] - driver.latest["r_thigh"]) < 0.3
+    finally:
+        driver.close()
+        a.stop()
+        b.stop()
+
+
+def test_a_connected_sensor_that_goes_quiet_is_marked_estimated_until_it_is_current(tmp_path):
+    """A stalled link (the sensor still connected, its line quiet): once the straggler wait is
+    over, frames hold its last orientation, and its joints say so (and the calibration takes no
+    still evidence from it); when its samples flow again the marks go."""
+    a = VirtualMti(_recording(), link=str(tmp_path / "a"), speed=2.0)
+    rec_b = _recording(seed=2)
+    rec_b.sensor_id = "r_thigh"
+    b = VirtualMti(rec_b, link=str(tmp_path / "b"), speed=2.0)
+    a.start()
+    b.start()
+    body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
+    driver = XbusDriver([MtiDevice(a.path, "pelvis"), MtiDevice(b.path, "r_thigh")], body, calibration_s=0.2,
+                        max_wait_s=0.2)
+    knee, hip = body.joints.index("r_knee"), body.joints.index("pelvis")
+    try:
+        driver.connect()
+        before = _frames_for(driver, 0.6)
+        assert before and not before[-1].estimated[knee]
+        b.pause()
+        during = _frames_for(driver, 0.6)
+        assert len(during) > 20 and during[-1].estimated[knee] and not during[-1].estimated[hip]
+        assert driver.latest["pelvis"] - driver.latest["r_thigh"] > 0.2   # held, while the reference ran on
+        b.pause(False)
+        after = _frames_for(driver, 0.6)
+        assert after and not after[-1].estimated[knee]
+        assert driver.stats.reconnects == 0 and driver.devices[1].connected
     finally:
         driver.close()
         a.stop()

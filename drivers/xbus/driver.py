@@ -3,7 +3,10 @@
 Samples of all sensors are put in time order on a common time base (see
 :meth:`XbusDriver._align`); one frame is produced per sample of the reference (first) sensor once
 every other connected sensor has reached that time (or lags by more than ``max_wait_s``, so one
-stalled sensor cannot stop the stream).  Calibration is :class:`~coach_live.inertial.calibration.
+stalled sensor cannot stop the stream).  A sensor that is unplugged, or connected but lagging
+(its latest sample older than the frame by more than two of its sample periods: a stalled USB
+link, a sensor that went quiet), is held at its last orientation and its joints are marked
+estimated until it is current again.  Calibration is :class:`~coach_live.inertial.calibration.
 SuitCalibrator`'s: frames start once every sensor has been still for ``calibration_s`` (the
 calibration pose, found wherever it is held), with a provisional heading that is replaced when
 the performer has walked a few steps or bent the knees twice.  Frame times are on the common
@@ -62,9 +65,12 @@ class XbusDriver(Driver):
         self.filters = {sid: OrientationFilter(filter, gain) for sid in self._device_of}
         self.queues: dict[str, deque[tuple[float, ImuSample]]] = {sid: deque() for sid in self._device_of}
         self.latest: dict[str, float] = {}  # common-time-base time of each sensor's last fused sample
+        self._interval: dict[str, float] = {}  # each sensor's last sample interval
+        self._period: dict[str, float] = {}  # ... and the shorter of its last two (one lost sample apart)
         self._offsets: dict[str, float] = {}
         self._last_raw: dict[str, float] = {}
         self.ref = devices[0].sensor_ids[0]
+        self._reconnects = [0] * len(devices)  # each device's reconnects, as last seen
         self._seq = 0
         self._seen = {"checksum": 0, "decode": 0, "lost": 0, "reconnects": 0}
         # joints that lose their measurement while a sensor is unplugged
@@ -114,8 +120,11 @@ class XbusDriver(Driver):
         deadline = time.monotonic() + timeout_s
         frames: list[Frame] = []
         while True:
-            for d in self.devices:
-                for s in d.read():
+            for i, d in enumerate(self.devices):
+                samples = d.read()
+                if d.reconnects != self._reconnects[i]:
+                    self._reanchor(i)
+                for s in samples:
                     self.queues[s.sensor_id].append((self._align(s.sensor_id, s.time_s), s))
             if not self._device_of[self.ref].connected:  # no reference clock: keep the others current
                 for sid in self.queues:
@@ -133,7 +142,8 @@ class XbusDriver(Driver):
 
         Separate MTis have separate clocks; started together (:meth:`connect`), each stream's first
         sample marks time zero.  A clock that jumps (a device rebooted while unplugged) is
-        re-anchored to the reference sensor's latest time.
+        re-anchored to the reference sensor's latest time, as is a device that reconnected
+        (:meth:`_reanchor`).
         """
         off = self._offsets.get(sid)
         last = self._last_raw.get(sid)
@@ -143,12 +153,40 @@ class XbusDriver(Driver):
         self._last_raw[sid] = t
         return t - off
 
+    def _reanchor(self, i: int) -> None:
+        """Device ``i`` reconnected: whatever its clock did while unplugged (ran on, restarted,
+        or stood still), its next samples are anchored afresh to the reference sensor's latest
+        time (the reference's own clock stays the time base)."""
+        d = self.devices[i]
+        self._reconnects[i] = d.reconnects
+        for sid in d.sensor_ids:
+            if sid != self.ref:
+                self._offsets.pop(sid, None)
+
     def _feed(self, sid: str, until: float) -> None:
         q = self.queues[sid]
         while q and q[0][0] <= until + 1e-6:
             t, s = q.popleft()
             self.filters[sid].update(s)
+            self._note_interval(sid, t)
             self.latest[sid] = t
+
+    def _note_interval(self, sid: str, t: float) -> None:
+        """Track sensor ``sid``'s sample period from its fused sample times (``t`` the newest)."""
+        prev = self.latest.get(sid)
+        if prev is not None and t > prev:
+            dt = t - prev
+            self._period[sid] = min(dt, self._interval.get(sid, dt))
+            self._interval[sid] = dt
+
+    def _held(self, sid: str, t: float) -> bool:
+        """Is sensor ``sid`` no measurement at frame time ``t``: unplugged, or its latest sample
+        older than ``t`` by more than two of its periods (the reference sensor is never held: a
+        frame is made of its sample)."""
+        if not self._device_of[sid].connected:
+            return True
+        period = self._period.get(sid)
+        return sid != self.ref and period is not None and t - self.latest[sid] > 2.0 * period
 
     def _assemble(self) -> list[Frame]:
         out: list[Frame] = []
@@ -167,6 +205,7 @@ class XbusDriver(Driver):
                 break
             _, sample = refq.popleft()
             self.filters[self.ref].update(sample)
+            self._note_interval(self.ref, t)
             self.latest[self.ref] = t
             for sid in self.queues:
                 if sid != self.ref:
@@ -180,17 +219,17 @@ class XbusDriver(Driver):
         quats = {sid: f.q for sid, f in self.filters.items() if f.q is not None}
         if len(quats) < len(self.filters):
             return None
-        # an unplugged sensor's held orientation is no measurement: it breaks a still stretch
-        # and adds no knee evidence (the solve below still holds it, marked estimated)
-        self.calibrator.update(t, {sid: q for sid, q in quats.items() if self._device_of[sid].connected})
+        # a held orientation (unplugged or lagging sensor) is no measurement: it breaks a still
+        # stretch and adds no knee evidence (the solve below still holds it, marked estimated)
+        held = [sid for sid in self._device_of if self._held(sid, t)]
+        self.calibrator.update(t, {sid: q for sid, q in quats.items() if sid not in held})
         if not self.body.calibrated:
             return None
         pos = self.body.solve(quats)
         self._seq += 1
         est = self.body.estimated.copy()
-        for sid, d in self._device_of.items():
-            if not d.connected:  # held at its last orientation until it is back
-                est |= self._sensor_joints[sid]
+        for sid in held:  # held at its last orientation until it is current again
+            est |= self._sensor_joints[sid]
         return Frame(self.performer_id, self._seq - 1, t, sample.capture_ns, self.body.joints,
                      pos, np.ones(len(pos), dtype=bool), source=self.source_kind, estimated=est,
                      calibration=self.calibrator.epoch)
