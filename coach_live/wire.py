@@ -71,6 +71,8 @@ _ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray]]
 _JOINT_BLOCKS: dict[tuple[str, ...], tuple[bytes, int]] = {}
 _MASK_JOINTS: dict[int, tuple[str, ...]] = {}
 _MAX_LAYOUTS = 64  #: bound of each codec cache (joint sets, joint masks, arrow name lists)
+_ARROW_NAMES: dict[bytes, str] = {}  #: arrow group names as decoded, by their UTF-8 bytes
+_MAX_ARROW_NAMES = 1024
 _MAX_TOPIC = 128
 #: Largest message :func:`decode` reads (1 MiB; a 21-joint frame is about 600 bytes, a feedback 3 kB).
 MAX_MESSAGE_BYTES = 1 << 20
@@ -484,19 +486,45 @@ def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
 
 
 def _read_arrows(r: _Reader) -> ArrowSet | list[Arrow]:
-    """The arrows block: names one by one (they set the offsets), then all numbers in one gather."""
+    """The arrows block: names one by one (they set the offsets), then all numbers in one gather.
+
+    The names are read off the payload's bytes directly, each looked up in a bounded cache (a
+    stream repeats its group names every message: one reader call per name cost most of a
+    feedback's decode); a block that is cut short or holds a name that is not UTF-8 is read
+    again by the bounds-checked reader, whose error names the problem."""
     (count,) = _U16.unpack(r.take(2))
-    names, starts = [], []
-    for _ in range(count):
-        names.append(r.text("<B"))
-        starts.append(r.pos)
-        r.take(_ARROW.size)
     if not count:
         return []
-    raw = np.frombuffer(r.buf, dtype=np.uint8)
-    block = raw[np.add.outer(np.array(starts), _ARROW_BYTES)]          # (count, 49) copied out
-    values = block[:, :-1].copy().view("<f8").reshape(count, 2, 3)  # origin, vector per arrow
-    return ArrowSet(names, values[:, 0], values[:, 1], block[:, -1].astype(bool))
+    raw = r.buf[r.pos:].tobytes()
+    size, end, p = _ARROW.size, len(raw), 0
+    names, starts = [], []
+    for _ in range(count):
+        if p >= end:
+            break
+        q = p + 1 + raw[p]
+        if q + size > end:
+            break
+        key = raw[p + 1:q]
+        name = _ARROW_NAMES.get(key)
+        if name is None:
+            try:
+                name = str(key, "utf-8")
+            except UnicodeDecodeError:
+                break
+            if len(_ARROW_NAMES) < _MAX_ARROW_NAMES:
+                _ARROW_NAMES[key] = name
+        names.append(name)
+        starts.append(q)
+        p = q + size
+    else:
+        r.pos += p
+        block = np.frombuffer(raw, dtype=np.uint8)[np.add.outer(np.array(starts), _ARROW_BYTES)]  # (count, 49)
+        values = block[:, :-1].copy().view("<f8").reshape(count, 2, 3)  # origin, vector per arrow
+        return ArrowSet(names, values[:, 0], values[:, 1], block[:, -1].astype(bool))
+    for _ in range(count):  # not a whole block: the reader raises, naming what is wrong
+        r.text("<B")
+        r.take(size)
+    raise DecodeError(f"{r.what} has an arrows block that cannot be read{_FORMAT_HINT}")  # not reached
 
 
 def load_json(raw: bytes, what: str, *, max_bytes: int = MAX_JSON_BYTES,
@@ -621,8 +649,13 @@ def decode(data: bytes) -> Message:
         frame, time_s, expert_frame, rep_id, progress, score, sensitivity, level = r.unpack(_FB_SCALARS)
         if level >= len(GROUP_LEVELS):
             raise DecodeError(f"{r.what} has unknown aggregation level code {level}")
-        learner, expert, velocity, diff = (r.f64(n, 3) for _ in range(4))
-        distance, tempo = r.f64(n), r.f64(n)
+        if r.pos + 112 * n <= len(r.buf):  # learner, expert, velocity, diff (J, 3), distance, tempo (J,): one copy
+            a = np.frombuffer(r.take(112 * n), _F8).astype(np.float64)
+            learner, expert, velocity, diff = (a[3 * n * i:3 * n * (i + 1)].reshape(n, 3) for i in range(4))
+            distance, tempo = a[12 * n:13 * n], a[13 * n:]
+        else:  # cut short: read array by array, so the error says which
+            learner, expert, velocity, diff = (r.f64(n, 3) for _ in range(4))
+            distance, tempo = r.f64(n), r.f64(n)
         timing, enabled = r.array(n, "i1"), r.array(n, "u1").astype(bool)
         directive = r.text()
         arrows = _read_arrows(r)

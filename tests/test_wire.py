@@ -206,6 +206,39 @@ def test_feedback_arrows_block_has_the_documented_layout_every_time():
         wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": [Arrow("x", np.zeros(2), np.zeros(3), True)]}))
 
 
+def test_arrow_names_decode_as_sent_and_a_damaged_arrows_block_says_what_is_wrong():
+    """The decoder reads arrow names off the bytes through a cache: names of the same length
+    that differ by a letter stay apart, a name that is not UTF-8 or runs past the payload is a
+    DecodeError naming that, with the byte counts worked out here from the layout."""
+    fb = _feedback()
+    for first, second in (("r_forearm", "l_forearm"), ("l_forearm", "r_forearm")):
+        arrows = [Arrow(first, np.zeros(3), np.ones(3), True), Arrow(second, np.ones(3), np.zeros(3), False)]
+        got = wire.decode(wire.encode_feedback(Feedback(**{**fb.__dict__, "arrows": arrows}))).body.arrows
+        assert [a.name for a in got] == [first, second]
+        assert [bool(a.visible) for a in got] == [True, False]
+        assert _same(got.origins, [[0, 0, 0], [1, 1, 1]]) and _same(got.vectors, [[1, 1, 1], [0, 0, 0]])
+    data = wire.encode_feedback(fb)
+    topic_end = data.index(b"\0") + 1
+    payload = topic_end + wire.HEADER_SIZE
+    assert struct.unpack_from("<I", data, payload - 4)[0] == len(data) - payload   # the header's length
+    block = struct.pack("<H", 2) + struct.pack("<B", 9) + b"r_forearm"
+    at = data.index(block)                                   # the arrows block: count, first name
+    bad = bytearray(data)
+    bad[at + 3] = 0xFF                                       # the first name's first byte
+    with pytest.raises(DecodeError, match="not UTF-8"):
+        wire.decode(bytes(bad))
+    second = at + 2 + 1 + 9 + 49                             # the second arrow's name length
+    assert data[second:second + 8] == bytes([7]) + b"l_shank"
+    bad = bytearray(data)
+    bad[second] = 250                                        # a name running past the payload
+    needs, has = second - payload + 1 + 250, len(data) - payload
+    with pytest.raises(DecodeError, match=rf"truncated \(needs {needs} bytes, has {has}\)"):
+        wire.decode(bytes(bad))
+    short = data[:second + 1 + 7 + 10]                       # cut inside the second arrow's numbers
+    with pytest.raises(DecodeError, match=rf"truncated \(needs {second - payload + 8 + 49} bytes"):
+        wire.decode(short[:payload - 4] + struct.pack("<I", len(short) - payload) + short[payload:])
+
+
 def test_an_arrow_set_is_its_arrows_on_the_wire_and_in_comparisons():
     """The engine's ArrowSet (arrays) encodes to the same bytes as the equal list of Arrow objects,
     decodes into an ArrowSet equal to that list, and builds Arrow objects only when one is read."""
