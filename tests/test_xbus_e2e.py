@@ -258,10 +258,13 @@ def test_a_connected_sensor_that_goes_quiet_is_marked_estimated_until_it_is_curr
         during = _frames_for(driver, 0.6)
         assert len(during) > 20 and during[-1].estimated[knee] and not during[-1].estimated[hip]
         assert driver.latest["pelvis"] - driver.latest["r_thigh"] > 0.2   # held, while the reference ran on
+        status = driver.status()
+        assert status["held_sensors"] == ["r_thigh"] and status["held_frames"] >= 20
         b.pause(False)
         after = _frames_for(driver, 0.6)
         assert after and not after[-1].estimated[knee]
         assert driver.stats.reconnects == 0 and driver.devices[1].connected
+        assert driver.status()["held_sensors"] == []
     finally:
         driver.close()
         a.stop()

@@ -71,6 +71,8 @@ class XbusDriver(Driver):
         self._last_raw: dict[str, float] = {}
         self.ref = devices[0].sensor_ids[0]
         self._reconnects = [0] * len(devices)  # each device's reconnects, as last seen
+        self.held: list[str] = []  # the sensors the last frame held at their last orientation
+        self.held_frames = 0       # frames that held one or more sensors
         self._seq = 0
         self._seen = {"checksum": 0, "decode": 0, "lost": 0, "reconnects": 0}
         # joints that lose their measurement while a sensor is unplugged
@@ -221,12 +223,13 @@ class XbusDriver(Driver):
             return None
         # a held orientation (unplugged or lagging sensor) is no measurement: it breaks a still
         # stretch and adds no knee evidence (the solve below still holds it, marked estimated)
-        held = [sid for sid in self._device_of if self._held(sid, t)]
+        self.held = held = [sid for sid in self._device_of if self._held(sid, t)]
         self.calibrator.update(t, {sid: q for sid, q in quats.items() if sid not in held})
         if not self.body.calibrated:
             return None
         pos = self.body.solve(quats)
         self._seq += 1
+        self.held_frames += bool(held)
         est = self.body.estimated.copy()
         for sid in held:  # held at its last orientation until it is current again
             est |= self._sensor_joints[sid]
@@ -247,6 +250,7 @@ class XbusDriver(Driver):
         st["ports"] = {d.port: {"sensors": d.sensor_ids, "connected": d.connected, "messages": d.messages,
                                 "checksum_errors": d.checksum_errors, "garbage_bytes": d.garbage_bytes,
                                 "lost": d.lost, "reconnects": d.reconnects} for d in self.devices}
+        st["held_sensors"], st["held_frames"] = list(self.held), self.held_frames
         st["calibrated"] = self.body.calibrated
         st["calibration"] = self.calibrator.status()
         return st
