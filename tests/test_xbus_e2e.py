@@ -24,6 +24,11 @@ from simulators.xbus.virtual import VirtualMti
 
 #: Seconds the sensor is held still at the start: the calibration pose the driver waits for.
 HOLD_S = 0.4
+#: The straggler wait (stream seconds) of drivers fed by several virtual MTis: they are threads of
+#: this process, and on a loaded machine one can fall 50 ms (wall) behind another, which the
+#: driver's default (0.1 s of stream, 50 ms at 2x) would rightly treat as a stalled sensor, held
+#: and marked estimated.  Unplugged sensors are not waited for, so this delays no unplug test.
+_SHARED_GIL_WAIT_S = 0.5
 
 
 def _recording(n: int = 2000, rate: float = 100.0, seed: int = 1) -> ImuRecording:
@@ -214,7 +219,7 @@ def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_p
     b.start()
     body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
     driver = XbusDriver([MtiDevice(a.path, "pelvis", retry_s=0.05), MtiDevice(b.path, "r_thigh", retry_s=0.05)],
-                        body, calibration_s=0.2)
+                        body, calibration_s=0.2, max_wait_s=_SHARED_GIL_WAIT_S)
     knee = body.joints.index("r_knee")
     try:
         driver.connect()
@@ -248,7 +253,7 @@ def test_a_connected_sensor_that_goes_quiet_is_marked_estimated_until_it_is_curr
     b.start()
     body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
     driver = XbusDriver([MtiDevice(a.path, "pelvis"), MtiDevice(b.path, "r_thigh")], body, calibration_s=0.2,
-                        max_wait_s=0.2)
+                        max_wait_s=_SHARED_GIL_WAIT_S)
     knee, hip = body.joints.index("r_knee"), body.joints.index("pelvis")
     try:
         driver.connect()
@@ -338,7 +343,7 @@ def test_a_sensor_unplugged_during_the_pose_does_not_count_as_still(tmp_path):
     b.start()
     body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
     driver = XbusDriver([MtiDevice(a.path, "pelvis", retry_s=0.05), MtiDevice(b.path, "r_thigh", retry_s=0.05)],
-                        body, calibration_s=1.0)
+                        body, calibration_s=1.0, max_wait_s=_SHARED_GIL_WAIT_S)
     try:
         driver.connect()
         deadline = time.monotonic() + 10.0
