@@ -12,6 +12,7 @@ import signal
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -210,12 +211,13 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
     rate_hz = lab["learner1"].rate_hz
     seen: list[wire.Message] = []
 
-    def send_until_feedback(start_seq: int, n_feedback: int) -> int:
+    def send_until(start_seq: int, done: Callable[[int], object], what: Callable[[], str]) -> int:
+        """Stream frames from ``start_seq`` on, as a live driver does, until ``done(seq)`` (fail
+        with ``what()`` after a minute)."""
         seq = start_seq
-        target = len(seen) + n_feedback
         deadline = time.monotonic() + 60
-        while len(seen) < target:
-            assert time.monotonic() < deadline, "no feedback"
+        while not done(seq):
+            assert time.monotonic() < deadline, what()
             f = frames[seq % len(frames)]
             f.seq, f.time_s = seq, seq / rate_hz
             driver.send_frame(f)
@@ -224,6 +226,10 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
             while (m := viewer.recv(0)) is not None:
                 seen.append(m)
         return seq
+
+    def send_until_feedback(start_seq: int, n_feedback: int) -> int:
+        target = len(seen) + n_feedback
+        return send_until(start_seq, lambda _: len(seen) >= target, lambda: "no feedback")
 
     try:
         join(driver, viewer, "frame/")
@@ -240,13 +246,16 @@ def test_kill_engine_mid_session_recorder_driver_and_viewer_resume(lab, tmp_path
         engine.wait(10)
         engine, eps2 = _engine_proc(tmp_path, "--expert", str(lab["expert1"]))
         n_before = len(seen)
-        send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
+        after = send_until_feedback(seq + 50, 20)  # same driver and viewer sockets, nothing restarted
         assert len(seen) >= n_before + 20
-        # the recorder (another process, as starved as any on a loaded machine) may still hold the
-        # new engine's messages in its socket when the viewer has its 20: stopping it then would
-        # lose them, which is not what this test is about; a recorder that never reconnected
-        # writes none and fails below
-        wait_for(lambda: any(kind == "frame" and s >= seq + 50 for kind, s in _recorded(session)), 30)
+        # the recorder (another process, as starved as any on a loaded machine) reconnects on its
+        # own schedule: it may subscribe to the new engine only after the viewer has its 20, or
+        # still hold the new engine's messages in its socket.  The driver streams on, as a live one
+        # does, until the recording holds a frame of the new engine (looked for every 20 frames:
+        # each look reads the whole file); a recorder that never reconnected records none, and fails
+        send_until(after, lambda s: (s - after) % 20 == 0 and any(kind == "frame" and n >= seq + 50
+                                                                  for kind, n in _recorded(session)),
+                   lambda: f"the recorder (exit status {recorder.poll()}) recorded no frame of the new engine")
         stop(recorder)
         assert recorder.returncode == 0
         recorded = [wire.decode(d) for _, d in SessionReader.open(session).records()]
