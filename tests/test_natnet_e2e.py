@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 import time
@@ -134,6 +135,7 @@ def test_processes_with_loss_and_jitter_complete_and_report_loss(data):
                 statuses.append(msg.body)
         feedback.extend(comp.finish())
         assert sim.returncode == 0, sim.stderr.read().decode()
+        sim_out = sim.stdout.read().decode()
     finally:
         for p in (drv, sim):
             if p.poll() is None:
@@ -146,7 +148,14 @@ def test_processes_with_loss_and_jitter_complete_and_report_loss(data):
     last = statuses[-1]
     assert last["driver"] == "natnet" and any(s["connected"] for s in statuses)
     assert 0 < last["lost"] < 0.15 * motion.n_frames
-    assert frames == last["frames"] == motion.n_frames - last["lost"]
+    sent, dropped = map(int, re.search(r"sent (\d+) frames \((\d+) dropped", sim_out).groups())
+    assert sent == motion.n_frames and last["lost"] >= dropped     # each frame the simulator dropped is a gap
+    # every frame sent is delivered, counted lost (a gap in the frame numbers) or seen late: the
+    # jitter can let a frame overtake the one before (a loaded machine sends both at once), and the
+    # older, arriving second, is dropped as late; mid-stream its gap was counted lost already, but
+    # a first frame overtaken by the second is late without a gap (no number came before it)
+    assert frames == last["frames"]
+    assert frames + last["lost"] <= motion.n_frames <= frames + last["lost"] + last["late"]
     assert len(feedback) > 0.5 * len(engine.compare_motion(expert, motion))
 
 
