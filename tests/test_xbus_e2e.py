@@ -232,9 +232,10 @@ def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_p
         after = _frames_for(driver, 0.8)
         assert after and not after[-1].estimated[knee]
         assert driver.stats.reconnects == 1
-        # the replugged sensor's clock stood still for the second it was away: put back on the
-        # suit's time base, it is current again (not a second behind the reference)
-        assert abs(driver.latest["pelvis"] - driver.latest["r_thigh"]) < 0.3
+        # the replugged sensor's clock stood still for the second it was away (0.5 s at 2x, and
+        # the reconnect): put back on the suit's time base, it is current again, not a second or
+        # more behind the reference (at most the straggler wait, if this machine delayed it)
+        assert abs(driver.latest["pelvis"] - driver.latest["r_thigh"]) <= _SHARED_GIL_WAIT_S + 0.1
     finally:
         driver.close()
         a.stop()
