@@ -210,7 +210,9 @@ def test_pyserial_sees_a_binary_transparent_port(sim):
     assert ack.data == payload[:252]
 
 
-def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_path):
+def _pelvis_and_thigh(tmp_path):
+    """Two virtual MTis (pelvis, the reference, and right thigh) on their own ptys, streaming at
+    2x, and a driver of both: (pelvis sim, thigh sim, body, driver)."""
     a = VirtualMti(_recording(), link=str(tmp_path / "a"), speed=2.0)
     rec_b = _recording(seed=2)
     rec_b.sensor_id = "r_thigh"
@@ -220,6 +222,11 @@ def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_p
     body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
     driver = XbusDriver([MtiDevice(a.path, "pelvis", retry_s=0.05), MtiDevice(b.path, "r_thigh", retry_s=0.05)],
                         body, calibration_s=0.2, max_wait_s=_SHARED_GIL_WAIT_S)
+    return a, b, body, driver
+
+
+def test_one_of_two_sensors_unplugged_frames_keep_flowing_marked_estimated(tmp_path):
+    a, b, body, driver = _pelvis_and_thigh(tmp_path)
     knee = body.joints.index("r_knee")
     try:
         driver.connect()
@@ -246,15 +253,7 @@ def test_a_connected_sensor_that_goes_quiet_is_marked_estimated_until_it_is_curr
     """A stalled link (the sensor still connected, its line quiet): once the straggler wait is
     over, frames hold its last orientation, and its joints say so (and the calibration takes no
     still evidence from it); when its samples flow again the marks go."""
-    a = VirtualMti(_recording(), link=str(tmp_path / "a"), speed=2.0)
-    rec_b = _recording(seed=2)
-    rec_b.sensor_id = "r_thigh"
-    b = VirtualMti(rec_b, link=str(tmp_path / "b"), speed=2.0)
-    a.start()
-    b.start()
-    body = Body(template_offsets(), {"pelvis": "pelvis", "r_thigh": "r_thigh"})
-    driver = XbusDriver([MtiDevice(a.path, "pelvis"), MtiDevice(b.path, "r_thigh")], body, calibration_s=0.2,
-                        max_wait_s=_SHARED_GIL_WAIT_S)
+    a, b, body, driver = _pelvis_and_thigh(tmp_path)
     knee, hip = body.joints.index("r_knee"), body.joints.index("pelvis")
     try:
         driver.connect()
