@@ -18,9 +18,10 @@ Options, and why:
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for a debugger).
 
 Developers: numba drops a cached kernel when *its own* file changes, not when a kernel it calls
-from another file does (reps' kernels build in align's cost kernel).  After editing a kernel,
-delete ``coach_live/**/__pycache__/*.nb[ic]`` or run with ``NUMBA_CACHE_DIR`` set to a fresh
-folder.  An install or upgrade rewrites every file, so users never run stale code.
+from another file does (reps' kernels build in align's cost kernel, the comparator's input step
+the normaliser's and the spline's).  After editing a kernel, delete
+``coach_live/**/__pycache__/*.nb[ic]`` or run with ``NUMBA_CACHE_DIR`` set to a fresh folder.
+An install or upgrade rewrites every file, so users never run stale code.
 """
 
 from __future__ import annotations

@@ -319,7 +319,7 @@ def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, orde
 
 
 @kernel
-def _normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
+def normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
                    bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray,
                    out: np.ndarray) -> tuple[bool, float]:
     """:func:`_retarget_place` into ``out`` and, when it succeeds, the raw pose's
@@ -429,7 +429,7 @@ class Normalizer(Stage):
         self._same: object = None          # the last joints tuple seen equal to the reference's
         self._legs = leg_chains(reference.joints)
         self._pose_shape = (len(reference.joints), 3)
-        self._bound: tuple | None = None     # _normalize_one's arguments ...
+        self._bound: tuple | None = None     # normalize_one's arguments ...
         self._bound_to: Calibration | None = None   # ... for this calibration (see _bind)
         self.sizes: list[float] = []
         self.reset()
@@ -472,10 +472,31 @@ class Normalizer(Stage):
                      out, ok, frame.source, est)
 
     def _emit_complete(self, frame: Frame) -> Frame | None:
-        """:meth:`_emit` of a calibrated stream's usual frame in one compiled call: joints in the
-        reference's order, every one valid and finite, no bone of zero length (and a placement
-        that :attr:`_Kernel.compiled` covers); None for any other frame, which takes the full path
-        (the same numbers)."""
+        """:meth:`_emit` of a calibrated stream's usual frame in one compiled call (see
+        :meth:`compiled_args`); None for any other frame, which takes the full path (the same
+        numbers)."""
+        args = self.compiled_args(frame)
+        if args is None:
+            return None
+        out = np.empty(self._pose_shape)
+        done, size = normalize_one(*args, out)
+        if not done:
+            return None
+        self.sizes = [size]
+        est = None if frame.estimated is None else self._estimated(frame)
+        return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
+                     out, args[1].copy(), frame.source, est)
+
+    def compiled_args(self, frame: Frame) -> tuple | None:
+        """:func:`normalize_one`'s arguments but its output, ``(positions, valid, *constants)``,
+        for a frame of a calibrated stream with the joints in the reference's order and the
+        pose's shape (and a placement that :attr:`_Kernel.compiled` covers); None for any other
+        frame, which takes the full path.  ``normalize_one`` may still refuse the frame (a joint
+        invalid or not finite, a zero bone): the full path then gives the same numbers.  Public
+        for a caller that runs ``normalize_one`` inside its own compiled call (the comparator's
+        input step)."""
+        if self.calibration is None:
+            return None
         if self.calibration is not self._bound_to:
             self._bind(self.calibration)
         args = self._bound
@@ -486,17 +507,10 @@ class Normalizer(Stage):
         shape = self._pose_shape
         if pos.shape != shape or valid.shape != shape[:1]:
             return None
-        out = np.empty(shape)
-        done, size = _normalize_one(pos, valid, *args, out)
-        if not done:
-            return None
-        self.sizes = [size]
-        est = None if frame.estimated is None else self._estimated(frame)
-        return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
-                     out, valid.copy(), frame.source, est)
+        return (pos, valid, *args)
 
     def _bind(self, cal: Calibration) -> None:
-        """The constant arguments of :func:`_normalize_one` under calibration ``cal`` (None when
+        """The constant arguments of :func:`normalize_one` under calibration ``cal`` (None when
         the placement takes the full path), bound once per calibration."""
         kern = self._kernel
         tr = kern.tree

@@ -370,3 +370,80 @@ def test_whole_body_summary_reads_a_whole_body_time_warp(rec, rec_expert, speed,
     codes = np.array([f.body_timing for f in moving])
     assert (codes == code).mean() > 0.8, {TIMING_NAMES[c]: int((codes == c).sum()) for c in TIMING_NAMES}
     assert np.median([f.body_tempo for f in moving]) == pytest.approx(speed, rel=0.1)
+
+
+@pytest.mark.parametrize("config", [
+    EngineConfig(),                                     # placement per repetition (the default)
+    EngineConfig(placement="once", calibration_s=0.2),
+    EngineConfig(placement="none", lag=0),              # the compiled step never applies
+    EngineConfig(retarget=False),                       # the compiled step never applies
+], ids=["repetition", "once", "none-lag0", "no-retarget"])
+def test_the_compiled_input_step_gives_what_the_stages_give_one_by_one(config, monkeypatch):
+    """The comparator's compiled input step (a calibrated stream's usual frame normalised,
+    packed and pushed into the spline in one call) against the same stages called one by one
+    (the step turned off), on the bundled CMU 02_05 cut with occluded and non-finite joints,
+    runs of frames in another joint order or without two joints, a repeated and a backward
+    time, a 0.4 s gap (several spline chunks at once) and a repetition reset: the same feedback
+    byte for byte and the same counters; and the step does take most frames when it applies."""
+    from coach_live import wire
+    from coach_live.engine import comparator as module
+    from coach_live.model import Frame
+
+    rec = _cmu_cut(0.0, 8.0)
+    expert = Expert.build(rec, "cmu")
+    rng = np.random.default_rng(11)
+    n_joints = len(rec.joints)
+    order = rng.permutation(n_joints)
+    frames = []
+    for i in range(rec.n_frames):
+        t, pos, valid = float(rec.times[i]), rec.positions[i].copy(), rec.valid[i].copy()
+        joints = rec.joints
+        if rng.uniform() < 0.08:
+            valid[rng.integers(n_joints)] = False
+        if rng.uniform() < 0.03:
+            pos[rng.integers(n_joints), 1] = np.nan
+        if 200 <= i < 240:                                  # another joint order
+            joints, pos, valid = tuple(rec.joints[j] for j in order), pos[order], valid[order]
+        elif 300 <= i < 320:                                # two joints missing
+            joints, pos, valid = rec.joints[:-2], pos[:-2], valid[:-2]
+        t += 0.4 if i >= 600 else 0.0                       # a gap
+        if i in (400, 401):
+            t = float(rec.times[399])                       # the same time again
+        if i == 500:
+            t -= 0.05                                       # back in time
+        frames.append(Frame("p1", i, t, 1000 + i, joints, pos, valid, "optical",
+                            rng.uniform(size=len(joints)) < 0.05))
+
+    calls = {"step": 0}
+    step = module._input_step
+
+    def counted(*args):
+        calls["step"] += 1
+        return step(*args)
+
+    monkeypatch.setattr(module, "_input_step", counted)
+
+    def run(compiled: bool) -> tuple[list[bytes], dict, int]:
+        comp = module.Comparator(expert, config)
+        if not compiled:
+            comp._compiled_input = lambda frame: None
+        calls["step"] = 0
+        out = []
+        for i, frame in enumerate(frames):
+            out += comp.update(frame)
+            if i == 700:
+                comp.reset_repetition()
+        out += comp.finish()
+        return [wire.encode_feedback(fb, send_ns=1) for fb in out], comp.stats(), calls["step"]
+
+    fused, fused_stats, fused_calls = run(True)
+    stepwise, stepwise_stats, stepwise_calls = run(False)
+    assert stepwise_calls == 0
+    assert len(fused) == len(stepwise) >= len(frames) - 60
+    assert fused == stepwise
+    assert fused_stats == stepwise_stats
+    applies = config.retarget and config.placement in ("once", "repetition")   # _Kernel.compiled
+    if not applies:
+        assert fused_calls == 0
+    else:
+        assert fused_calls >= 0.7 * len(frames), fused_calls

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..jit import kernel
 from ..model import ArrowSet, Feedback, Frame, RepetitionEvent
-from ..normalize import Normalizer
+from ..normalize import Normalizer, normalize_one
 from .aggregate import Aggregator
 from .align import OnlineAligner
 from .config import EngineConfig
@@ -48,7 +48,7 @@ from .directive import Directive
 from .expert import Expert
 from .placement import RepetitionPlacement, place_into
 from .reps import RepetitionTracker, rep_score
-from .spline import BSplineResampler
+from .spline import BSplineResampler, push_emit
 from .temporal import TemporalAnalyzer
 
 
@@ -83,6 +83,7 @@ class Comparator:
                                      placement=cfg.placement, retarget=cfg.retarget)
         self.spline = BSplineResampler(expert.rate_hz, 3 * j + 1)     # + the learner's leg length
         self._y, self._v = np.empty(3 * j + 1), np.empty(3 * j + 1, dtype=bool)   # its input (it copies)
+        self._shaped = np.empty((j, 3))        # the compiled input step's normalised pose (_input_step)
         self.placement = None if cfg.placement != "repetition" else RepetitionPlacement(
             self.joints, self._expert_pos, expert.size, fit_frames=round(cfg.placement_fit_s * expert.rate_hz))
         self.aligner = OnlineAligner(self._expert_pos, band=cfg.band, pattern=cfg.pattern, loss=cfg.loss,
@@ -168,6 +169,9 @@ class Comparator:
             return []
         self._performer = frame.performer_id
         out, self._flushed = self._flushed, []
+        items = self._compiled_input(frame)
+        if items is not None:
+            return out + self._resampled(items)
         norm = self.normalizer
         for nf, size in zip(norm.update(frame), norm.sizes):
             out += self._resampled(self.spline.update(self._spline_item(nf, size)))
@@ -245,6 +249,27 @@ class Comparator:
         return self.spline.dropped
 
     # --- the stages ---------------------------------------------------------------------------
+    def _compiled_input(self, frame: Frame) -> list | None:
+        """The spline outputs of a calibrated stream's usual frame, normalised, packed and pushed
+        in one compiled call (:func:`_input_step`) instead of three calls and a normalised Frame
+        between them: the same numbers, about 5 µs (8%) of ``update`` less per frame on the
+        2-core VM.  None for a frame that takes the stages one by one (the stream's first, one
+        the normaliser's compiled path does not cover, a time not after the last)."""
+        if self._t_first is None:
+            return None
+        norm_args = self.normalizer.compiled_args(frame)
+        if norm_args is None:
+            return None
+        t = float(frame.time_s)
+        spline_args = self.spline.fused(t)
+        if spline_args is None:
+            return None
+        got = _input_step(*norm_args, self._shaped, self._y, self._v, t, *spline_args)
+        if got < 0:
+            return None
+        self._last_seq, self._last_capture = frame.seq, frame.capture_ns
+        return self.spline.pushed(t, got, spline_args[-2], spline_args[-1])
+
     def _spline_item(self, nf: Frame, size: float) -> tuple[float, np.ndarray, np.ndarray]:
         """The spline's input: the pose's coordinates and the raw leg length ``size``; outputs it
         completes carry this frame's seq and capture time."""
@@ -509,6 +534,23 @@ def _pack(positions: np.ndarray, valid: np.ndarray, size: float, y: np.ndarray, 
             v[3 * j + k] = valid[j]
     y[3 * n] = size
     v[3 * n] = np.isfinite(size)
+
+
+@kernel
+def _input_step(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray, bone_len: np.ndarray,
+                rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray, shaped: np.ndarray,
+                y: np.ndarray, v: np.ndarray, t: float, tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int,
+                k: int, t0: float, rate_hz: float, ys: np.ndarray, vs: np.ndarray) -> int:
+    """A learner frame through the normaliser's compiled path (:func:`~coach_live.normalize.normalize_one`
+    into ``shaped``, arguments from :meth:`Normalizer.compiled_args`), :func:`_pack` and the
+    spline's :func:`~.spline.push_emit` (arguments from :meth:`BSplineResampler.fused`), the
+    calls the stages would make, in their order: the spline's output count, or -1 (nothing
+    changed) when the normaliser refuses the frame and it must take the stages one by one."""
+    done, size = normalize_one(pos, valid, parent, order, bone_len, rotation, translation, chains, shaped)
+    if not done:
+        return -1
+    _pack(shaped, valid, size, y, v)
+    return push_emit(tb, xb, vb, n, t, y, v, k, t0, rate_hz, ys, vs)
 
 
 @kernel

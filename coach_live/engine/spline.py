@@ -121,10 +121,11 @@ def _emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, k: int, t0: fl
 
 
 @kernel
-def _push_emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, t: float, x: np.ndarray,
-               valid: np.ndarray, k: int, t0: float, rate_hz: float, ys: np.ndarray, vs: np.ndarray) -> int:
+def push_emit(tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int, t: float, x: np.ndarray,
+              valid: np.ndarray, k: int, t0: float, rate_hz: float, ys: np.ndarray, vs: np.ndarray) -> int:
     """:func:`_push` sample ``n`` (the ``n``-th accepted), then :func:`_emit` the outputs it
-    completes (up to knot ``n − 1``): a stream's every sample in one compiled call."""
+    completes (up to knot ``n − 1``): a stream's every sample in one compiled call (the
+    arguments as :meth:`BSplineResampler.fused` gives them, the sample's values apart)."""
     _push(tb, xb, vb, n % 4, t, x, valid)
     return _emit(tb, xb, vb, n + 1, k, t0, rate_hz, n - 1, ys, vs)
 
@@ -197,13 +198,30 @@ class BSplineResampler(Stage):
             x = np.asarray(x, dtype=np.float64).reshape(shape)
         if not (type(valid) is np.ndarray and valid.dtype is _FLAGS and valid.shape == shape):
             valid = np.asarray(valid, dtype=bool).reshape(shape)
-        n, k = self._n, self._k
-        if n == 0:
+        if self._n == 0:
             self._t0 = t
-        self._t_last = t
         ys, vs = np.empty(self._chunk_shape), np.empty(self._chunk_shape, dtype=bool)
-        got = _push_emit(self._tb, self._xb, self._vb, n, t, x, valid, k, self._t0, self.rate_hz, ys, vs)
+        got = push_emit(self._tb, self._xb, self._vb, self._n, t, x, valid, self._k, self._t0, self.rate_hz, ys, vs)
+        return self.pushed(t, got, ys, vs)
+
+    def fused(self, t: float) -> tuple | None:
+        """For a caller that pushes a sample at time ``t`` inside its own compiled call (the
+        comparator's input step): :func:`push_emit`'s arguments but the sample's own (``t``,
+        values, flags), ``(tb, xb, vb, n, k, t0, rate_hz, ys, vs)``; the caller then hands the
+        count it returned, with ``ys`` and ``vs``, to :meth:`pushed`.  None when ``t`` must go
+        through :meth:`update` (not after the last sample's time, or the stream's first)."""
+        if not (self._n and t > self._t_last and t < math.inf):
+            return None
+        ys, vs = np.empty(self._chunk_shape), np.empty(self._chunk_shape, dtype=bool)
+        return self._tb, self._xb, self._vb, self._n, self._k, self._t0, self.rate_hz, ys, vs
+
+    def pushed(self, t: float, got: int, ys: np.ndarray,
+               vs: np.ndarray) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """After :func:`push_emit` took the sample at ``t`` and wrote ``got`` outputs into
+        ``ys``/``vs``: the sample counted, and the outputs it completes as ``update`` returns them."""
+        n, k = self._n, self._k
         self._n = n + 1
+        self._t_last = t
         if got == 1:                           # the usual case: one output per sample
             self._k = k + 1
             return [(k, self._t0 + k / self.rate_hz, ys[0], vs[0])]
