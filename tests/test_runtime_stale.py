@@ -100,22 +100,23 @@ class _SlowSends:
 
 
 def test_each_output_of_a_release_is_judged_stale_at_its_own_turn(tmp_path):
-    """One release of ten outputs captured 100 ms ago, each send taking 50 ms, a 250 ms limit:
+    """One release of ten outputs captured 20 ms ago, each send taking 100 ms, a 500 ms limit:
     the first few go out, and once the release has taken the rest past the limit they are
     dropped and counted.  Judging the whole release at its start (the old ``_publish``) sent all
-    ten and counted latencies up to 600 ms."""
+    ten and counted latencies up to 1.1 s.  The first output has 480 ms to be judged in time
+    (it had 150 ms before), so a test process stalled by a loaded machine still sends it."""
     from coach_live.runtime.engine_proc import EngineProcess
 
     cmu_expert(1, tmp_path / "dj1.npz")
     outputs = offline_feedback(tmp_path / "dj1.npz", cmu_learner(1))[100:110]
     assert len(outputs) == 10
     engine = EngineProcess(str(tmp_path / "dj1.npz"), frames=ipc(tmp_path, "f"), feedback=ipc(tmp_path, "b"),
-                           control=ipc(tmp_path, "c"), stale_after_s=0.25)
+                           control=ipc(tmp_path, "c"), stale_after_s=0.5)
     try:
-        slow = engine.pub = _SlowSends(engine.pub, 0.05)
+        slow = engine.pub = _SlowSends(engine.pub, 0.1)
         perf = engine._performer("p1")
         perf.warm, perf.clock_offset_ns = True, 0  # a steady-state release, on this host's clock
-        captured = time.monotonic_ns() - 100_000_000
+        captured = time.monotonic_ns() - 20_000_000
         engine._publish(perf, [replace(fb, capture_ns=captured, events=[]) for fb in outputs])
         slowest = slow.longest_ns / 1e6
     finally:
@@ -123,6 +124,6 @@ def test_each_output_of_a_release_is_judged_stale_at_its_own_turn(tmp_path):
     assert perf.feedback + perf.stale == 10
     assert 1 <= perf.feedback < 10 and perf.stale >= 1, (perf.feedback, perf.stale)
     # an output counted was at most the limit old when judged; its count is taken after its own
-    # send (50 ms, or longer on a loaded machine), plus its encode: 100 ms spare for that
+    # send (100 ms, or longer on a loaded machine), plus its encode: 100 ms spare for that
     (oldest_ms,) = engine.latency.percentiles_ms((100,))
-    assert oldest_ms <= 250 + slowest + 100, (oldest_ms, slowest)
+    assert oldest_ms <= 500 + slowest + 100, (oldest_ms, slowest)
