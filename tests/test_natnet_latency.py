@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -156,3 +157,32 @@ def test_defer_io_threads_puts_the_zeromq_io_thread_on_sched_batch():
     lines = out.stdout.split("\n")
     assert any(line.startswith("ZMQbg/IO") for line in lines)
     assert all(int(line.split()[-1]) == os.SCHED_BATCH for line in lines if line)
+
+
+def test_a_signalling_nan_is_an_invalid_marker_without_a_warning(stream):
+    """A labelled marker whose x is a signalling NaN (only garbage on the wire holds one) is
+    invalid on both paths, and neither the fast path nor the marker table lets numpy warn about
+    the cast (a long-running driver's stderr is not a warning log)."""
+
+    model, frames = stream
+    mapper = _Mapper(model, None, "markers")
+    clean = frames[0].labeled
+    clean_pts, clean_valid = mapper.table.points(clean)
+    _, cols = mapper.table.columns(clean["id"].astype(np.int64))
+    used = mapper.linear.weights.any(axis=0)                   # markers some joint is made of
+    r = next(r for r, c in enumerate(cols) if used[c] and clean_valid[c])
+    lab = clean.copy()
+    lab["pos"][r, 0] = np.array([0x7F800001], dtype=np.uint32).view(np.float32)[0]
+    assert lab["pos"].dtype == np.float32 and np.isnan(lab["pos"][r, 0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pts, marker_valid = mapper.table.points(lab)
+        pos, valid = mapper.linear.apply(lab)
+        want_pos, want_valid = _general(mapper, lab)
+    clean_valid[cols[r]] = False                               # that marker alone is lost
+    np.testing.assert_array_equal(marker_valid, clean_valid)
+    assert np.isnan(pts[cols[r]]).all()
+    np.testing.assert_array_equal(pts[clean_valid], clean_pts[clean_valid])
+    np.testing.assert_array_equal(valid, want_valid)
+    assert not valid.all()                                     # a joint made of it is lost too
+    np.testing.assert_allclose(pos[valid], want_pos[valid], rtol=0, atol=1e-12)

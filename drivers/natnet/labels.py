@@ -56,7 +56,7 @@ class MarkerTable:
             self._seen_ids = np.array(ids)
             self._seen = self.columns(self._seen_ids.astype(np.int64))
         mask, cols = self._seen
-        pos = labeled["pos"].astype(np.float64)
+        pos = labeled["pos"]
         ok = (labeled["params"] & P.MARKER_OCCLUDED) == 0
         if not mask.all():
             pos, ok = pos[mask], ok[mask]
@@ -64,6 +64,8 @@ class MarkerTable:
         pts = np.full((m, 3), np.nan)
         valid = np.zeros(m, bool)
         cols = cols[ok]
+        # to float64 by the assignment, finite values only: a signalling NaN (garbage on the
+        # wire, never a tracker's) would make a cast of the whole field warn
         pts[cols] = pos[ok]
         valid[cols] = True
         return pts, valid
