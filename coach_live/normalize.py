@@ -320,8 +320,8 @@ def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, orde
 
 @kernel
 def normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
-                   bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray,
-                   out: np.ndarray) -> tuple[bool, float]:
+                  bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray,
+                  out: np.ndarray) -> tuple[bool, float]:
     """:func:`_retarget_place` into ``out`` and, when it succeeds, the raw pose's
     :func:`leg_length_one`: a stream's every frame in one compiled call.  (False, NaN) when
     the frame needs the full path (a joint invalid or not finite, a zero bone)."""

@@ -5,7 +5,8 @@ It composes the stages in the order a frame travels:
 1. ``Normalizer`` — the learner onto the expert's bone lengths (calibrated over the first
    ``calibration_s`` seconds, so the first outputs come after that window);
 2. ``BSplineResampler`` — the canonical form at the expert's rate (output frame k), with the
-   learner's raw leg length as one more channel;
+   learner's raw leg length as one more channel (a calibrated stream's usual frame takes 1 and
+   2 in one compiled call: ``_compiled_input``);
 3. ``RepetitionPlacement`` (placement "repetition") — the body put where the expert's is,
    refitted at each repetition's start on its aligned frames, its path scaled to the
    expert's size (:mod:`.placement`);
