@@ -12,8 +12,10 @@ second pass over the next frames times the four calls ``handle`` makes (``wire.d
 any repetition events) with the thread's CPU clock: ``timed_us`` is that pass per frame, and
 ``other_us`` what it spent outside the four (counters, sequence and clock tracking, the capture
 buffer, latency bookkeeping, and the timers' own eight clock reads per frame).  Frames back to
-back keep the caches warm: an engine woken at 240 Hz spends more per frame (``runtime_bench.py``
-measures that, with the ZeroMQ I/O thread).
+back keep the caches warm: ``paced_us`` is ``handle`` per frame over a last pass that sleeps
+one frame period before each tick (one frame per performer), as a live engine waits for the
+next frames (the sleeps are not counted; ``runtime_bench.py`` measures the live process, with
+the ZeroMQ I/O thread).
 
 ``codec``: per message, on real feedback (the offline comparison of CMU 02_05 from 2.5 to 5.5 s
 with an expert made of its 1.0-2.5 s) and frames, our encoder and decoder against ``pickle``
@@ -83,11 +85,12 @@ def handle_split(performers: int, rate: float, frames: int, tmp: Path) -> dict[s
     valid = np.ones(len(learner.joints), bool)
     msgs = [wire.encode_frame(Frame(f"p{p + 1}", k, k / rate, time.monotonic_ns(), learner.joints,
                                     learner.positions[k % len(learner.positions)], valid, source="synthetic"))
-            for k in range(_WARM_UP + 2 * frames) for p in range(performers)]
-    warm = msgs[:_WARM_UP * performers]
-    whole, split = msgs[len(warm):len(warm) + frames * performers], msgs[len(warm) + frames * performers:]
+            for k in range(_WARM_UP + 3 * frames) for p in range(performers)]
+    warm, block = msgs[:_WARM_UP * performers], frames * performers
+    whole, split, paced = (msgs[len(warm) + i * block:len(warm) + (i + 1) * block] for i in range(3))
     spent = dict.fromkeys(PARTS, 0)
     saved = (engine_proc.wire.decode, engine_proc.wire.encode_feedback, Comparator.update)
+    send = eng.pub.send_raw
     try:
         for m in warm:
             eng.handle(m)
@@ -95,25 +98,40 @@ def handle_split(performers: int, rate: float, frames: int, tmp: Path) -> dict[s
         engine_proc.wire.decode = _timed(spent, "decode", saved[0])
         engine_proc.wire.encode_feedback = _timed(spent, "encode", saved[1])
         Comparator.update = _timed(spent, "update", saved[2])
-        eng.pub.send_raw = _timed(spent, "send", eng.pub.send_raw)
+        eng.pub.send_raw = _timed(spent, "send", send)
         timed_ns = _pass(eng, split)
+        engine_proc.wire.decode, engine_proc.wire.encode_feedback, Comparator.update = saved
+        eng.pub.send_raw = send
+        paced_ns = _pass(eng, paced, 1.0 / rate)   # last: a slow start after the sleeps costs the others nothing
     finally:
         engine_proc.wire.decode, engine_proc.wire.encode_feedback, Comparator.update = saved
         eng.close()
     per = lambda ns: ns / len(split) / 1e3  # noqa: E731 - µs per frame
-    out = {"handle_us": handle_ns / len(whole) / 1e3, **{f"{k}_us": per(v) for k, v in spent.items()},
-           "timed_us": per(timed_ns)}
+    out = {"handle_us": handle_ns / len(whole) / 1e3, "paced_us": paced_ns / len(paced) / 1e3,
+           **{f"{k}_us": per(v) for k, v in spent.items()}, "timed_us": per(timed_ns)}
     out["other_us"] = out["timed_us"] - sum(out[f"{k}_us"] for k in PARTS)
     return out
 
 
-def _pass(eng: engine_proc.EngineProcess, msgs: list[bytes]) -> int:
-    """Thread CPU ns ``eng`` took to handle ``msgs``; RuntimeError unless each gave its feedback."""
+def _pass(eng: engine_proc.EngineProcess, msgs: list[bytes], period_s: float = 0.0) -> int:
+    """Thread CPU ns ``eng`` took to handle ``msgs``, back to back or, with ``period_s``, each
+    tick's frames (one per performer, as sent) after a sleep of that long (not counted);
+    RuntimeError unless each gave its feedback."""
     before = eng.stats()
-    t0 = time.thread_time_ns()
-    for m in msgs:
-        eng.handle(m)
-    spent = time.thread_time_ns() - t0
+    if period_s:
+        performers = len({wire.split(m)[0] for m in msgs})
+        spent = 0
+        for i in range(0, len(msgs), performers):
+            time.sleep(period_s)
+            t0 = time.thread_time_ns()
+            for m in msgs[i:i + performers]:
+                eng.handle(m)
+            spent += time.thread_time_ns() - t0
+    else:
+        t0 = time.thread_time_ns()
+        for m in msgs:
+            eng.handle(m)
+        spent = time.thread_time_ns() - t0
     after = eng.stats()
     if after["errors"] > before["errors"] or after["feedback"] - before["feedback"] != len(msgs):
         raise RuntimeError(f"the engine did not compare the frames: {after['errors'] - before['errors']} errors "
@@ -173,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         split = handle_split(args.performers, args.rate, frames, Path(d))
         codec_row = codec(count)
     print(f"handle, {args.performers} performers at {args.rate:g} Hz, frames back to back (thread CPU µs/frame):")
-    print(f"  handle {split['handle_us']:.1f}; with its calls timed {split['timed_us']:.1f}: "
+    print(f"  handle {split['handle_us']:.1f} (paced at the rate {split['paced_us']:.1f}); with its calls timed "
+          f"{split['timed_us']:.1f}: "
           + ", ".join(f"{k} {split[k + '_us']:.1f}" for k in (*PARTS, "other")))
     print(f"codec, µs per message ({codec_row['messages']} real feedback messages; ours against pickle):")
     for what in ("feedback", "frame"):
@@ -184,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(json.dumps({
             "machine": {"platform": platform.platform(), "python": platform.python_version(),
                         "cpus": os.cpu_count()},
-            "performers": args.performers, "rate_hz": args.rate, "frames": 2 * frames * args.performers,
+            "performers": args.performers, "rate_hz": args.rate, "frames": 3 * frames * args.performers,
             "handle": {k: round(v, 2) for k, v in split.items()},
             "codec": {k: round(v, 2) if isinstance(v, float) else v for k, v in codec_row.items()}}, indent=2))
     return 0

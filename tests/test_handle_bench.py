@@ -17,13 +17,14 @@ def test_handle_bench_splits_the_engine_time_and_compares_the_codec_with_pickle(
                           "--performers", "1", "--json", str(out)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     result = json.loads(out.read_text())
-    assert result["performers"] == 1 and result["rate_hz"] == 240.0 and result["frames"] == 2 * 300
+    assert result["performers"] == 1 and result["rate_hz"] == 240.0 and result["frames"] == 3 * 300
     split = result["handle"]
     parts = [split[f"{k}_us"] for k in ("decode", "update", "encode", "send")]
     # every frame was decoded, compared, and its feedback encoded and sent: each part took time,
     # the comparison most, and handle() its own bookkeeping besides
     assert all(p > 0 for p in parts) and split["other_us"] > 0
     assert sum(parts) < split["timed_us"] and split["handle_us"] > 0
+    assert split["paced_us"] > 0                 # the paced pass ran (and gave every feedback: rc 0)
     codec = result["codec"]
     assert codec["messages"] == 100
     assert all(codec[k] > 0 for k in codec if k.endswith("_us"))
