@@ -253,9 +253,10 @@ class Comparator:
     def _compiled_input(self, frame: Frame) -> list | None:
         """The spline outputs of a calibrated stream's usual frame, normalised, packed and pushed
         in one compiled call (:func:`_input_step`) instead of three calls and a normalised Frame
-        between them: the same numbers, about 5 µs (8%) of ``update`` less per frame on the
-        2-core VM.  None for a frame that takes the stages one by one (the stream's first, one
-        the normaliser's compiled path does not cover, a time not after the last)."""
+        between them: the same numbers, about 6 µs (7%) of ``update`` less per frame
+        (``handle_bench.py`` on the 2-core VM).  None for a frame that takes the stages one by
+        one (the stream's first, one the normaliser's compiled path does not cover, a time not
+        after the last)."""
         if self._t_first is None:
             return None
         norm_args = self.normalizer.compiled_args(frame)
