@@ -490,11 +490,12 @@ class Normalizer(Stage):
     def compiled_args(self, frame: Frame) -> tuple | None:
         """:func:`normalize_one`'s arguments but its output, ``(positions, valid, *constants)``,
         for a frame of a calibrated stream with the joints in the reference's order and the
-        pose's shape (and a placement that :attr:`_Kernel.compiled` covers); None for any other
-        frame, which takes the full path.  ``normalize_one`` may still refuse the frame (a joint
-        invalid or not finite, a zero bone): the full path then gives the same numbers.  Public
-        for a caller that runs ``normalize_one`` inside its own compiled call (the comparator's
-        input step)."""
+        pose's shape, every joint valid (and a placement that :attr:`_Kernel.compiled` covers);
+        None for any other frame, which takes the full path (:meth:`full_path`): a stream with
+        a joint always occluded does not try the compiled call in vain every frame.
+        ``normalize_one`` may still refuse the frame (a joint not finite, a zero bone): the full
+        path then gives the same numbers.  Public for a caller that runs ``normalize_one``
+        inside its own compiled call (the comparator's input step)."""
         if self.calibration is None:
             return None
         if self.calibration is not self._bound_to:
@@ -505,7 +506,8 @@ class Normalizer(Stage):
         pos = np.asarray(frame.positions, dtype=np.float64)
         valid = np.asarray(frame.valid, dtype=bool)
         shape = self._pose_shape
-        if pos.shape != shape or valid.shape != shape[:1]:
+        # every joint valid: count_nonzero costs a third of valid.all() on 21 flags
+        if pos.shape != shape or valid.shape != shape[:1] or np.count_nonzero(valid) != shape[0]:
             return None
         return (pos, valid, *args)
 
@@ -537,6 +539,11 @@ class Normalizer(Stage):
             out = self._emit_complete(frame)
             if out is not None:
                 return [out]
+        return self.full_path(frame)
+
+    def full_path(self, frame: Frame) -> list[Frame]:
+        """:meth:`update` for a frame :meth:`compiled_args` refused (the compiled path is not
+        tried again): the calibration window, or the frame gathered and normalised in full."""
         self.sizes = []
         pos, valid = self._gather(frame)
         if self.calibration is not None:

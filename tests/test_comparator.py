@@ -426,7 +426,7 @@ def test_the_compiled_input_step_gives_what_the_stages_give_one_by_one(config, m
     def run(compiled: bool) -> tuple[list[bytes], dict, int]:
         comp = module.Comparator(expert, config)
         if not compiled:
-            comp._compiled_input = lambda frame: None
+            comp._compiled_input = lambda frame, norm_args: None
         calls["step"] = 0
         out = []
         for i, frame in enumerate(frames):

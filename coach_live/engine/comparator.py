@@ -170,11 +170,16 @@ class Comparator:
             return []
         self._performer = frame.performer_id
         out, self._flushed = self._flushed, []
-        items = self._compiled_input(frame)
-        if items is not None:
-            return out + self._resampled(items)
         norm = self.normalizer
-        for nf, size in zip(norm.update(frame), norm.sizes):
+        norm_args = norm.compiled_args(frame)
+        if norm_args is None:   # not calibrated, or a frame the compiled path does not cover: not tried twice
+            normalised = norm.full_path(frame)
+        else:
+            items = self._compiled_input(frame, norm_args)
+            if items is not None:
+                return out + self._resampled(items)
+            normalised = norm.update(frame)     # the stages one by one, as they would have run
+        for nf, size in zip(normalised, norm.sizes):
             out += self._resampled(self.spline.update(self._spline_item(nf, size)))
         return out
 
@@ -250,17 +255,14 @@ class Comparator:
         return self.spline.dropped
 
     # --- the stages ---------------------------------------------------------------------------
-    def _compiled_input(self, frame: Frame) -> list | None:
-        """The spline outputs of a calibrated stream's usual frame, normalised, packed and pushed
-        in one compiled call (:func:`_input_step`) instead of three calls and a normalised Frame
-        between them: the same numbers, about 6 µs (7%) of ``update`` less per frame
-        (``handle_bench.py`` on the 2-core VM).  None for a frame that takes the stages one by
-        one (the stream's first, one the normaliser's compiled path does not cover, a time not
-        after the last)."""
+    def _compiled_input(self, frame: Frame, norm_args: tuple) -> list | None:
+        """The spline outputs of a calibrated stream's usual frame (``norm_args`` from
+        :meth:`Normalizer.compiled_args`), normalised, packed and pushed in one compiled call
+        (:func:`_input_step`) instead of three calls and a normalised Frame between them: the
+        same numbers, about 6 µs (7%) of ``update`` less per frame (``handle_bench.py`` on the
+        2-core VM).  None, nothing changed, for a frame that takes the stages one by one (the
+        stream's first, a time not after the last, one ``normalize_one`` refuses)."""
         if self._t_first is None:
-            return None
-        norm_args = self.normalizer.compiled_args(frame)
-        if norm_args is None:
             return None
         t = float(frame.time_s)
         spline_args = self.spline.fused(t)
