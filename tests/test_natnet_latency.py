@@ -54,13 +54,19 @@ def _general(mapper: _Mapper, labeled: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def test_linear_joints_equal_the_marker_set(stream):
-    """Occluded, non-finite, reordered and missing markers: the same joints and validity."""
+    """Frames as decoded (read-only views), and with occluded, non-finite, reordered and
+    missing markers: the same joints and validity."""
     model, frames = stream
     mapper = _Mapper(model, None, "markers")
     assert mapper.linear is not None and mapper.compiled is not None
     rng = np.random.default_rng(7)
     some_invalid = 0
     for k, f in enumerate(frames):
+        assert not f.labeled.flags.writeable                   # as decoded: a view into the packet
+        pos, valid = mapper.linear.apply(f.labeled)
+        want_pos, want_valid = _general(mapper, f.labeled)
+        np.testing.assert_array_equal(valid, want_valid)
+        np.testing.assert_allclose(pos[valid], want_pos[valid], rtol=0, atol=1e-12)
         lab = f.labeled.copy()
         lab["params"][rng.random(len(lab)) < 0.1] |= P.MARKER_OCCLUDED
         lab["pos"][rng.random(len(lab)) < 0.05] = np.nan

@@ -17,7 +17,18 @@ from coach_live.errors import DecodeError
 
 from .messages import *  # noqa: F403 - the message vocabulary
 from .messages import (_D, _F, _F3, _F4, _H, _I, _II, _INFO3, _MARKER_23, _MARKER_26, _Q, _QQ,
-                       _RB_LEGACY_HEAD, _STAMPS, _TC, _VEC3, _VER, _h)
+                       _RB_LEGACY_HEAD, _SUFFIX3, _SUFFIX41, _TC, _VEC3, _VER, _h)
+
+def _empty(dtype: np.dtype | str, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.zeros(shape, dtype)
+    a.flags.writeable = False
+    return a
+
+
+# Blocks a frame usually streams empty (a marker-only stream has no rigid bodies, no unlabelled
+# markers) share one read-only empty array each instead of a ``frombuffer`` per frame.
+_NO_POINTS = _empty(_VEC3, (0, 3))
+_NO_RIGID_BODIES = _empty(RIGID_BODY_DTYPE, (0,))
 
 _DECODE_ERRORS = (struct.error, ValueError, IndexError, UnicodeDecodeError, OverflowError,
                   MemoryError, TypeError)
@@ -70,15 +81,11 @@ class _Buf:
             raise DecodeError("NatNet fixed-size string runs past the packet end")
         return s
 
-    def skip_size(self, version: Version) -> None:
-        if version >= (4, 1):
-            self.need(4)
-
 
 def _decode_rigid_bodies(b: _Buf, n: int, version: Version
                          ) -> tuple[np.ndarray, list[RigidBodyMarkers] | None]:
     if version >= (3, 0):
-        return b.array(RIGID_BODY_DTYPE, n), None
+        return (b.array(RIGID_BODY_DTYPE, n) if n else _NO_RIGID_BODIES), None
     out = np.zeros(n, RIGID_BODY_DTYPE)
     markers: list[RigidBodyMarkers] = []
     for k in range(n):
@@ -107,80 +114,97 @@ def _decode_labeled(b: _Buf, n: int, version: Version) -> np.ndarray:
     return out
 
 
-def _decode_analog(b: _Buf, what: str, version: Version) -> list[AnalogData]:
+def _decode_analog(b: _Buf, what: str, skip: int) -> list[AnalogData]:
     """Force plates or devices: decoded in full so that the frame can be re-encoded."""
-    n = b.count(8, what)
-    b.skip_size(version)
     f4 = np.dtype("<f4")
     out = []
-    for _ in range(n):
+    for _ in range(_counted(b, 8, what, skip)):
         ident = b.i32()
         nch = b.count(4, f"{what} channel")
         out.append(AnalogData(ident, [b.array(f4, b.count(4, f"{what} sample")) for _ in range(nch)]))
     return out
 
 
+def _counted(b: _Buf, record_size: int, what: str, skip: int) -> int:
+    """A block's record count, checked against the bytes left, then ``skip`` size bytes (4.1+)."""
+    data, off = b.data, b.off
+    if off + 4 > b.end:
+        b.need(4)                       # raises: truncated
+    n = _I.unpack_from(data, off)[0]
+    off += 4
+    if n < 0 or n * record_size > b.end - off:
+        raise DecodeError(f"NatNet {what} count {n} does not fit the {b.end - off} "
+                          "bytes left in the packet")
+    if off + skip > b.end:
+        b.off = off
+        b.need(skip)                    # raises: truncated
+    b.off = off + skip
+    return n
+
+
+def _points(b: _Buf, n: int) -> np.ndarray:
+    """``n`` packed float32 xyz triples (the count was checked against the bytes left)."""
+    if not n:
+        return _NO_POINTS
+    off = b.off
+    b.off = off + 12 * n
+    return np.frombuffer(b.data, dtype=_VEC3, count=3 * n, offset=off).reshape(n, 3)
+
+
 def decode_frame(b: _Buf, version: Version) -> FrameOfData:
     """FRAMEOFDATA payload (cursor after the 4-byte header).
 
-    Fields are gathered first and the frame is built once at the end, so that none of its
-    default (empty) arrays is made only to be replaced: this runs for every frame received.
+    This runs for every frame received, right after the datagram wakes the driver, so it keeps
+    its calls few: each block's count is read, checked and its size field skipped in one call;
+    fixed-size records are one ``frombuffer`` (the count check has already bounded them); from
+    bitstream 3.0 the fixed suffix is one ``unpack``; the frame is built once at the end, so
+    none of its default (empty) arrays is made only to be replaced.
     """
+    skip = 4 if version >= (4, 1) else 0
     kw: dict = {"frame_number": b.i32()}
-    n = b.count(5, "marker set")
-    b.skip_size(version)
     marker_sets = []
-    for _ in range(n):
+    for _ in range(_counted(b, 5, "marker set", skip)):
         name = b.cstr()
-        nm = b.count(12, "marker-set marker")
-        marker_sets.append((name, b.array(_VEC3, 3 * nm).reshape(nm, 3)))
+        marker_sets.append((name, _points(b, _counted(b, 12, "marker-set marker", 0))))
     kw["marker_sets"] = marker_sets
-    n = b.count(12, "unlabeled marker")
-    b.skip_size(version)
-    kw["unlabeled"] = b.array(_VEC3, 3 * n).reshape(n, 3)
-    n = b.count(32, "rigid body")
-    b.skip_size(version)
-    kw["rigid_bodies"], kw["rigid_body_markers"] = _decode_rigid_bodies(b, n, version)
+    kw["unlabeled"] = _points(b, _counted(b, 12, "unlabeled marker", skip))
+    kw["rigid_bodies"], kw["rigid_body_markers"] = _decode_rigid_bodies(
+        b, _counted(b, 32, "rigid body", skip), version)
     skeletons = []
     if version >= (2, 1):
-        n = b.count(8, "skeleton")
-        b.skip_size(version)
-        for _ in range(n):
+        for _ in range(_counted(b, 8, "skeleton", skip)):
             sid = b.i32()
-            nrb = b.count(32, "skeleton rigid body")
-            rbs, rbm = _decode_rigid_bodies(b, nrb, version)
+            rbs, rbm = _decode_rigid_bodies(b, _counted(b, 32, "skeleton rigid body", 0), version)
             skeletons.append(SkeletonData(sid, rbs, rbm))
     kw["skeletons"] = skeletons
     assets = []
     if version >= (4, 1):
-        n = b.count(12, "asset")
-        b.skip_size(version)
-        for _ in range(n):
+        for _ in range(_counted(b, 12, "asset", skip)):
             aid = b.i32()
-            nrb = b.count(RIGID_BODY_DTYPE.itemsize, "asset rigid body")
-            rbs = b.array(RIGID_BODY_DTYPE, nrb)
-            nmk = b.count(MARKER_DTYPE.itemsize, "asset marker")
-            assets.append(AssetData(aid, rbs, b.array(MARKER_DTYPE, nmk)))
+            rbs = b.array(RIGID_BODY_DTYPE, _counted(b, RIGID_BODY_DTYPE.itemsize, "asset rigid body", 0))
+            assets.append(AssetData(aid, rbs, b.array(MARKER_DTYPE, _counted(
+                b, MARKER_DTYPE.itemsize, "asset marker", 0))))
     kw["assets"] = assets
     if version >= (2, 3):
-        n = b.count(20, "labeled marker")
-        b.skip_size(version)
-        kw["labeled"] = _decode_labeled(b, n, version)
-    kw["force_plates"] = _decode_analog(b, "force plate", version) if version >= (2, 9) else []
-    kw["devices"] = _decode_analog(b, "device", version) if version >= (2, 11) else []
-    if version < (3, 0):
-        kw["latency"] = _F.unpack_from(b.data, b.need(4))[0]
-    kw["timecode"], kw["timecode_sub"] = b.unpack(_TC)
-    if version >= (2, 7):
-        kw["timestamp"] = _D.unpack_from(b.data, b.need(8))[0]
-    elif version >= (2, 6):
-        kw["timestamp"] = _F.unpack_from(b.data, b.need(4))[0]
-    if version >= (3, 0):
-        kw["stamp_camera_mid_exposure"], kw["stamp_data_received"], kw["stamp_transmit"] = b.unpack(_STAMPS)
+        kw["labeled"] = _decode_labeled(b, _counted(b, 20, "labeled marker", skip), version)
+    kw["force_plates"] = _decode_analog(b, "force plate", skip) if version >= (2, 9) else []
+    kw["devices"] = _decode_analog(b, "device", skip) if version >= (2, 11) else []
     if version >= (4, 1):
-        kw["precision_secs"], kw["precision_frac"] = b.unpack(_TC)
-    if version >= (2, 6):
-        kw["params"] = _h.unpack_from(b.data, b.need(2))[0]
+        (kw["timecode"], kw["timecode_sub"], kw["timestamp"], kw["stamp_camera_mid_exposure"],
+         kw["stamp_data_received"], kw["stamp_transmit"], kw["precision_secs"], kw["precision_frac"],
+         kw["params"]) = b.unpack(_SUFFIX41)
+    elif version >= (3, 0):
+        (kw["timecode"], kw["timecode_sub"], kw["timestamp"], kw["stamp_camera_mid_exposure"],
+         kw["stamp_data_received"], kw["stamp_transmit"], kw["params"]) = b.unpack(_SUFFIX3)
+    else:
+        kw["latency"] = _F.unpack_from(b.data, b.need(4))[0]
+        kw["timecode"], kw["timecode_sub"] = b.unpack(_TC)
+        if version >= (2, 7):
+            kw["timestamp"] = _D.unpack_from(b.data, b.need(8))[0]
+        elif version >= (2, 6):
+            kw["timestamp"] = _F.unpack_from(b.data, b.need(4))[0]
+        if version >= (2, 6):
+            kw["params"] = _h.unpack_from(b.data, b.need(2))[0]
     left = b.end - b.off
     if left >= 4:
         b.need(4)                        # end-of-data tag

@@ -28,7 +28,7 @@ from drivers.clock import ClockMap
 
 from . import protocol as P
 from .client import NatNetClient, ReceivedFrame
-from .labels import LinearJoints, MarkerTable, marker_table, skeleton_bones
+from .labels import LinearJoints, MarkerTable, load_linear_joints, marker_table, skeleton_bones
 
 PENDING_MAX = 480                      # frames kept while MODELDEF is awaited (4 s at 120 Hz)
 
@@ -121,6 +121,8 @@ class NatNetDriver(Driver):
         self.client = NatNetClient(server, command_port=command_port, data_port=data_port, local=local,
                                    multicast=multicast, multicast_group=multicast_group, bitstream=bitstream)
         self.markerset, self.performer_id, self.source = markerset, performer_id, source
+        if source != "skeleton":
+            load_linear_joints()           # now, not when MODELDEF arrives with frames queued
         self._mapper: _Mapper | None = None
         self._model: P.ModelDef | None = None
         self._clock: ClockMap | None = None

@@ -10,6 +10,8 @@ prefixed ``Set:Marker`` only where a name occurs in more than one set.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from . import protocol as P
@@ -76,17 +78,19 @@ class LinearJoints:
 
     The same result as :meth:`MarkerTable.points` followed by a marker set without non-linear
     (virtual) columns — ``weights`` (J, M) over the table's labels; a joint is valid when every
-    marker it weighs is present, not occluded and finite — in about a dozen numpy calls: the
-    frame's id layout (which repeats from frame to frame) is compiled once into weights over the
-    frame's own record order.  This is the driver's hot path, run right after each datagram
-    wakes the process, when every extra call costs several times what it costs warm.
+    marker it weighs is present, not occluded and finite — in one compiled call
+    (:func:`.kernels.linear_joints`): the frame's id layout (which repeats from frame to frame)
+    is compiled once into weights over the frame's own record order.  This is the driver's hot
+    path, run right after each datagram wakes the process, when every extra call costs several
+    times what it costs warm.
     """
 
     def __init__(self, table: MarkerTable, weights: np.ndarray) -> None:
+        self._kernel = load_linear_joints()
         self.table = table
         self.weights = np.asarray(weights, dtype=np.float64)
         self._ids: bytes | None = None            # the id layout compiled (raw bytes)
-        self._layout: tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._layout: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _compile(self, ids: np.ndarray, raw: bytes) -> None:
         self._ids = raw
@@ -94,12 +98,10 @@ class LinearJoints:
         if len(np.unique(cols)) != len(cols):
             self._layout = None                    # a label streamed twice: the general path decides
             return
-        w = self.weights[:, cols]
         absent = np.ones(self.weights.shape[1], bool)
         absent[cols] = False
         missing = (self.weights[:, absent] != 0).any(axis=1)
-        keep = None if mask.all() else np.flatnonzero(mask)
-        self._layout = (keep, w, (w != 0).astype(np.float64), missing)
+        self._layout = (np.flatnonzero(mask), np.ascontiguousarray(self.weights[:, cols]), missing)
 
     def apply(self, labeled: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(J, 3) float64 joint positions (NaN where invalid) and (J,) valid; None when the
@@ -110,14 +112,20 @@ class LinearJoints:
             self._compile(ids, raw)
         if self._layout is None:
             return None
-        keep, w, nonzero, missing = self._layout
-        pos, params = labeled["pos"], labeled["params"]
-        if keep is not None:
-            pos, params = pos[keep], params[keep]
-        ok = ((params & P.MARKER_OCCLUDED) == 0) & np.isfinite(pos).all(axis=1)
-        joints = w @ np.where(ok[:, None], pos, 0.0)
-        valid = (nonzero @ ~ok == 0) & ~missing
-        return np.where(valid[:, None], joints, np.nan), valid
+        rows, w, missing = self._layout
+        n = len(w)
+        pos, valid = np.empty((n, 3)), np.empty(n, bool)
+        self._kernel(labeled["pos"], labeled["params"], rows, w, missing, P.MARKER_OCCLUDED, pos, valid)
+        return pos, valid
+
+
+def load_linear_joints() -> Callable[..., None]:
+    """:func:`.kernels.linear_joints`, loaded and warmed up (about 0.5 s the first time in a
+    process: numba's import and cache; a compile on a machine's first run)."""
+    from . import kernels
+
+    kernels.warm_up()
+    return kernels.linear_joints
 
 
 def marker_table(model: P.ModelDef) -> MarkerTable:
