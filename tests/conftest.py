@@ -54,14 +54,18 @@ def _isolated_user_data(tmp_path_factory, monkeypatch):
 
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels():
-    """Compile (or load) the engine's kernels once before any test, so the engine processes the
-    tests start load them from numba's on-disk cache instead of each compiling them on its own."""
+    """Compile (or load) the engine's and the NatNet driver's kernels once before any test, so
+    the engine and driver processes the tests start load them from numba's on-disk cache
+    instead of each compiling them on its own."""
     from coach_live.engine.expert import Expert
     from coach_live.engine.warmup import warm_up
     from coach_live.io import load_motion
     from coach_live.paths import bundled_data_dir
 
     warm_up(Expert.build(load_motion(bundled_data_dir() / "cmu_02_05.c3d"), "warm-up"))
+    from drivers.natnet.labels import load_linear_joints
+
+    load_linear_joints()            # the NatNet driver's (its driver processes load it at start)
 
 
 @pytest.fixture(scope="module")

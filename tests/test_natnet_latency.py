@@ -192,3 +192,23 @@ def test_a_signalling_nan_is_an_invalid_marker_without_a_warning(stream):
     np.testing.assert_array_equal(valid, want_valid)
     assert not valid.all()                                     # a joint made of it is lost too
     np.testing.assert_allclose(pos[valid], want_pos[valid], rtol=0, atol=1e-12)
+
+
+def test_only_a_driver_that_may_map_markers_loads_numba_and_it_does_so_when_created():
+    """The compiled joint mapping is loaded when the driver is created (not when MODELDEF
+    arrives with frames queued behind it); a skeleton-only driver never loads numba."""
+    code = """if True:
+        import sys
+        from drivers.natnet.driver import NatNetDriver
+        before = any(m.startswith("numba") for m in sys.modules)
+        d = NatNetDriver("127.0.0.1", command_port=9, source=sys.argv[1])
+        print(before, any(m.startswith("numba") for m in sys.modules))
+        d.close()
+    """
+    got = {}
+    for source in ("skeleton", "markers"):
+        out = subprocess.run([sys.executable, "-c", code, source], cwd=REPO, capture_output=True, text=True,
+                             timeout=120)
+        assert out.returncode == 0, out.stderr
+        got[source] = out.stdout.split()
+    assert got == {"skeleton": ["False", "False"], "markers": ["False", "True"]}
