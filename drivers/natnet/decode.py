@@ -19,7 +19,9 @@ from .messages import *  # noqa: F403 - the message vocabulary
 from .messages import (_D, _F, _F3, _F4, _H, _I, _II, _INFO3, _MARKER_23, _MARKER_26, _Q, _QQ,
                        _RB_LEGACY_HEAD, _SUFFIX3, _SUFFIX41, _TC, _VEC3, _VER, _h)
 
+
 def _empty(dtype: np.dtype | str, shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only empty array (shared by every frame that has nothing in that block)."""
     a = np.zeros(shape, dtype)
     a.flags.writeable = False
     return a

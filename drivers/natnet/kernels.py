@@ -38,19 +38,18 @@ def linear_joints(pos: np.ndarray, params: np.ndarray, rows: np.ndarray, weights
     for j in range(n_joints):
         good = not missing[j]
         x = y = z = 0.0
-        k = 0
-        while good and k < n_rows:
+        for k in range(n_rows if good else 0):
             c = weights[j, k]
-            if c != 0.0:
-                r = rows[k]
-                px, py, pz = np.float64(pos[r, 0]), np.float64(pos[r, 1]), np.float64(pos[r, 2])
-                if (params[r] & occluded) != 0 or not (np.isfinite(px) and np.isfinite(py)
-                                                       and np.isfinite(pz)):
-                    good = False
-                x += c * px
-                y += c * py
-                z += c * pz
-            k += 1
+            if c == 0.0:
+                continue
+            r = rows[k]
+            px, py, pz = np.float64(pos[r, 0]), np.float64(pos[r, 1]), np.float64(pos[r, 2])
+            if (params[r] & occluded) != 0 or not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+                good = False
+                break
+            x += c * px
+            y += c * py
+            z += c * pz
         valid[j] = good
         if good:
             out[j, 0], out[j, 1], out[j, 2] = x, y, z
