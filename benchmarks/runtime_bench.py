@@ -24,6 +24,13 @@ restarted so the next run starts clean); ``engine_cpu_us_per_frame`` = CPU time 
 engine process (all threads, from ``/proc``) per frame it took in, which on a busy machine is a
 steadier before/after measure than the latency percentiles.
 
+``floor_cpu_us_per_frame``: the same per-frame CPU of the same engine process class, loop and
+sockets (``EngineProcess.run``: the poll, the receive, the publish, the ZeroMQ I/O thread, status
+once a second) whose ``handle`` only reads each frame's header and publishes a message of a
+feedback message's size: what the messaging costs before any decode, comparison or encode, with
+its own driver process at the same rate and performers, measured before the engine in the same
+run.  ``engine_cpu_us_per_frame`` minus it is the engine's own work.
+
 Usage: ``python benchmarks/runtime_bench.py [--json PATH] [--quick] [--seconds S] [--lag N]
 [--transport T] [--rate R] [--performers P]`` (``--quick``: about 10 s in all).
 Numbers depend on the machine; report them with its description.
@@ -69,6 +76,27 @@ eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, m
                     expert_dirs=[sys.argv[6]])
 eng.run(stop_on_signals())
 """
+
+_FLOOR = """
+import sys, warnings
+warnings.simplefilter("ignore")
+from coach_live import wire
+from coach_live.runtime import stop_on_signals
+from coach_live.runtime.engine_proc import EngineProcess
+frames, feedback, control, expert = sys.argv[1:5]
+eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False)
+body, replies = bytes(FEEDBACK_BYTES), {}
+def echo(data):
+    topic, kind, _seq, _flags = wire.peek(data)
+    if kind == "frame":
+        reply = replies.get(topic)
+        if reply is None:
+            reply = replies[topic] = ("feedback/" + topic.partition("/")[2]).encode() + bytes(1) + body
+        eng.pub.send_raw(reply)
+eng.handle = echo
+eng.run(stop_on_signals())
+"""
+FEEDBACK_BYTES = 3800  #: about a 21-joint feedback message (``handle_bench.py``: 3.8 kB)
 
 
 def resampled(motion: Motion, rate: float, seconds: float) -> Motion:
@@ -193,6 +221,47 @@ def cpu_seconds(pid: int) -> float:
     return t.user + t.system
 
 
+def floor(transport: str, tmp: Path, env: dict, expert: Path, motion: Motion, configs: list[tuple[int, int]],
+          seconds: float) -> dict[tuple[int, int], float]:
+    """``floor_cpu_us_per_frame`` per (rate, performers) (see the module docstring): an
+    echoing engine process and a driver process of their own, on fresh endpoints."""
+    from coach_live.runtime.bus import Subscriber
+
+    eps = _endpoints(transport, tmp, "floor-")
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOR.replace("FEEDBACK_BYTES", str(FEEDBACK_BYTES)),
+                             eps["frames"], eps["feedback"], eps["control"], str(expert)], env=env)
+    sub = Subscriber(eps["feedback"], ("feedback/",), hwm=1_000_000)
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    driver = ctx.Process(target=_driver, args=(eps["frames"], tasks, results))
+    out = {}
+    try:
+        _control(eps["control"], {"cmd": "stats"})
+        driver.start()
+        for rate, performers in configs:
+            learner = resampled(motion, rate, min(motion.duration, 12.0))
+            cpu0 = cpu_seconds(proc.pid)
+            tasks.put((rate, performers, seconds, learner.positions, learner.joints))
+            sent = results.get(timeout=seconds + 120)
+            received = 0
+            while received < sent and sub.recv_raw(2.0) is not None:   # (a lost reply: 2 s, then on)
+                received += 1
+            out[(rate, performers)] = round((cpu_seconds(proc.pid) - cpu0) * 1e6 / max(received, 1), 1)
+    finally:
+        tasks.put(None)
+        driver.join(30)
+        sub.close()
+        proc.terminate()
+        proc.wait(10)
+    return out
+
+
+def _endpoints(transport: str, tmp: Path, prefix: str = "") -> dict[str, str]:
+    if transport == "ipc":
+        return {k: f"ipc://{tmp}/{prefix}{k}" for k in ("frames", "feedback", "control")}
+    return {k: f"tcp://127.0.0.1:{port}" for k, port in zip(("frames", "feedback", "control"), free_ports(3))}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", metavar="PATH", help="write the rows as JSON")
@@ -219,13 +288,11 @@ def main(argv: list[str] | None = None) -> int:
     for rate in RATES:
         experts[rate] = Expert.build(resampled(motion, rate, 4.0), f"cmu{rate}").save(tmp / f"cmu{rate}.npz")
     rows = []
+    configs = [(rate, performers) for rate in args.rate or RATES for performers in args.performers or PERFORMERS]
     for transport in args.transport or TRANSPORTS:
-        if transport == "ipc":
-            eps = {k: f"ipc://{tmp}/{k}" for k in ("frames", "feedback", "control")}
-        else:
-            eps = {k: f"tcp://127.0.0.1:{port}" for k, port in zip(("frames", "feedback", "control"),
-                                                                    free_ports(3))}
         env = {**os.environ, "PYTHONPATH": str(REPO)}
+        floors = floor(transport, tmp, env, experts[RATES[0]], motion, configs, 0.5 if args.quick else 5.0)
+        eps = _endpoints(transport, tmp)
         def start_engine() -> subprocess.Popen:
             proc = subprocess.Popen([sys.executable, "-c", _ENGINE, eps["frames"], eps["feedback"],
                                      eps["control"], str(experts[RATES[0]]), str(args.lag), str(tmp)],
@@ -241,28 +308,29 @@ def main(argv: list[str] | None = None) -> int:
         driver_proc.start()
         try:
             time.sleep(0.3)
-            for rate in args.rate or RATES:
-                for performers in args.performers or PERFORMERS:
-                    if args.quick:
-                        seconds, warmup, drain = 0.5, 0.2, 0.5
-                    else:
-                        seconds, warmup, drain = (60.0 if (rate, performers) == (1000, 1) else 5.0), 1.0, 30.0
-                    seconds = args.seconds or seconds
-                    row = run_one(eps, sub, driver, motion, experts[rate], rate, performers, seconds, warmup,
-                                  drain, args.lag, engine.pid)
-                    row["transport"] = transport
-                    rows.append(row)
-                    print(f"{transport:4} {rate:5d} Hz x{performers}: p50 {row['p50_ms']} ms  p99 "
-                          f"{row['p99_ms']} ms  sent {row['sent']}  received {row['received']}  "
-                          f"dropped {row['dropped']}  engine {row['engine_cpu_us_per_frame']} us CPU/frame"
-                          + ("  (engine fell behind)" if row["unfinished"] else ""),
-                          flush=True)
-                    if row["unfinished"]:  # a backlog would spoil the next run: start afresh
-                        engine.terminate()
-                        engine.wait(10)
-                        engine = start_engine()
-                        while sub.recv(0.2) is not None:
-                            pass
+            for rate, performers in configs:
+                if args.quick:
+                    seconds, warmup, drain = 0.5, 0.2, 0.5
+                else:
+                    seconds, warmup, drain = (60.0 if (rate, performers) == (1000, 1) else 5.0), 1.0, 30.0
+                seconds = args.seconds or seconds
+                row = run_one(eps, sub, driver, motion, experts[rate], rate, performers, seconds, warmup,
+                              drain, args.lag, engine.pid)
+                row["transport"] = transport
+                row["floor_cpu_us_per_frame"] = floors[(rate, performers)]
+                rows.append(row)
+                print(f"{transport:4} {rate:5d} Hz x{performers}: p50 {row['p50_ms']} ms  p99 "
+                      f"{row['p99_ms']} ms  sent {row['sent']}  received {row['received']}  "
+                      f"dropped {row['dropped']}  engine {row['engine_cpu_us_per_frame']} us CPU/frame "
+                      f"(floor {row['floor_cpu_us_per_frame']}: the loop and sockets alone)"
+                      + ("  (engine fell behind)" if row["unfinished"] else ""),
+                      flush=True)
+                if row["unfinished"]:  # a backlog would spoil the next run: start afresh
+                    engine.terminate()
+                    engine.wait(10)
+                    engine = start_engine()
+                    while sub.recv(0.2) is not None:
+                        pass
         finally:
             driver[0].put(None)
             driver_proc.join(30)
