@@ -46,7 +46,9 @@ def test_broker_joins_many_publishers_and_subscribers(tmp_path):
             s.close()
         halt.set()
         t.join(10)
-    assert broker.forwarded >= 60
+    # the proxy's own counts: every message the publishers sent (probes included), and the
+    # subscriptions passed upstream ("frame/" once, "frame/p2\0" once, at least)
+    assert broker.forwarded >= 60 and broker.subscriptions >= 2
 
 
 def test_engine_behind_a_broker(tmp_path):
