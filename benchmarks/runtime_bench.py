@@ -83,9 +83,9 @@ warnings.simplefilter("ignore")
 from coach_live import wire
 from coach_live.runtime import stop_on_signals
 from coach_live.runtime.engine_proc import EngineProcess
-frames, feedback, control, expert = sys.argv[1:5]
+frames, feedback, control, expert, size = sys.argv[1:6]
 eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False)
-body, replies = bytes(FEEDBACK_BYTES), {}
+body, replies = bytes(int(size)), {}
 def echo(data):
     topic, kind, _seq, _flags = wire.peek(data)
     if kind == "frame":
@@ -228,8 +228,8 @@ def floor(transport: str, tmp: Path, env: dict, expert: Path, motion: Motion, co
     from coach_live.runtime.bus import Subscriber
 
     eps = _endpoints(transport, tmp, "floor-")
-    proc = subprocess.Popen([sys.executable, "-c", _FLOOR.replace("FEEDBACK_BYTES", str(FEEDBACK_BYTES)),
-                             eps["frames"], eps["feedback"], eps["control"], str(expert)], env=env)
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOR, eps["frames"], eps["feedback"], eps["control"],
+                             str(expert), str(FEEDBACK_BYTES)], env=env)
     sub = Subscriber(eps["feedback"], ("feedback/",), hwm=1_000_000)
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()

@@ -21,7 +21,6 @@ import threading
 import zmq
 
 from ..errors import CoachLiveError
-
 from .bus import BROKER_BACKEND, BROKER_FRONTEND, open_socket
 from .security import CurveKeys
 
