@@ -11,7 +11,8 @@ module refuses to load on a big-endian host rather than write the other byte ord
 For :mod:`coach_live.wire` only, which checks and converts the arrays first; the kernels check
 the shapes again (numba does not check bounds), so a wrong call is a ValueError, never a write
 out of bounds.  Kept apart from the codec so that processes that only decode (drivers, viewer
-sources, taps) never import numba: :func:`coach_live.wire.encode_feedback` imports it on first use.
+sources, taps) never import numba for it: :func:`coach_live.wire.encode_feedback` imports it on
+first use.
 """
 
 from __future__ import annotations

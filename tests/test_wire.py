@@ -378,7 +378,8 @@ def test_a_1_0_feedback_without_a_cue_still_decodes_with_an_empty_cue():
 def test_decoding_processes_never_import_numba():
     """Drivers, taps and viewer sources import the codec to encode frames and decode anything;
     only a feedback encoder (the engine) needs the compiled writers (``coach_live.wire_kernels``),
-    imported on its first use, so the others start without loading numba."""
+    imported on its first use, so the codec makes no other process load numba (the NatNet driver
+    loads it for its own joint mapping, ``drivers/natnet/kernels.py``)."""
     import subprocess
     import sys
 
