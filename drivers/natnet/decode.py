@@ -58,12 +58,24 @@ class _Buf:
     def i32(self) -> int:
         return _I.unpack_from(self.data, self.need(4))[0]
 
-    def count(self, record_size: int, what: str) -> int:
+    def count(self, record_size: int, what: str, skip: int = 0) -> int:
+        """A block's record count, checked against the bytes left, then ``skip`` bytes (the
+        4.1+ size field of a frame's blocks): one call per block of a frame."""
         n = _I.unpack_from(self.data, self.need(4))[0]
-        if n < 0 or n * record_size > self.end - self.off:
-            raise DecodeError(f"NatNet {what} count {n} does not fit the {self.end - self.off} "
-                              "bytes left in the packet")
+        left = self.end - self.off
+        if n < 0 or n * record_size > left:
+            raise DecodeError(f"NatNet {what} count {n} does not fit the {left} bytes left in the packet")
+        if skip:
+            self.need(skip)
         return n
+
+    def points(self, n: int) -> np.ndarray:
+        """``n`` packed float32 xyz triples, after a :meth:`count` of 12-byte records bounded them."""
+        if not n:
+            return _NO_POINTS
+        off = self.off
+        self.off = off + 12 * n
+        return np.frombuffer(self.data, dtype=_VEC3, count=3 * n, offset=off).reshape(n, 3)
 
     def array(self, dtype: np.dtype, n: int) -> np.ndarray:
         off = self.need(dtype.itemsize * n)
@@ -94,7 +106,7 @@ def _decode_rigid_bodies(b: _Buf, n: int, version: Version
         head = b.array(_RB_LEGACY_HEAD, 1)[0]
         out["id"][k], out["pos"][k], out["rot"][k] = head["id"], head["pos"], head["rot"]
         nm = b.count(12, "rigid-body marker")
-        pos = b.array(_VEC3, 3 * nm).reshape(nm, 3)
+        pos = b.points(nm)
         ids = sizes = None
         if version >= (2, 0):
             ids = b.array(np.dtype("<i4"), nm)
@@ -120,37 +132,11 @@ def _decode_analog(b: _Buf, what: str, skip: int) -> list[AnalogData]:
     """Force plates or devices: decoded in full so that the frame can be re-encoded."""
     f4 = np.dtype("<f4")
     out = []
-    for _ in range(_counted(b, 8, what, skip)):
+    for _ in range(b.count(8, what, skip)):
         ident = b.i32()
         nch = b.count(4, f"{what} channel")
         out.append(AnalogData(ident, [b.array(f4, b.count(4, f"{what} sample")) for _ in range(nch)]))
     return out
-
-
-def _counted(b: _Buf, record_size: int, what: str, skip: int) -> int:
-    """A block's record count, checked against the bytes left, then ``skip`` size bytes (4.1+)."""
-    data, off = b.data, b.off
-    if off + 4 > b.end:
-        b.need(4)                       # raises: truncated
-    n = _I.unpack_from(data, off)[0]
-    off += 4
-    if n < 0 or n * record_size > b.end - off:
-        raise DecodeError(f"NatNet {what} count {n} does not fit the {b.end - off} "
-                          "bytes left in the packet")
-    if off + skip > b.end:
-        b.off = off
-        b.need(skip)                    # raises: truncated
-    b.off = off + skip
-    return n
-
-
-def _points(b: _Buf, n: int) -> np.ndarray:
-    """``n`` packed float32 xyz triples (the count was checked against the bytes left)."""
-    if not n:
-        return _NO_POINTS
-    off = b.off
-    b.off = off + 12 * n
-    return np.frombuffer(b.data, dtype=_VEC3, count=3 * n, offset=off).reshape(n, 3)
 
 
 def decode_frame(b: _Buf, version: Version) -> FrameOfData:
@@ -165,30 +151,30 @@ def decode_frame(b: _Buf, version: Version) -> FrameOfData:
     skip = 4 if version >= (4, 1) else 0
     kw: dict = {"frame_number": b.i32()}
     marker_sets = []
-    for _ in range(_counted(b, 5, "marker set", skip)):
+    for _ in range(b.count(5, "marker set", skip)):
         name = b.cstr()
-        marker_sets.append((name, _points(b, _counted(b, 12, "marker-set marker", 0))))
+        marker_sets.append((name, b.points(b.count(12, "marker-set marker"))))
     kw["marker_sets"] = marker_sets
-    kw["unlabeled"] = _points(b, _counted(b, 12, "unlabeled marker", skip))
+    kw["unlabeled"] = b.points(b.count(12, "unlabeled marker", skip))
     kw["rigid_bodies"], kw["rigid_body_markers"] = _decode_rigid_bodies(
-        b, _counted(b, 32, "rigid body", skip), version)
+        b, b.count(32, "rigid body", skip), version)
     skeletons = []
     if version >= (2, 1):
-        for _ in range(_counted(b, 8, "skeleton", skip)):
+        for _ in range(b.count(8, "skeleton", skip)):
             sid = b.i32()
-            rbs, rbm = _decode_rigid_bodies(b, _counted(b, 32, "skeleton rigid body", 0), version)
+            rbs, rbm = _decode_rigid_bodies(b, b.count(32, "skeleton rigid body"), version)
             skeletons.append(SkeletonData(sid, rbs, rbm))
     kw["skeletons"] = skeletons
     assets = []
     if version >= (4, 1):
-        for _ in range(_counted(b, 12, "asset", skip)):
+        for _ in range(b.count(12, "asset", skip)):
             aid = b.i32()
-            rbs = b.array(RIGID_BODY_DTYPE, _counted(b, RIGID_BODY_DTYPE.itemsize, "asset rigid body", 0))
-            assets.append(AssetData(aid, rbs, b.array(MARKER_DTYPE, _counted(
-                b, MARKER_DTYPE.itemsize, "asset marker", 0))))
+            rbs = b.array(RIGID_BODY_DTYPE, b.count(RIGID_BODY_DTYPE.itemsize, "asset rigid body"))
+            markers = b.array(MARKER_DTYPE, b.count(MARKER_DTYPE.itemsize, "asset marker"))
+            assets.append(AssetData(aid, rbs, markers))
     kw["assets"] = assets
     if version >= (2, 3):
-        kw["labeled"] = _decode_labeled(b, _counted(b, 20, "labeled marker", skip), version)
+        kw["labeled"] = _decode_labeled(b, b.count(20, "labeled marker", skip), version)
     kw["force_plates"] = _decode_analog(b, "force plate", skip) if version >= (2, 9) else []
     kw["devices"] = _decode_analog(b, "device", skip) if version >= (2, 11) else []
     if version >= (4, 1):
