@@ -471,13 +471,10 @@ class Normalizer(Stage):
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
                      out, ok, frame.source, est)
 
-    def _emit_complete(self, frame: Frame) -> Frame | None:
-        """:meth:`_emit` of a calibrated stream's usual frame in one compiled call (see
-        :meth:`compiled_args`); None for any other frame, which takes the full path (the same
-        numbers)."""
-        args = self.compiled_args(frame)
-        if args is None:
-            return None
+    def _emit_complete(self, frame: Frame, args: tuple) -> Frame | None:
+        """:meth:`_emit` of a calibrated stream's usual frame in one compiled call (``args`` from
+        :meth:`compiled_args`); None when :func:`normalize_one` refuses it, and it takes the full
+        path (the same numbers)."""
         out = np.empty(self._pose_shape)
         done, size = normalize_one(*args, out)
         if not done:
@@ -491,7 +488,7 @@ class Normalizer(Stage):
         """:func:`normalize_one`'s arguments but its output, ``(positions, valid, *constants)``,
         for a frame of a calibrated stream with the joints in the reference's order and the
         pose's shape, every joint valid (and a placement that :attr:`_Kernel.compiled` covers);
-        None for any other frame, which takes the full path (:meth:`full_path`): a stream with
+        None for any other frame, which takes the full path (:meth:`normalised`): a stream with
         a joint always occluded does not try the compiled call in vain every frame.
         ``normalize_one`` may still refuse the frame (a joint not finite, a zero bone): the full
         path then gives the same numbers.  Public for a caller that runs ``normalize_one``
@@ -535,15 +532,16 @@ class Normalizer(Stage):
         return out
 
     def update(self, frame: Frame) -> list[Frame]:
-        if self.calibration is not None:
-            out = self._emit_complete(frame)
+        return self.normalised(frame, self.compiled_args(frame))
+
+    def normalised(self, frame: Frame, args: tuple | None) -> list[Frame]:
+        """:meth:`update` for a caller that already has the frame's :meth:`compiled_args`
+        (``args``, None when refused): the compiled call when they cover the frame, else the
+        calibration window, or the frame gathered and normalised in full."""
+        if args is not None:
+            out = self._emit_complete(frame, args)
             if out is not None:
                 return [out]
-        return self.full_path(frame)
-
-    def full_path(self, frame: Frame) -> list[Frame]:
-        """:meth:`update` for a frame :meth:`compiled_args` refused (the compiled path is not
-        tried again): the calibration window, or the frame gathered and normalised in full."""
         self.sizes = []
         pos, valid = self._gather(frame)
         if self.calibration is not None:

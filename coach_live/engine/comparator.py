@@ -171,15 +171,13 @@ class Comparator:
         self._performer = frame.performer_id
         out, self._flushed = self._flushed, []
         norm = self.normalizer
-        norm_args = norm.compiled_args(frame)
-        if norm_args is None:   # not calibrated, or a frame the compiled path does not cover: not tried twice
-            normalised = norm.full_path(frame)
-        else:
+        norm_args = norm.compiled_args(frame)   # None: not calibrated, or not covered (not tried twice)
+        if norm_args is not None:
             items = self._compiled_input(frame, norm_args)
             if items is not None:
                 return out + self._resampled(items)
-            normalised = norm.update(frame)     # the stages one by one, as they would have run
-        for nf, size in zip(normalised, norm.sizes):
+        # the stages one by one, as they would have run
+        for nf, size in zip(norm.normalised(frame, norm_args), norm.sizes):
             out += self._resampled(self.spline.update(self._spline_item(nf, size)))
         return out
 
