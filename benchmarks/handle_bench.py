@@ -118,20 +118,15 @@ def _pass(eng: engine_proc.EngineProcess, msgs: list[bytes], period_s: float = 0
     tick's frames (one per performer, as sent) after a sleep of that long (not counted);
     RuntimeError unless each gave its feedback."""
     before = eng.stats()
-    if period_s:
-        performers = len({wire.split(m)[0] for m in msgs})
-        spent = 0
-        for i in range(0, len(msgs), performers):
+    tick = len({wire.split(m)[0] for m in msgs}) if period_s else len(msgs)   # frames between sleeps
+    spent = 0
+    for i in range(0, len(msgs), tick):
+        if period_s:
             time.sleep(period_s)
-            t0 = time.thread_time_ns()
-            for m in msgs[i:i + performers]:
-                eng.handle(m)
-            spent += time.thread_time_ns() - t0
-    else:
         t0 = time.thread_time_ns()
-        for m in msgs:
+        for m in msgs[i:i + tick]:
             eng.handle(m)
-        spent = time.thread_time_ns() - t0
+        spent += time.thread_time_ns() - t0
     after = eng.stats()
     if after["errors"] > before["errors"] or after["feedback"] - before["feedback"] != len(msgs):
         raise RuntimeError(f"the engine did not compare the frames: {after['errors'] - before['errors']} errors "
