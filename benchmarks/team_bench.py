@@ -30,7 +30,9 @@ the engines and the broker, the server side of a team session, per second of the
 other machines).
 
 Usage: ``python benchmarks/team_bench.py [--athletes N] [--rate HZ] [--engines K] [--seconds S]
-[--lag L] [--curve] [--quick] [--json PATH]`` (``--quick``: 4 athletes, 2 engines, 2 s).
+[--lag L] [--curve] [--transport tcp|ipc] [--quick] [--json PATH]`` (``--quick``: 4 athletes, 2
+engines, 2 s; ``--transport ipc``: Unix domain sockets, as a team session with every process on one
+host would be configured, instead of tcp on 127.0.0.1).
 Numbers depend on the machine; report them with its description and with what else ran.
 """
 
@@ -164,11 +166,11 @@ def _ask(endpoint: str, keys, request: dict, timeout_s: float = 60.0) -> dict:
     return reply
 
 
-def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: float, lag: int, curve: bool) -> dict:
+def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: float, lag: int, curve: bool,
+        transport: str = "tcp") -> dict:
     import warnings
 
     warnings.simplefilter("ignore")
-    import zmq
 
     from coach_live.engine.expert import Expert
     from coach_live.io import load_motion
@@ -188,9 +190,13 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
         learner = resampled(motion, rate, min(EXPERT_S, motion.duration / 2) + 0.7 * turn, seconds + warmup)
         streams[pid] = (learner.positions, learner.valid, learner.joints)
         names[pid] = path.stem
-    ports = free_ports(2 + n_engines)
-    eps = {"front": f"tcp://127.0.0.1:{ports[0]}", "back": f"tcp://127.0.0.1:{ports[1]}",
-           "controls": [f"tcp://127.0.0.1:{p}" for p in ports[2:]]}
+    if transport == "ipc":   # every process on this host: Unix domain sockets, no TCP stack
+        eps = {"front": f"ipc://{tmp}/frontend", "back": f"ipc://{tmp}/backend",
+               "controls": [f"ipc://{tmp}/control-e{e + 1}" for e in range(n_engines)]}
+    else:
+        ports = free_ports(2 + n_engines)
+        eps = {"front": f"tcp://127.0.0.1:{ports[0]}", "back": f"tcp://127.0.0.1:{ports[1]}",
+               "controls": [f"tcp://127.0.0.1:{p}" for p in ports[2:]]}
     if curve:
         generate_keys(tmp / "keys")
     keys = load_keys(tmp / "keys", "client") if curve else None
@@ -209,16 +215,13 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
     driver = ctx.Process(target=_driver, args=(eps["front"], str(tmp / "keys") if curve else None, tasks, results))
+    owner = {sub.socket: pid for pid, sub in subs.items()}
+    arrivals = Arrivals(list(owner))
     try:
         controls = dict(zip(engines, eps["controls"]))
         for name, ep in controls.items():
             _ask(ep, keys, {"cmd": "stats"}, 120)   # up, experts loaded and warmed
-        poller = zmq.Poller()
-        owner = {}
-        for pid, sub in subs.items():
-            poller.register(sub.socket, zmq.POLLIN)
-            owner[sub.socket] = pid
-        _statuses_reached(subs, poller, owner, {f"engine-{k}" for k in engines})
+        _statuses_reached(subs, arrivals, owner, {f"engine-{k}" for k in engines})
         driver.start()
         tasks.put((rate, streams))
         ready = results.get(timeout=120)
@@ -237,7 +240,7 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
         deadline = time.monotonic() + seconds + warmup + 60
         counters = {pid: sub.counters for pid, sub in subs.items()}
         while open_ and time.monotonic() < deadline:
-            for sock, data in _arrivals(poller, 1000):
+            for sock, data in arrivals(1000):
                 now = time.monotonic_ns()
                 pid = owner[sock]
                 topic, kind, seq, _flags = wire.peek(data)
@@ -257,6 +260,7 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
     finally:
         if driver.is_alive() or driver.exitcode is None:
             driver.join(10)
+        arrivals.close()
         for sub in subs.values():
             sub.close()
         for p in procs.values():
@@ -273,7 +277,7 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
     arr = np.array(lat, dtype=np.float64) / 1e6
     engine_cpu = sum(v for k, v in cpu.items() if k.startswith("engine-"))
     return {"athletes": n_athletes, "rate_hz": rate, "engines": len(engines), "seconds": seconds,
-            "lag_frames": lag, "curve": curve, "recordings": sorted(set(names.values())),
+            "lag_frames": lag, "curve": curve, "transport": transport, "recordings": sorted(set(names.values())),
             "sent": int(sent), "received": int(received), "published": int(published),
             "lost": int((sent - frames) + dropped + (published - received) + feedback_gaps),
             "unfinished": sorted(open_),
@@ -285,19 +289,48 @@ def run(n_athletes: int, rate: int, n_engines: int, seconds: float, warmup: floa
             "cpu_cores_by_process": {k: round(v / wall, 3) for k, v in sorted(cpu.items())}}
 
 
-def _arrivals(poller, timeout_ms: int):
-    """(socket, message) for everything queued on the poller's ready sockets after one poll."""
-    import zmq
+class Arrivals:
+    """(socket, message) for everything queued on the sockets that signalled, after one wait.
 
-    for sock, _ev in poller.poll(timeout_ms):
-        while True:
-            try:
-                yield sock, sock.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                break
+    The subscribers stand for N viewers, each with one socket; a viewer waits on its own socket
+    only.  ``zmq.Poller`` over all N sockets asks each for its state at every wake-up (about
+    2.5 µs a socket on the 2-core VM, 50 µs for 20), so with 20 athletes the stand-in took 0.29
+    of the 2 cores the team session runs on.  Instead an epoll set (Linux) waits on each
+    socket's ``ZMQ_FD`` and only the sockets it names are read, each until ``zmq.Again``: that
+    is what re-arms a ZeroMQ socket's descriptor, so nothing queued is missed (0.21 cores).
+    """
+
+    def __init__(self, sockets: list) -> None:
+        import select
+
+        import zmq
+
+        self._again = zmq.Again
+        self._noblock = zmq.NOBLOCK
+        self._epoll = select.epoll()
+        self._by_fd = {}
+        for sock in sockets:
+            fd = sock.getsockopt(zmq.FD)
+            self._epoll.register(fd, select.EPOLLIN)
+            self._by_fd[fd] = sock
+        self._unread = list(sockets)   # anything queued before the descriptors were registered
+
+    def __call__(self, timeout_ms: int):
+        ready, self._unread = self._unread, []
+        if not ready:
+            ready = [self._by_fd[fd] for fd, _ev in self._epoll.poll(timeout_ms / 1000)]
+        for sock in ready:
+            while True:
+                try:
+                    yield sock, sock.recv(self._noblock)
+                except self._again:
+                    break
+
+    def close(self) -> None:
+        self._epoll.close()
 
 
-def _statuses_reached(subs: dict, poller, owner: dict, engines: set[str], timeout_s: float = 30.0) -> None:
+def _statuses_reached(subs: dict, arrivals: Arrivals, owner: dict, engines: set[str], timeout_s: float = 30.0) -> None:
     """Wait until every subscriber has had a status from every engine: then its feedback
     subscription (sent before ``status/``) has reached them all through the broker."""
     seen = {pid: set() for pid in subs}
@@ -306,7 +339,7 @@ def _statuses_reached(subs: dict, poller, owner: dict, engines: set[str], timeou
         if time.monotonic() > deadline:
             raise RuntimeError(f"subscribers without every engine's status: "
                                f"{sorted(p for p, s in seen.items() if s != engines)}")
-        for sock, data in _arrivals(poller, 200):
+        for sock, data in arrivals(200):
             topic, kind, _seq, _flags = wire.peek(data)
             if kind == "status":
                 seen[owner[sock]].add(topic.partition("/")[2])
@@ -321,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=1.0, help="seconds left out of the percentiles")
     ap.add_argument("--lag", type=int, default=0, help="the comparator's fixed lag in frames (default 0)")
     ap.add_argument("--curve", action="store_true", help="CurveZMQ on every socket, as between hosts")
+    ap.add_argument("--transport", choices=("tcp", "ipc"), default="tcp",
+                    help="tcp on 127.0.0.1 (as between hosts), or ipc (every process on one host)")
     ap.add_argument("--quick", action="store_true", help="4 athletes, 2 engines, 2 s")
     ap.add_argument("--json", metavar="PATH", help="write the result as JSON")
     args = ap.parse_args(argv)
@@ -328,9 +363,9 @@ def main(argv: list[str] | None = None) -> int:
         args.athletes, args.engines, args.seconds, args.warmup = 4, 2, 2.0, 0.5
     if min(args.athletes, args.rate, args.engines) < 1 or args.seconds <= 0:
         ap.error("--athletes, --rate, --engines and --seconds must be positive")
-    row = run(args.athletes, args.rate, args.engines, args.seconds, args.warmup, args.lag, args.curve)
+    row = run(args.athletes, args.rate, args.engines, args.seconds, args.warmup, args.lag, args.curve, args.transport)
     row.update(machine=platform.platform(), cpus=os.cpu_count(), python=platform.python_version())
-    print(f"{row['athletes']} athletes x {row['rate_hz']} Hz on {row['engines']} engine(s)"
+    print(f"{row['athletes']} athletes x {row['rate_hz']} Hz on {row['engines']} engine(s) over {row['transport']}"
           f"{' (CurveZMQ)' if row['curve'] else ''}: p50 {row['p50_ms']} ms  p99 {row['p99_ms']} ms  "
           f"max {row['max_ms']} ms  sent {row['sent']}  received {row['received']}  lost {row['lost']}  "
           f"engine {row['engine_cpu_us_per_frame']} us CPU/frame  {row['cpu_cores_used']} cores "
