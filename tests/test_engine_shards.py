@@ -2,7 +2,8 @@
 
 The config: which engine serves which performer, each engine's control endpoint, the broker
 they need, one-line errors for what cannot work.  Live: a broker and two ``coach-live engine
---engine NAME`` processes over TCP with CurveZMQ keys, four performers streaming real CMU
+--engine NAME`` processes over TCP with CurveZMQ keys (the broker's ZeroMQ I/O thread on
+``SCHED_BATCH``, the engines' not), four performers streaming real CMU
 learner windows through the broker: each engine receives exactly its performers' frames (``a1``
 never sees ``a10``'s, whose topic it prefixes), and each performer's feedback equals the offline
 comparison bit for bit.
@@ -10,6 +11,7 @@ comparison bit for bit.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -153,6 +155,10 @@ control = "{ctl_b}"
             assert proc.poll() is None, stop(proc)
         for pid in learners:                 # the engines' subscriptions reached the driver through the broker
             wait_for(lambda: driver.wait_subscribed(f"frame/{pid}\x00", 0.05), 30)
+        if hasattr(os, "SCHED_BATCH"):   # the broker's I/O thread defers to busy threads, the engines' do not
+            assert _io_thread_policies(broker.pid) == {os.SCHED_BATCH}
+            for proc in engines.values():
+                assert _io_thread_policies(proc.pid) == {os.SCHED_OTHER}
         seen: set[str] = set()
         wait_for(lambda: _statuses(viewer, seen) >= {"engine-a", "engine-b"}, 30)   # the viewer's reached both
         streams = {pid: list(cmu_learner(k).frames(pid)) for pid, k in learners.items()}
@@ -181,6 +187,15 @@ control = "{ctl_b}"
         viewer.close()
         for proc in (*engines.values(), broker):
             stop(proc)
+
+
+def _io_thread_policies(pid: int) -> set[int]:
+    """The scheduling policies of process ``pid``'s ZeroMQ I/O threads (named ``ZMQbg/IO/n``)."""
+    policies = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        if Path(f"/proc/{pid}/task/{tid}/comm").read_text().startswith("ZMQbg/IO"):
+            policies.add(os.sched_getscheduler(int(tid)))
+    return policies
 
 
 def _ask(endpoint: str, keys, request: dict, timeout_s: float = 20.0) -> dict:

@@ -18,7 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
     from ..runtime.broker import Broker
+    from ..runtime.bus import defer_io_threads
 
+    defer_io_threads()  # before the broker's sockets (as every process that forwards or publishes)
     stop = stop_on_signals()
     frontend = args.frontend or cfg.endpoints["broker_frontend"]
     backend = args.backend or cfg.endpoints["broker_backend"]

@@ -27,9 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
-    from ..runtime.bus import Publisher
+    from ..runtime.bus import Publisher, defer_io_threads
     from ..runtime.replay import DEFAULT_TOPICS, load_records, replay
 
+    defer_io_threads()  # it publishes as a driver does
     records = load_records(args.session, args.topic or DEFAULT_TOPICS, args.performer)
     stop = stop_on_signals()
     pub = Publisher(args.frames or (cfg.endpoints["frames"] if args.bind else cfg.publish_at), bind=args.bind,
