@@ -7,7 +7,8 @@ Setup (algorithms.md §10): a synthetic 21-joint expert of 1,000 frames at 100 H
 sinusoidal joint motion on a full skeleton), a 200-frame DTW band, and a learner that is the
 expert time-warped (0.8–1.25x) with 2 mm noise.  Per-frame latency is ``Comparator.update`` on
 one frame — normalise, B-spline, repetition tracker, DTW column, tempo, differences, arrows,
-directive, Feedback — timed with ``perf_counter_ns``; the stage breakdown times each stage as
+directive, Feedback — timed with ``perf_counter_ns``, also with the left elbow (and so its
+wrist) occluded throughout (``occluded_p50_us``); the stage breakdown times each stage as
 the comparator calls it on the same frames.  Per-part timing (each joint's bone aligned on its
 own, ``EngineConfig.part_timing``) is timed against the whole-body tempo alone twice: two whole
 comparators, with and without it, fed each frame in turn, and the temporal stage alone on the
@@ -78,6 +79,18 @@ def warped_frames(expert: Motion, n: int, seed: int = 1) -> list[Frame]:
     pos += rng.normal(scale=0.002, size=pos.shape)
     valid = np.ones(len(expert.joints), bool)
     return [Frame("p1", k, k / RATE, 0, expert.joints, pos[k], valid) for k in range(n)]
+
+
+def occluded(frames: list[Frame], joint: str) -> list[Frame]:
+    """``frames`` with ``joint`` occluded (invalid, its coordinates NaN, as a driver sends a
+    lost marker): a joint an optical session does not see, or an IMU that dropped out."""
+    j = frames[0].joints.index(joint)
+    out = []
+    for fr in frames:
+        pos, valid = fr.positions.copy(), fr.valid.copy()
+        pos[j], valid[j] = np.nan, False
+        out.append(replace(fr, positions=pos, valid=valid))
+    return out
 
 
 def percentiles(ns: np.ndarray) -> tuple[float, float]:
@@ -286,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     p50s, p99s = zip(*(percentiles(r) for r in runs))
     p50, p99 = float(np.median(p50s)), float(np.median(p99s))
     fps = float(np.median([len(r) / (r.sum() / 1e9) for r in runs]))
+    gaps = occluded(frames, "l_elbow")
+    occ50, occ99 = (float(np.median(v)) for v in zip(*(percentiles(time_comparator(expert, gaps, cfg))
+                                                         for _ in range(n_runs))))
     summary_only = replace(cfg, part_timing=False)     # the whole-body tempo alone, per joint
     pairs = [time_interleaved(expert, frames, (cfg, summary_only)) for _ in range(n_runs)]
     on50, on99 = (float(np.median(v)) for v in zip(*(percentiles(on) for on, _ in pairs)))
@@ -295,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     naive = naive_baseline(expert.positions, learner_pos, 200, n_naive)
     result = {
         "p50_us": round(p50, 1), "p99_us": round(p99, 1), "frames_per_s": round(fps, 1),
+        "occluded_p50_us": round(occ50, 1), "occluded_p99_us": round(occ99, 1),
         "naive_frames_per_s": round(naive, 1), "speedup": round(fps / naive, 2),
         "joints": len(expert.joints), "band": 200, "expert_frames": expert.n_frames,
         "stage_p50_us": {k: round(v, 1) for k, v in stage_breakdown(expert, frames, cfg).items()},
@@ -319,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     result["targets_met"] = {k: (result[k] <= v if op == "<=" else result[k] >= v) for k, (op, v) in targets.items()}
     print(f"comparator per frame: p50 {p50:.1f} µs, p99 {p99:.1f} µs, {fps:.0f} frames/s "
           f"(21 joints, band 200, expert 1000 frames)")
+    print(f"the same with l_elbow (and so its wrist) occluded: p50 {occ50:.1f} µs, p99 {occ99:.1f} µs")
     print(f"naive dtaidistance recompute: {naive:.0f} frames/s -> speedup {fps / naive:.1f}x")
     print(f"DTW column alone: p50 {result['align_p50_us']} µs, p99 {result['align_p99_us']} µs, "
           f"{result['align_frames_per_s']:.0f} frames/s -> {result['align_speedup']}x naive")

@@ -287,31 +287,45 @@ def expert_reference(expert: Motion, joints: Sequence[str] | None = None,
 @kernel
 def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
                     bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
-                    out: np.ndarray) -> bool:
+                    out: np.ndarray, ok: np.ndarray) -> bool:
     """One frame retargeted root-outward onto ``bone_len`` and placed (rotation, translation)
-    into ``out``; False (``out`` undefined) when a joint is invalid or not finite or a bone has
-    zero length — the cases :func:`retarget` handles in full."""
+    into ``out``, with :func:`retarget`'s validity into ``ok``: a joint is placed when it, its
+    ancestors and its root are valid (an occluded joint takes its subtree with it, NaN in
+    ``out``).  False (``out`` and ``ok`` undefined) for the cases :func:`retarget` handles in
+    full: a valid joint not finite, a zero bone between two valid joints."""
     j = pos.shape[0]
     shaped = np.empty((j, 3))
     for c in order:
+        ok[c] = False
         if not valid[c]:
-            return False
+            continue
+        for k in range(3):
+            if not np.isfinite(pos[c, k]):
+                return False
         p = parent[c]
         if p == c:                                  # a root stays where it is
             for k in range(3):
-                if not np.isfinite(pos[c, k]):
-                    return False
                 shaped[c, k] = pos[c, k]
+            ok[c] = True
+            continue
+        if not valid[p]:                            # its parent occluded: no chain to the root
             continue
         d0, d1, d2 = pos[c, 0] - pos[p, 0], pos[c, 1] - pos[p, 1], pos[c, 2] - pos[p, 2]
         n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         if not n > 0 or not np.isfinite(n):
             return False
+        if not ok[p]:                               # an ancestor further up occluded
+            continue
         f = bone_len[c] / n
         shaped[c, 0] = shaped[p, 0] + d0 * f
         shaped[c, 1] = shaped[p, 1] + d1 * f
         shaped[c, 2] = shaped[p, 2] + d2 * f
+        ok[c] = True
     for c in range(j):
+        if not ok[c]:
+            for r in range(3):
+                out[c, r] = np.nan
+            continue
         for r in range(3):
             out[c, r] = (shaped[c, 0] * rotation[r, 0] + shaped[c, 1] * rotation[r, 1]
                          + shaped[c, 2] * rotation[r, 2]) + translation[r]
@@ -321,11 +335,11 @@ def _retarget_place(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, orde
 @kernel
 def normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray,
                   bone_len: np.ndarray, rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray,
-                  out: np.ndarray) -> tuple[bool, float]:
-    """:func:`_retarget_place` into ``out`` and, when it succeeds, the raw pose's
+                  out: np.ndarray, ok: np.ndarray) -> tuple[bool, float]:
+    """:func:`_retarget_place` into ``out`` and ``ok`` and, when it succeeds, the raw pose's
     :func:`leg_length_one`: a stream's every frame in one compiled call.  (False, NaN) when
-    the frame needs the full path (a joint invalid or not finite, a zero bone)."""
-    if not _retarget_place(pos, valid, parent, order, bone_len, rotation, translation, out):
+    the frame needs the full path (a valid joint not finite, a zero bone)."""
+    if not _retarget_place(pos, valid, parent, order, bone_len, rotation, translation, out, ok):
         return False, math.nan
     return True, leg_length_one(pos, valid, chains)
 
@@ -374,13 +388,13 @@ class _Kernel:
 
     def apply_one(self, cal: Calibration, pos: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``apply`` on one frame (J, 3), (J,): the same numbers up to rounding, in one compiled
-        call in the common case (placement once or repetition, every joint valid and every bone
-        non-zero), falling back to ``apply`` off it."""
+        call in the common case (placement once or repetition, every valid joint finite and
+        every bone between valid joints non-zero), falling back to ``apply`` off it."""
         tr = self.tree
         if self.compiled:
-            out = np.empty_like(pos)
-            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, *self.rigid(cal), out):
-                return out, valid.copy()
+            out, ok = np.empty_like(pos), np.empty(len(valid), dtype=bool)
+            if _retarget_place(pos, valid, tr.parent, tr.order, tr.bone_len, *self.rigid(cal), out, ok):
+                return out, ok
         out, ok = self.apply(cal, pos[None], valid[None])
         return out[0], ok[0]
 
@@ -475,24 +489,23 @@ class Normalizer(Stage):
         """:meth:`_emit` of a calibrated stream's usual frame in one compiled call (``args`` from
         :meth:`compiled_args`); None when :func:`normalize_one` refuses it, and it takes the full
         path (the same numbers)."""
-        out = np.empty(self._pose_shape)
-        done, size = normalize_one(*args, out)
+        out, ok = np.empty(self._pose_shape), np.empty(self._pose_shape[0], dtype=bool)
+        done, size = normalize_one(*args, out, ok)
         if not done:
             return None
         self.sizes = [size]
         est = None if frame.estimated is None else self._estimated(frame)
         return Frame(frame.performer_id, frame.seq, frame.time_s, frame.capture_ns, self.reference.joints,
-                     out, args[1].copy(), frame.source, est)
+                     out, ok, frame.source, est)
 
     def compiled_args(self, frame: Frame) -> tuple | None:
-        """:func:`normalize_one`'s arguments but its output, ``(positions, valid, *constants)``,
+        """:func:`normalize_one`'s arguments but its outputs, ``(positions, valid, *constants)``,
         for a frame of a calibrated stream with the joints in the reference's order and the
-        pose's shape, every joint valid (and a placement that :attr:`_Kernel.compiled` covers);
-        None for any other frame, which takes the full path (:meth:`normalised`): a stream with
-        a joint always occluded does not try the compiled call in vain every frame.
-        ``normalize_one`` may still refuse the frame (a joint not finite, a zero bone): the full
-        path then gives the same numbers.  Public for a caller that runs ``normalize_one``
-        inside its own compiled call (the comparator's input step)."""
+        pose's shape (and a placement that :attr:`_Kernel.compiled` covers), occluded joints or
+        not; None for any other frame, which takes the full path (:meth:`normalised`).
+        ``normalize_one`` may still refuse the frame (a valid joint not finite, a zero bone):
+        the full path then gives the same numbers.  Public for a caller that runs
+        ``normalize_one`` inside its own compiled call (the comparator's input step)."""
         if self.calibration is None:
             return None
         if self.calibration is not self._bound_to:
@@ -503,8 +516,7 @@ class Normalizer(Stage):
         pos = np.asarray(frame.positions, dtype=np.float64)
         valid = np.asarray(frame.valid, dtype=bool)
         shape = self._pose_shape
-        # every joint valid: count_nonzero costs a third of valid.all() on 21 flags
-        if pos.shape != shape or valid.shape != shape[:1] or np.count_nonzero(valid) != shape[0]:
+        if pos.shape != shape or valid.shape != shape[:1]:
             return None
         return (pos, valid, *args)
 

@@ -13,7 +13,7 @@ import pytest
 
 from coach_live.model import Motion, Skeleton
 from coach_live.normalize import (Calibration, ExpertReference, Normalizer, bone_lengths, expert_reference,
-                                  normalize_motion, yaw_matrix)
+                                  leg_chains, leg_length, normalize_motion, normalize_one, retarget, yaw_matrix)
 from coach_live.paths import bundled_data_dir
 from conftest import shared_file
 
@@ -193,6 +193,53 @@ def test_invalid_joints_are_skipped_and_propagate(rec):
     got = np.array([f.positions for f in frames])
     ok = np.array([f.valid for f in frames])
     assert np.abs(got[ok] - canon.positions[ok]).max() < 1e-9
+
+
+@pytest.mark.parametrize("placement", ["once", "repetition"])
+def test_an_occluded_frame_takes_the_compiled_call_with_retargets_numbers(rec, placement):
+    """A frame with occluded joints (their coordinates garbage) goes through the compiled call,
+    not the array path, with :func:`retarget`'s validity (an occluded joint takes its subtree
+    with it) and its numbers, placed as the calibration says; a valid joint that is not finite,
+    or a zero bone, is left to the full path."""
+    canon = normalize_motion(rec, rec)
+    learner, _ = _disguise(canon, np.random.default_rng(5), 0.4, [0.2, 0.0, -0.3])
+    ref = expert_reference(canon)
+    norm = Normalizer(ref, placement=placement)
+    frames = list(learner.frames())
+    calibrated = []
+    for fr in frames:
+        calibrated += norm.update(fr)
+        if norm.calibration is not None:
+            break
+    cal = norm.calibration
+    rng = np.random.default_rng(6)
+    j = len(ref.joints)
+    elbow = ref.joints.index("l_elbow")     # a mid-chain joint: its wrist has no chain to the root
+    checked = 0
+    for fr in frames[len(calibrated):len(calibrated) + 200]:
+        valid = rng.uniform(size=j) > 0.15
+        valid[elbow] = checked % 2 == 0
+        pos = np.where(valid[:, None], fr.positions, rng.uniform(-1e3, 1e3, (j, 3)))
+        args = norm.compiled_args(replace(fr, positions=pos, valid=valid))
+        assert args is not None                              # the compiled call takes occluded frames
+        out, ok = np.empty((j, 3)), np.empty(j, dtype=bool)
+        done, size = normalize_one(*args, out, ok)
+        assert done and size == pytest.approx(float(leg_length(pos, valid, leg_chains(ref.joints))), nan_ok=True)
+        shaped, want_ok = retarget(pos[None], valid[None], ref.parents, ref.lengths)
+        want = shaped[0] @ cal.rotation.T + cal.translation if placement == "once" else shaped[0]
+        assert np.array_equal(ok, want_ok[0])
+        assert not ok[ref.joints.index("l_wrist")] or valid[elbow]
+        assert np.all(np.isnan(out[~ok]))
+        np.testing.assert_allclose(out[ok], want[ok], rtol=0, atol=1e-12)
+        checked += 1
+    assert checked == 200
+    fr = frames[len(calibrated)]
+    bad = fr.positions.copy()
+    bad[elbow, 1] = np.nan                                   # valid but not finite
+    assert not normalize_one(*norm.compiled_args(replace(fr, positions=bad)), out, ok)[0]
+    bad = fr.positions.copy()
+    bad[elbow] = bad[ref.parents[elbow]]                     # a zero bone
+    assert not normalize_one(*norm.compiled_args(replace(fr, positions=bad)), out, ok)[0]
 
 
 def test_frames_with_extra_and_reordered_joints(rec):

@@ -85,6 +85,7 @@ class Comparator:
         self.spline = BSplineResampler(expert.rate_hz, 3 * j + 1)     # + the learner's leg length
         self._y, self._v = np.empty(3 * j + 1), np.empty(3 * j + 1, dtype=bool)   # its input (it copies)
         self._shaped = np.empty((j, 3))        # the compiled input step's normalised pose (_input_step)
+        self._placed_ok = np.empty(j, dtype=bool)   # ... and its joints' validity
         self.placement = None if cfg.placement != "repetition" else RepetitionPlacement(
             self.joints, self._expert_pos, expert.size, fit_frames=round(cfg.placement_fit_s * expert.rate_hz))
         self.aligner = OnlineAligner(self._expert_pos, band=cfg.band, pattern=cfg.pattern, loss=cfg.loss,
@@ -266,7 +267,7 @@ class Comparator:
         spline_args = self.spline.fused(t)
         if spline_args is None:
             return None
-        got = _input_step(*norm_args, self._shaped, self._y, self._v, t, *spline_args)
+        got = _input_step(*norm_args, self._shaped, self._placed_ok, self._y, self._v, t, *spline_args)
         if got < 0:
             return None
         self._last_seq, self._last_capture = frame.seq, frame.capture_ns
@@ -541,17 +542,17 @@ def _pack(positions: np.ndarray, valid: np.ndarray, size: float, y: np.ndarray, 
 @kernel
 def _input_step(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order: np.ndarray, bone_len: np.ndarray,
                 rotation: np.ndarray, translation: np.ndarray, chains: np.ndarray, shaped: np.ndarray,
-                y: np.ndarray, v: np.ndarray, t: float, tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int,
+                ok: np.ndarray, y: np.ndarray, v: np.ndarray, t: float, tb: np.ndarray, xb: np.ndarray, vb: np.ndarray, n: int,
                 k: int, t0: float, rate_hz: float, ys: np.ndarray, vs: np.ndarray) -> int:
     """A learner frame through the normaliser's compiled path (:func:`~coach_live.normalize.normalize_one`
-    into ``shaped``, arguments from :meth:`Normalizer.compiled_args`), :func:`_pack` and the
+    into ``shaped`` and ``ok``, arguments from :meth:`Normalizer.compiled_args`), :func:`_pack` and the
     spline's :func:`~.spline.push_emit` (arguments from :meth:`BSplineResampler.fused`), the
     calls the stages would make, in their order: the spline's output count, or -1 (nothing
     changed) when the normaliser refuses the frame and it must take the stages one by one."""
-    done, size = normalize_one(pos, valid, parent, order, bone_len, rotation, translation, chains, shaped)
+    done, size = normalize_one(pos, valid, parent, order, bone_len, rotation, translation, chains, shaped, ok)
     if not done:
         return -1
-    _pack(shaped, valid, size, y, v)
+    _pack(shaped, ok, size, y, v)
     return push_emit(tb, xb, vb, n, t, y, v, k, t0, rate_hz, ys, vs)
 
 
