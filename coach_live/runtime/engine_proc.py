@@ -110,6 +110,9 @@ from .security import CurveKeys
 from .stats import LatencyWindow, RateMeter, SequenceTracker
 
 _BATCH = 256  # frames handled before the control socket is looked at again
+#: ``ZMQ_EVENTS`` and ``POLLIN`` as plain ints: pyzmq's enum members make each readiness test
+#: an ``IntFlag`` operation in Python (3.5 µs against 2.6 with ints on the 2-core VM)
+_EVENTS, _POLLIN = int(zmq.EVENTS), int(zmq.POLLIN)
 #: Largest control request read (JSON); a longer one is answered with an error.
 CONTROL_MAX_BYTES = 64 * 1024
 #: ZeroMQ drops a peer that sends a single message longer than this (memory stays bounded even
@@ -733,10 +736,10 @@ class EngineProcess:
             while not stop.is_set():
                 poller.poll(max(0, min(math.ceil((next_status - time.monotonic()) * 1000), 100)))
                 for _ in range(_BATCH):
-                    if not frames.get(zmq.EVENTS) & zmq.POLLIN:
+                    if not frames.get(_EVENTS) & _POLLIN:
                         break
                     self.handle(frames.recv(zmq.NOBLOCK))
-                if rep.get(zmq.EVENTS) & zmq.POLLIN:
+                if rep.get(_EVENTS) & _POLLIN:
                     self._serve_control()
                 if time.monotonic() >= next_status:
                     status = self.stats()
