@@ -51,6 +51,24 @@ def test_binding_beyond_loopback_without_keys_is_refused(endpoint):
         Publisher(endpoint, bind=True)
 
 
+def test_a_failed_bind_says_what_to_do_in_one_line(tmp_path):
+    folder = tmp_path / "team"
+    with pytest.raises(SecurityError) as info:
+        Publisher(f"ipc://{folder}/frontend", bind=True)
+    assert str(info.value) == (f"cannot bind ipc://{folder}/frontend: the folder {folder} does not exist; "
+                               f"create it (mkdir -p -m 700 {folder}) or choose another endpoint")
+    folder.mkdir(mode=0o700)
+    first = Publisher(f"ipc://{folder}/frontend", bind=True)     # the folder made, the same endpoint binds
+    taken = Publisher(free_tcp(), bind=True)
+    try:
+        with pytest.raises(SecurityError, match=r"^cannot bind tcp://127\.0\.0\.1:\d+: Address already in use; "
+                                                r"is another coach-live process using it\?"):
+            Publisher(taken.endpoint, bind=True)
+    finally:
+        first.close()
+        taken.close()
+
+
 def test_loopback_detection():
     assert all(map(is_loopback, ["tcp://127.0.0.1:1", "tcp://127.3.4.5:1", "tcp://localhost:1",
                                  "tcp://[::1]:1", "ipc:///tmp/x", "inproc://y"]))

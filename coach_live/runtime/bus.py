@@ -13,6 +13,8 @@ slow-joiner effect (messages published before a subscription reaches the publish
 
 from __future__ import annotations
 
+import errno
+import os
 import secrets
 import time
 from typing import Iterable, Sequence
@@ -58,8 +60,6 @@ def defer_io_threads() -> bool:
     process's first socket (the I/O threads start with it).  False where the platform has no
     ``SCHED_BATCH`` (then nothing changes).
     """
-    import os
-
     policy = getattr(os, "SCHED_BATCH", None)
     if policy is None:
         return False
@@ -86,9 +86,7 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
                 try:
                     sock.bind(ep)
                 except zmq.ZMQError as exc:
-                    raise security.SecurityError(
-                        f"cannot bind {ep}: {exc.strerror}; is another coach-live process using "
-                        "it? choose another endpoint with the command's flags") from None
+                    raise security.SecurityError(_bind_error(ep, exc)) from None
             else:
                 security.check_connect(ep, keys)
                 try:
@@ -101,6 +99,16 @@ def open_socket(kind: int, endpoints: str | Sequence[str], *, bind: bool, keys: 
         sock.close(0)
         raise
     return sock
+
+
+def _bind_error(endpoint: str, exc: zmq.ZMQError) -> str:
+    """The one line for a bind that failed: what to do about the usual causes."""
+    if endpoint.startswith("ipc://") and exc.errno == errno.ENOENT:
+        folder = os.path.dirname(endpoint.removeprefix("ipc://")) or "."
+        return (f"cannot bind {endpoint}: the folder {folder} does not exist; create it "
+                f"(mkdir -p -m 700 {folder}) or choose another endpoint")
+    return (f"cannot bind {endpoint}: {zmq.strerror(exc.errno)}; is another coach-live process using it? "
+            "choose another endpoint with the command's flags")
 
 
 class Publisher:
