@@ -8,7 +8,8 @@ sinusoidal joint motion on a full skeleton), a 200-frame DTW band, and a learner
 expert time-warped (0.8–1.25x) with 2 mm noise.  Per-frame latency is ``Comparator.update`` on
 one frame — normalise, B-spline, repetition tracker, DTW column, tempo, differences, arrows,
 directive, Feedback — timed with ``perf_counter_ns``, also with the left elbow (and so its
-wrist) occluded throughout (``occluded_p50_us``); the stage breakdown times each stage as
+wrist) occluded throughout (``occluded_p50_us``) and with the joints in another order
+(``reordered_p50_us``, as a driver may send them); the stage breakdown times each stage as
 the comparator calls it on the same frames.  Per-part timing (each joint's bone aligned on its
 own, ``EngineConfig.part_timing``) is timed against the whole-body tempo alone twice: two whole
 comparators, with and without it, fed each frame in turn, and the temporal stage alone on the
@@ -91,6 +92,13 @@ def occluded(frames: list[Frame], joint: str) -> list[Frame]:
         pos[j], valid[j] = np.nan, False
         out.append(replace(fr, positions=pos, valid=valid))
     return out
+
+
+def reordered(frames: list[Frame], seed: int = 2) -> list[Frame]:
+    """``frames`` with their joints in another order (one permutation), as a driver may send them."""
+    perm = np.random.default_rng(seed).permutation(len(frames[0].joints))
+    joints = tuple(frames[0].joints[i] for i in perm)
+    return [replace(fr, joints=joints, positions=fr.positions[perm], valid=fr.valid[perm]) for fr in frames]
 
 
 def percentiles(ns: np.ndarray) -> tuple[float, float]:
@@ -299,8 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     p50s, p99s = zip(*(percentiles(r) for r in runs))
     p50, p99 = float(np.median(p50s)), float(np.median(p99s))
     fps = float(np.median([len(r) / (r.sum() / 1e9) for r in runs]))
-    gaps = occluded(frames, "l_elbow")
+    gaps, shuffled = occluded(frames, "l_elbow"), reordered(frames)
     occ50, occ99 = (float(np.median(v)) for v in zip(*(percentiles(time_comparator(expert, gaps, cfg))
+                                                         for _ in range(n_runs))))
+    ord50, ord99 = (float(np.median(v)) for v in zip(*(percentiles(time_comparator(expert, shuffled, cfg))
                                                          for _ in range(n_runs))))
     summary_only = replace(cfg, part_timing=False)     # the whole-body tempo alone, per joint
     pairs = [time_interleaved(expert, frames, (cfg, summary_only)) for _ in range(n_runs)]
@@ -312,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "p50_us": round(p50, 1), "p99_us": round(p99, 1), "frames_per_s": round(fps, 1),
         "occluded_p50_us": round(occ50, 1), "occluded_p99_us": round(occ99, 1),
+        "reordered_p50_us": round(ord50, 1), "reordered_p99_us": round(ord99, 1),
         "naive_frames_per_s": round(naive, 1), "speedup": round(fps / naive, 2),
         "joints": len(expert.joints), "band": 200, "expert_frames": expert.n_frames,
         "stage_p50_us": {k: round(v, 1) for k, v in stage_breakdown(expert, frames, cfg).items()},
@@ -336,7 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     result["targets_met"] = {k: (result[k] <= v if op == "<=" else result[k] >= v) for k, (op, v) in targets.items()}
     print(f"comparator per frame: p50 {p50:.1f} µs, p99 {p99:.1f} µs, {fps:.0f} frames/s "
           f"(21 joints, band 200, expert 1000 frames)")
-    print(f"the same with l_elbow (and so its wrist) occluded: p50 {occ50:.1f} µs, p99 {occ99:.1f} µs")
+    print(f"the same with l_elbow (and so its wrist) occluded: p50 {occ50:.1f} µs, p99 {occ99:.1f} µs; "
+          f"its joints in another order: p50 {ord50:.1f} µs, p99 {ord99:.1f} µs")
     print(f"naive dtaidistance recompute: {naive:.0f} frames/s -> speedup {fps / naive:.1f}x")
     print(f"DTW column alone: p50 {result['align_p50_us']} µs, p99 {result['align_p99_us']} µs, "
           f"{result['align_frames_per_s']:.0f} frames/s -> {result['align_speedup']}x naive")

@@ -460,20 +460,25 @@ class Normalizer(Stage):
             return True
         return False
 
+    def _order(self, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """(index, present): where each reference joint is in ``joints`` (0 where absent) and
+        whether it is there, remembered per joint list."""
+        key = joints if type(joints) is tuple else tuple(joints)
+        found = self._index_cache.get(key)
+        if found is None:
+            lookup = {j: i for i, j in enumerate(key)}
+            idx = np.array([lookup.get(j, -1) for j in self.reference.joints], dtype=np.int64)
+            found = self._index_cache[key] = (np.where(idx < 0, 0, idx), idx >= 0)
+        return found
+
     def _gather(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The frame's positions/valid in the reference's joint order (missing joints invalid)."""
-        key = frame.joints
-        if self._in_order(key):                          # no gather needed
+        if self._in_order(frame.joints):                 # no gather needed
             pos = np.array(frame.positions, dtype=np.float64)
             if math.isfinite(pos.sum()):                 # all finite (an overflow only takes the long way)
                 return pos, np.array(frame.valid, dtype=bool)
             return pos, np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(pos), axis=1)
-        key = tuple(key)
-        if key not in self._index_cache:
-            lookup = {j: i for i, j in enumerate(key)}
-            idx = np.array([lookup.get(j, -1) for j in self.reference.joints], dtype=np.int64)
-            self._index_cache[key] = (np.where(idx < 0, 0, idx), idx >= 0)
-        idx, present = self._index_cache[key]
+        idx, present = self._order(frame.joints)
         pos = np.asarray(frame.positions, dtype=np.float64)[idx]
         valid = np.asarray(frame.valid, dtype=bool)[idx] & present & np.all(np.isfinite(pos), axis=1)
         return pos, valid
@@ -500,25 +505,33 @@ class Normalizer(Stage):
 
     def compiled_args(self, frame: Frame) -> tuple | None:
         """:func:`normalize_one`'s arguments but its outputs, ``(positions, valid, *constants)``,
-        for a frame of a calibrated stream with the joints in the reference's order and the
-        pose's shape (and a placement that :attr:`_Kernel.compiled` covers), occluded joints or
-        not; None for any other frame, which takes the full path (:meth:`normalised`).
-        ``normalize_one`` may still refuse the frame (a valid joint not finite, a zero bone):
-        the full path then gives the same numbers.  Public for a caller that runs
-        ``normalize_one`` inside its own compiled call (the comparator's input step)."""
+        for a frame of a calibrated stream (and a placement that :attr:`_Kernel.compiled`
+        covers), occluded joints or not, its joints in the reference's order or gathered into
+        it (a joint the frame lacks is invalid, one the reference lacks is left out); None for
+        any other frame, which takes the full path (:meth:`normalised`).  ``normalize_one`` may
+        still refuse the frame (a valid joint not finite, a zero bone): the full path then gives
+        the same numbers.  Public for a caller that runs ``normalize_one`` inside its own
+        compiled call (the comparator's input step)."""
         if self.calibration is None:
             return None
         if self.calibration is not self._bound_to:
             self._bind(self.calibration)
         args = self._bound
-        if args is None or not (frame.joints is self._same or self._in_order(frame.joints)):
+        if args is None:
             return None
         pos = np.asarray(frame.positions, dtype=np.float64)
         valid = np.asarray(frame.valid, dtype=bool)
-        shape = self._pose_shape
-        if pos.shape != shape or valid.shape != shape[:1]:
+        joints = frame.joints
+        if joints is self._same or self._in_order(joints):
+            shape = self._pose_shape
+            if pos.shape != shape or valid.shape != shape[:1]:
+                return None
+            return (pos, valid, *args)
+        n = len(joints)
+        if pos.shape != (n, 3) or valid.shape != (n,):
             return None
-        return (pos, valid, *args)
+        idx, present = self._order(joints)
+        return (pos[idx], valid[idx] & present, *args)
 
     def _bind(self, cal: Calibration) -> None:
         """The constant arguments of :func:`normalize_one` under calibration ``cal`` (None when
@@ -532,7 +545,7 @@ class Normalizer(Stage):
         """The frame's ``estimated`` flags in the reference's joint order (missing joints: not estimated)."""
         if frame.joints is self._same or tuple(frame.joints) == self.reference.joints:   # same order
             return np.array(frame.estimated, dtype=bool)
-        idx, present = self._index_cache[tuple(frame.joints)]
+        idx, present = self._order(frame.joints)
         return np.asarray(frame.estimated, dtype=bool)[idx] & present
 
     def _calibrate_and_release(self) -> list[Frame]:

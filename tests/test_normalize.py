@@ -242,6 +242,43 @@ def test_an_occluded_frame_takes_the_compiled_call_with_retargets_numbers(rec, p
     assert not normalize_one(*norm.compiled_args(replace(fr, positions=bad)), out, ok)[0]
 
 
+def test_a_frame_in_another_joint_order_or_lacking_a_joint_takes_the_compiled_call(rec):
+    """A driver whose joints come in another order, with one the expert lacks, or without one
+    the expert has: gathered into the reference's order for the compiled call (not the array
+    path), with the very numbers of the same pose in the reference's order (a lacking joint
+    invalid, as if occluded)."""
+    canon = normalize_motion(rec, rec)
+    learner, _ = _disguise(canon, np.random.default_rng(7), -0.3, [0.0, 0.1, 0.5])
+    norm = Normalizer(expert_reference(canon), placement="repetition")
+    frames = list(learner.frames())
+    k = 0
+    while norm.calibration is None:
+        norm.update(frames[k])
+        k += 1
+    rng = np.random.default_rng(8)
+    j = len(canon.joints)
+    wrist = canon.joints.index("l_wrist")
+    for fr in frames[k:k + 50]:
+        perm = rng.permutation(j)
+        joints = tuple(canon.joints[i] for i in perm) + ("prop",)          # a joint the reference lacks
+        shuffled = replace(fr, joints=joints, positions=np.vstack([fr.positions[perm], rng.normal(size=(1, 3))]),
+                           valid=np.append(fr.valid[perm], True))
+        keep = [i for i in range(j) if i != wrist]
+        lacking = replace(fr, joints=tuple(canon.joints[i] for i in keep), positions=fr.positions[keep],
+                          valid=fr.valid[keep])
+        assert norm.compiled_args(shuffled) is not None and norm.compiled_args(lacking) is not None
+        (want,) = norm.update(fr)
+        (got,) = norm.update(shuffled)
+        assert got.joints == canon.joints
+        assert np.array_equal(got.positions, want.positions) and np.array_equal(got.valid, want.valid)
+        occluded = fr.valid.copy()
+        occluded[wrist] = False
+        (want,) = norm.update(replace(fr, valid=occluded))
+        (got,) = norm.update(lacking)
+        assert not got.valid[wrist]
+        assert np.array_equal(got.positions, want.positions, equal_nan=True) and np.array_equal(got.valid, want.valid)
+
+
 def test_frames_with_extra_and_reordered_joints(rec):
     canon = normalize_motion(rec, rec)
     ref = expert_reference(canon, [j for j in canon.joints if j != "l_toe"], calibration_s=0.0)
