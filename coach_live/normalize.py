@@ -345,6 +345,8 @@ def normalize_one(pos: np.ndarray, valid: np.ndarray, parent: np.ndarray, order:
 
 
 _EYE, _ZERO = np.eye(3), np.zeros(3)
+#: Joint lists whose order a normaliser remembers (a stream has one, a restarted driver another).
+_MAX_ORDERS = 64
 
 
 class _Kernel:
@@ -468,7 +470,9 @@ class Normalizer(Stage):
         if found is None:
             lookup = {j: i for i, j in enumerate(key)}
             idx = np.array([lookup.get(j, -1) for j in self.reference.joints], dtype=np.int64)
-            found = self._index_cache[key] = (np.where(idx < 0, 0, idx), idx >= 0)
+            found = (np.where(idx < 0, 0, idx), idx >= 0)
+            if len(self._index_cache) < _MAX_ORDERS:      # bounded: a stream renaming its joints cannot grow it
+                self._index_cache[key] = found
         return found
 
     def _gather(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:

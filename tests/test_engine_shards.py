@@ -157,8 +157,8 @@ control = "{ctl_b}"
             wait_for(lambda: driver.wait_subscribed(f"frame/{pid}\x00", 0.05), 30)
         if hasattr(os, "SCHED_BATCH"):   # the broker's I/O thread defers to busy threads, the engines' do not
             assert _io_thread_policies(broker.pid) == {os.SCHED_BATCH}
-            for proc in engines.values():
-                assert _io_thread_policies(proc.pid) == {os.SCHED_OTHER}
+            for proc in engines.values():    # as they were started (this process's policy)
+                assert _io_thread_policies(proc.pid) == {os.sched_getscheduler(0)}
         seen: set[str] = set()
         wait_for(lambda: _statuses(viewer, seen) >= {"engine-a", "engine-b"}, 30)   # the viewer's reached both
         streams = {pid: list(cmu_learner(k).frames(pid)) for pid, k in learners.items()}

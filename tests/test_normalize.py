@@ -277,6 +277,9 @@ def test_a_frame_in_another_joint_order_or_lacking_a_joint_takes_the_compiled_ca
         (got,) = norm.update(lacking)
         assert not got.valid[wrist]
         assert np.array_equal(got.positions, want.positions, equal_nan=True) and np.array_equal(got.valid, want.valid)
+    for n in range(100):          # a stream naming a new joint every frame: the orders remembered stay bounded
+        norm.update(replace(fr, joints=fr.joints[:-1] + (f"prop{n}",)))
+    assert len(norm._index_cache) <= 64
 
 
 def test_frames_with_extra_and_reordered_joints(rec):
