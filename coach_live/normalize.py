@@ -547,7 +547,7 @@ class Normalizer(Stage):
 
     def _estimated(self, frame: Frame) -> np.ndarray:
         """The frame's ``estimated`` flags in the reference's joint order (missing joints: not estimated)."""
-        if frame.joints is self._same or tuple(frame.joints) == self.reference.joints:   # same order
+        if self._in_order(frame.joints):
             return np.array(frame.estimated, dtype=bool)
         idx, present = self._order(frame.joints)
         return np.asarray(frame.estimated, dtype=bool)[idx] & present
