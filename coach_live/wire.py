@@ -67,13 +67,15 @@ _F64 = struct.Struct("<d")
 _F8, _I1, _U1, _BOOL = np.dtype("<f8"), np.dtype(np.int8), np.dtype(np.uint8), np.dtype(np.bool_)
 _LEVEL_CODES = {name: i for i, name in enumerate(GROUP_LEVELS)}
 _ARROW_BYTES = np.arange(_ARROW.size)
-_ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_ARROW_LAYOUTS: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
 _JOINT_BLOCKS: dict[tuple[str, ...], tuple[bytes, int]] = {}
 _MASK_JOINTS: dict[int, tuple[str, ...]] = {}
 _MAX_LAYOUTS = 64  #: bound of each codec cache (joint sets, joint masks, arrow name lists)
 _ARROW_NAMES: dict[bytes, str] = {}  #: arrow group names as decoded, by their UTF-8 bytes
 _MAX_ARROW_NAMES = 1024
 _MAX_TOPIC = 128
+_TOPICS: dict[tuple[str, str], bytes] = {}  #: encoded topics by (family, name)
+_MAX_TOPICS = 4096  #: bound of that cache (a team's performers, their families, and process names)
 #: Largest message :func:`decode` reads (1 MiB; a 21-joint frame is about 600 bytes, a feedback 3 kB).
 MAX_MESSAGE_BYTES = 1 << 20
 #: Largest JSON text (status, hello, control requests) and deepest nesting of arrays/objects a
@@ -125,11 +127,18 @@ class Message:
 # --------------------------------------------------------------------------- encoding
 
 def _topic(family: str, name: str) -> bytes:
-    raw = f"{family}/{name}".encode()
-    if not name or b"\x00" in raw or len(raw) > _MAX_TOPIC:
-        raise ValueError(f"bad topic name {name!r}: use 1–{_MAX_TOPIC - len(family) - 1} "
-                         "characters without NUL, e.g. 'p1'")
-    return raw + b"\x00"
+    """``family/name`` and its NUL, as the message starts (remembered: a stream keeps its name)."""
+    cacheable = type(name) is str
+    topic = _TOPICS.get((family, name)) if cacheable else None
+    if topic is None:
+        raw = f"{family}/{name}".encode()
+        if not name or b"\x00" in raw or len(raw) > _MAX_TOPIC:
+            raise ValueError(f"bad topic name {name!r}: use 1–{_MAX_TOPIC - len(family) - 1} "
+                             "characters without NUL, e.g. 'p1'")
+        topic = raw + b"\x00"
+        if cacheable and len(_TOPICS) < _MAX_TOPICS:
+            _TOPICS[(family, name)] = topic
+    return topic
 
 
 def _joints_block(joints: Sequence[str]) -> tuple[bytes, int]:
@@ -158,29 +167,27 @@ def _joints_block_uncached(joints: tuple[str, ...]) -> tuple[bytes, int]:
     return struct.pack("<I", mask), 0
 
 
-def _arrow_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _arrow_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Byte template of the arrows block for one tuple of arrow names, and where its numbers go.
 
-    Returns (template bytes as u1 with count, name lengths and names filled in; the byte offsets
-    of each arrow's 6 float64 in arrow order; the offsets of the visible bytes).  An aggregation
-    level has a fixed list of arrow names, so the engine builds a handful of these per session and
-    each message then costs one array copy and two scatters instead of a struct call per arrow.
+    Returns (template bytes as u1 with count, name lengths and names filled in; the byte offset
+    of each arrow's 6 float64, its visible byte right after them).  An aggregation level has a
+    fixed list of arrow names, so the engine builds a handful of these per session and each
+    message then costs one array copy and one compiled fill instead of a struct call per arrow.
     """
     layout = _ARROW_LAYOUTS.get(names)
     if layout is not None:
         return layout
-    parts, floats, visible, pos = [_U16.pack(len(names))], [], [], _U16.size
+    parts, starts, pos = [_U16.pack(len(names))], [], _U16.size
     for name in names:
         raw = name.encode()
         if len(raw) > 255:
             raise ValueError(f"arrow name {name!r} is longer than 255 bytes; use a shorter group name")
         parts.append(bytes((len(raw),)) + raw + bytes(_ARROW.size))
         pos += 1 + len(raw)
-        floats.append(np.arange(pos, pos + _ARROW.size - 1))
-        visible.append(pos + _ARROW.size - 1)
+        starts.append(pos)
         pos += _ARROW.size
-    template = np.frombuffer(b"".join(parts), dtype=np.uint8)
-    layout = (template, np.concatenate(floats) if floats else np.zeros(0, np.intp), np.array(visible, np.intp))
+    layout = (np.frombuffer(b"".join(parts), dtype=np.uint8), np.array(starts, np.intp))
     if len(_ARROW_LAYOUTS) < _MAX_LAYOUTS:  # bounded: arbitrary names from a caller cannot grow it
         _ARROW_LAYOUTS[names] = layout
     return layout
@@ -205,8 +212,8 @@ def _arrows_block(arrows: Sequence[Arrow]) -> bytes:
         raise ValueError(f"{len(names)} arrows carry {size} coordinates, expected 3 for each origin and 3 "
                          "for each vector")
     shown = _flags(shown, len(names), "arrow")
-    template, floats, visible = _arrow_layout(names)
-    return _kernels().arrow_rows(template, floats, visible, origins, vectors, shown).tobytes()
+    template, starts = _arrow_layout(names)
+    return _kernels().arrow_rows(template, starts, origins, vectors, shown).tobytes()
 
 
 def _rows3(a: Any) -> np.ndarray:

@@ -66,28 +66,27 @@ def joint_rows(learner: np.ndarray, expert: np.ndarray, velocity: np.ndarray, di
 
 
 @kernel
-def arrow_rows(template: np.ndarray, floats_at: np.ndarray, visible_at: np.ndarray, origins: np.ndarray,
-               vectors: np.ndarray, visible: np.ndarray) -> np.ndarray:
+def arrow_rows(template: np.ndarray, starts: np.ndarray, origins: np.ndarray, vectors: np.ndarray,
+               visible: np.ndarray) -> np.ndarray:
     """The arrows block: ``template`` (count, name lengths and names in place, see
-    ``wire._arrow_layout``) with each arrow's origin and vector (6 float64, at ``floats_at``, 48
-    offsets per arrow) and its visible byte (u8 or bool, at ``visible_at``) filled in."""
+    ``wire._arrow_layout``) with each arrow's origin and vector (6 float64 from byte ``starts[i]``
+    on) and its visible byte (u8 or bool, right after them) filled in."""
     k = origins.shape[0]
-    if (origins.shape[1] != 3 or vectors.shape[0] != k or vectors.shape[1] != 3 or visible.shape[0] != k
-            or visible_at.shape[0] != k or floats_at.shape[0] != 8 * _FLOATS_PER_ARROW * k):
+    size = 8 * _FLOATS_PER_ARROW
+    if origins.shape[1] != 3 or vectors.shape[0] != k or vectors.shape[1] != 3 or visible.shape[0] != k \
+            or starts.shape[0] != k:
         raise ValueError("an arrows layout of another count of arrows")
     out = template.copy()
-    values = np.empty(_FLOATS_PER_ARROW * k, np.float64)
-    for i in range(k):
-        for c in range(3):
-            values[_FLOATS_PER_ARROW * i + c] = origins[i, c]
-            values[_FLOATS_PER_ARROW * i + 3 + c] = vectors[i, c]
+    values = np.empty(_FLOATS_PER_ARROW, np.float64)
     raw = values.view(np.uint8)
-    for b in range(floats_at.shape[0]):
-        if not 0 <= floats_at[b] < out.shape[0]:
-            raise ValueError("an arrows layout beyond its template")
-        out[floats_at[b]] = raw[b]
     for i in range(k):
-        if not 0 <= visible_at[i] < out.shape[0]:
+        at = starts[i]
+        if not (0 <= at and at + size < out.shape[0]):
             raise ValueError("an arrows layout beyond its template")
-        out[visible_at[i]] = np.uint8(visible[i])
+        for c in range(3):
+            values[c] = origins[i, c]
+            values[3 + c] = vectors[i, c]
+        for b in range(size):
+            out[at + b] = raw[b]
+        out[at + size] = np.uint8(visible[i])
     return out

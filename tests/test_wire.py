@@ -114,6 +114,18 @@ def test_topic_ends_with_nul_so_prefixes_do_not_collide():
     assert not wire.encode_end("p10").startswith(b"frame/p1\x00")
 
 
+def test_topics_are_remembered_within_a_bound_and_still_checked():
+    """The encoders remember each stream's topic bytes: a bounded cache (a flood of names cannot
+    grow it) that never lets a bad name through."""
+    for i in range(wire._MAX_TOPICS + 100):
+        assert wire.encode_end(f"q{i}").startswith(f"frame/q{i}\x00".encode())
+    assert len(wire._TOPICS) <= wire._MAX_TOPICS
+    assert wire.encode_end("q7", "feedback").startswith(b"feedback/q7\x00")   # the family is part of the key
+    for bad in ("", "a\x00b", "x" * 200):
+        with pytest.raises(ValueError, match="bad topic name"):
+            wire.encode_end(bad)
+
+
 def test_unknown_major_version_is_rejected_clearly():
     data = bytearray(wire.encode_frame(_frame()))
     _, off = wire.split(bytes(data))
