@@ -68,7 +68,9 @@ import sys, warnings
 warnings.simplefilter("ignore")
 from coach_live.runtime import stop_on_signals
 from coach_live.engine.config import EngineConfig
+from coach_live.runtime.bus import defer_io_threads
 from coach_live.runtime.engine_proc import EngineProcess
+defer_io_threads()  # as `coach-live engine` runs it
 frames, feedback, control, expert = sys.argv[1:5]
 # the benchmark's experts live in its temporary folder: allow load_expert to read them there
 eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False,
@@ -82,7 +84,9 @@ import sys, warnings
 warnings.simplefilter("ignore")
 from coach_live import wire
 from coach_live.runtime import stop_on_signals
+from coach_live.runtime.bus import defer_io_threads
 from coach_live.runtime.engine_proc import EngineProcess
+defer_io_threads()  # as `coach-live engine` runs it
 frames, feedback, control, expert, size = sys.argv[1:6]
 eng = EngineProcess(expert, frames=frames, feedback=feedback, control=control, mirror_frames=False)
 body, replies = bytes(int(size)), {}

@@ -2,8 +2,8 @@
 
 The config: which engine serves which performer, each engine's control endpoint, the broker
 they need, one-line errors for what cannot work.  Live: a broker and two ``coach-live engine
---engine NAME`` processes over TCP with CurveZMQ keys (the broker's ZeroMQ I/O thread on
-``SCHED_BATCH``, the engines' not), four performers streaming real CMU
+--engine NAME`` processes over TCP with CurveZMQ keys (the broker's and the engines' ZeroMQ I/O
+threads on ``SCHED_BATCH``), four performers streaming real CMU
 learner windows through the broker: each engine receives exactly its performers' frames (``a1``
 never sees ``a10``'s, whose topic it prefixes), and each performer's feedback equals the offline
 comparison bit for bit.
@@ -155,10 +155,10 @@ control = "{ctl_b}"
             assert proc.poll() is None, stop(proc)
         for pid in learners:                 # the engines' subscriptions reached the driver through the broker
             wait_for(lambda: driver.wait_subscribed(f"frame/{pid}\x00", 0.05), 30)
-        if hasattr(os, "SCHED_BATCH"):   # the broker's I/O thread defers to busy threads, the engines' do not
-            assert _io_thread_policies(broker.pid) == {os.SCHED_BATCH}
-            for proc in engines.values():    # as they were started (this process's policy)
-                assert _io_thread_policies(proc.pid) == {os.sched_getscheduler(0)}
+        if hasattr(os, "SCHED_BATCH"):   # the broker's and the engines' I/O threads defer to busy threads
+            assert os.sched_getscheduler(0) != os.SCHED_BATCH   # (so a process's own policy cannot pass for it)
+            for proc in (broker, *engines.values()):
+                assert _io_thread_policies(proc.pid) == {os.SCHED_BATCH}
         seen: set[str] = set()
         wait_for(lambda: _statuses(viewer, seen) >= {"engine-a", "engine-b"}, 30)   # the viewer's reached both
         streams = {pid: list(cmu_learner(k).frames(pid)) for pid, k in learners.items()}

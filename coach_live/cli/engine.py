@@ -51,8 +51,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_session_config(args.config)
     spec = cfg.engine_named(args.engine)
     config = _engine_config(cfg, args.lag)
+    from ..runtime.bus import defer_io_threads
     from ..runtime.engine_proc import EngineProcess
 
+    defer_io_threads()  # before the engine's sockets: its sends stop handing its core to ZeroMQ
     frames, feedback, connect_frames, connect_feedback = _meeting_points(cfg, args)
     stop = stop_on_signals()
     engine = EngineProcess(

@@ -46,19 +46,23 @@ def context() -> zmq.Context:
 def defer_io_threads() -> bool:
     """Let this process's ZeroMQ I/O threads wait for a free core instead of preempting the caller.
 
-    For processes that publish or forward at their own pace: drivers, replay, the broker (their
-    CLI commands call it).  Every ``send`` to an idle pipe wakes the I/O thread; as an ordinary
-    thread it preempts the sending thread on its own core, and where the cores are shared with
-    other busy processes the sender may then not get its core back for a scheduler tick (4 ms):
-    that made the NatNet driver's p99 added latency 4.8 ms for 0.5 ms of work.  A
+    For every process that publishes or forwards: drivers, replay, the broker and the engine
+    (their CLI commands call it).  Every ``send`` to an idle pipe wakes the I/O thread; as an
+    ordinary thread it preempts the sending thread on its own core, and where the cores are
+    shared with other busy processes the sender may then not get its core back for a scheduler
+    tick (4 ms): that made the NatNet driver's p99 added latency 4.8 ms for 0.5 ms of work.  A
     ``SCHED_BATCH`` thread never preempts on wake-up, so the I/O thread runs on an idle core at
-    once, or right after the thread that woke it goes back to waiting, and then writes all that
-    was sent meanwhile in one go.  The broker (``team_bench.py`` 20 × 2 over tcp, three runs
-    alternating, 2-core VM): 0.29 → 0.21 cores, p99 210 → 18 ms (medians), p50 6.5 → 3.8 ms.
-    Not the engine: there the feedback of a tick's first frame would wait for its last
-    (``runtime_bench.py`` 240 Hz × 3: p50 0.80 → 1.06 ms for 9% less CPU).  Call it before the
-    process's first socket (the I/O threads start with it).  False where the platform has no
-    ``SCHED_BATCH`` (then nothing changes).
+    once, or right after the thread that woke it goes back to waiting, and then moves all that
+    piled up meanwhile in one go.  Measured on the 2-core VM, three runs alternating, medians:
+    - the broker (``team_bench.py`` 20 × 2 over tcp): 0.29 → 0.21 cores, p99 210 → 18 ms, p50
+      6.5 → 3.8 ms;
+    - the engine at team load (the same bench, the broker already batch): 220 → 194 µs of CPU
+      per frame, p50 3.18 → 2.92 ms, p99 9.2 → 7.2 ms; one engine now keeps up with 20
+      athletes (p99 8 ms, against 0.43 s saturated).  The price is at light load, where the
+      feedback of a tick's first frame waits until the tick's last frame is compared:
+      ``runtime_bench.py`` 240 Hz × 3 over ipc, p50 +0.1 to 0.3 ms (README, *Speed*).
+    Call it before the process's first socket (the I/O threads start with it).  False where the
+    platform has no ``SCHED_BATCH`` (then nothing changes).
     """
     policy = getattr(os, "SCHED_BATCH", None)
     if policy is None:
