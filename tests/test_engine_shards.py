@@ -155,7 +155,9 @@ control = "{ctl_b}"
             assert proc.poll() is None, stop(proc)
         for pid in learners:                 # the engines' subscriptions reached the driver through the broker
             wait_for(lambda: driver.wait_subscribed(f"frame/{pid}\x00", 0.05), 30)
-        if hasattr(os, "SCHED_BATCH"):   # the broker's and the engines' I/O threads defer to busy threads
+        # the broker's and the engines' I/O threads defer to busy threads (checked where this process,
+        # whose policy they would inherit, is not batch itself: under `chrt -b` the check proves nothing)
+        if hasattr(os, "SCHED_BATCH") and os.sched_getscheduler(0) != os.SCHED_BATCH:
             for proc in (broker, *engines.values()):
                 assert _io_thread_policies(proc.pid) == {os.SCHED_BATCH}
         seen: set[str] = set()

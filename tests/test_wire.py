@@ -117,13 +117,36 @@ def test_topic_ends_with_nul_so_prefixes_do_not_collide():
 def test_topics_are_remembered_within_a_bound_and_still_checked():
     """The encoders remember each stream's topic bytes: a bounded cache (a flood of names cannot
     grow it) that never lets a bad name through."""
-    for i in range(wire._MAX_TOPICS + 100):
-        assert wire.encode_end(f"q{i}").startswith(f"frame/q{i}\x00".encode())
-    assert len(wire._TOPICS) <= wire._MAX_TOPICS
-    assert wire.encode_end("q7", "feedback").startswith(b"feedback/q7\x00")   # the family is part of the key
-    for bad in ("", "a\x00b", "x" * 200):
-        with pytest.raises(ValueError, match="bad topic name"):
-            wire.encode_end(bad)
+    saved = dict(wire._TOPICS)
+    wire._TOPICS.clear()
+    try:
+        assert wire.encode_end("q0").startswith(b"frame/q0\x00")
+        assert wire._TOPICS == {("frame", "q0"): b"frame/q0\x00"}          # remembered, by family and name
+        assert wire.encode_end("q0", "feedback").startswith(b"feedback/q0\x00")
+        for i in range(wire._MAX_TOPICS + 100):
+            assert wire.encode_end(f"q{i}").startswith(f"frame/q{i}\x00".encode())
+        assert len(wire._TOPICS) == wire._MAX_TOPICS                        # full, and no further
+        for bad in ("", "a\x00b", "x" * 200):
+            with pytest.raises(ValueError, match="bad topic name"):
+                wire.encode_end(bad)
+    finally:
+        wire._TOPICS.clear()
+        wire._TOPICS.update(saved)
+
+
+def test_the_arrows_kernel_refuses_a_layout_beyond_its_template():
+    """The compiled writer checks each arrow's place (numba does not check bounds): a layout that
+    would write past the template is a ValueError, never a write out of bounds."""
+    from coach_live import wire_kernels
+
+    template, starts = wire._arrow_layout(("a", "b"))
+    rows, shown = np.zeros((2, 3)), np.ones(2, bool)
+    assert len(wire_kernels.arrow_rows(template, starts, rows, rows, shown)) == len(template)
+    for bad in (starts + 1, np.array([starts[0], len(template) - 48]), np.array([-1, starts[1]])):
+        with pytest.raises(ValueError, match="beyond its template"):
+            wire_kernels.arrow_rows(template, bad, rows, rows, shown)
+    with pytest.raises(ValueError, match="another count"):
+        wire_kernels.arrow_rows(template, starts[:1], rows, rows, shown)
 
 
 def test_unknown_major_version_is_rejected_clearly():

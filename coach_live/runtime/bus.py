@@ -60,7 +60,7 @@ def defer_io_threads() -> bool:
       per frame, p50 3.18 → 2.92 ms, p99 9.2 → 7.2 ms; one engine now keeps up with 20
       athletes (p99 8 ms, against 0.43 s saturated).  The price is at light load, where the
       feedback of a tick's first frame waits until the tick's last frame is compared:
-      ``runtime_bench.py`` 240 Hz × 3 over ipc, p50 +0.1 to 0.3 ms (README, *Speed*).
+      ``runtime_bench.py`` 240 Hz × 3 over ipc, p50 +0.27 ms (× 1 unchanged; README, *Speed*).
     Call it before the process's first socket (the I/O threads start with it).  False where the
     platform has no ``SCHED_BATCH`` (then nothing changes).
     """
