@@ -22,7 +22,7 @@ import math
 import re
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from types import ModuleType
 from typing import Any, Sequence
 
@@ -61,6 +61,7 @@ _EVENT_KINDS = {"start": 0, "end": 1}
 _EVENT_KIND_NAMES = {v: k for k, v in _EVENT_KINDS.items()}
 _ARROW = struct.Struct("<6dB")
 _U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
 _F64 = struct.Struct("<d")
 #: the wire's array types: little-endian float64, int8 and bytes (on a little-endian host "<f8" is
 #: numpy's float64 itself, so native arrays pass :func:`_checked` without a copy)
@@ -482,6 +483,26 @@ def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
     return joints
 
 
+def _frame_body(buf: bytes | memoryview, at: int, name: str, seq: int, capture_ns: int,
+                joints: tuple[str, ...], source: str, estimated: int) -> Frame:
+    """The Frame whose time, positions, valid (and, when ``estimated``, estimated) flags start at
+    byte ``at`` of ``buf`` (the caller has checked that they are all there)."""
+    n = len(joints)
+    # positional, in _FRAME_FIELDS order (every frame: keywords cost 0.4 µs more)
+    return Frame(name, seq, _F64.unpack_from(buf, at)[0], capture_ns, joints,
+                 np.frombuffer(buf, _F8, 3 * n, at + 8).reshape(n, 3).astype(np.float64),
+                 np.frombuffer(buf, _U1, n, at + 8 + 24 * n).astype(bool), source,
+                 np.frombuffer(buf, _U1, n, at + 8 + 25 * n).astype(bool) if estimated else None)
+
+
+#: The first fields of :class:`Frame` and those of :class:`Message`, in the order the decoder
+#: passes them positionally: a change of either's field order must not go unnoticed.
+_FRAME_FIELDS = ("performer_id", "seq", "time_s", "capture_ns", "joints", "positions", "valid", "source", "estimated")
+_MESSAGE_FIELDS = ("kind", "topic", "body", "seq", "capture_ns", "send_ns", "source", "flags", "version", "size")
+assert tuple(f.name for f in fields(Frame))[:len(_FRAME_FIELDS)] == _FRAME_FIELDS, "_frame_body relies on this order"
+assert tuple(f.name for f in fields(Message)) == _MESSAGE_FIELDS, "decode's frame path relies on this order"
+
+
 def _read_event(r: _Reader, performer_id: str) -> RepetitionEvent:
     rep_id, kind, time_s, start_s, present, end_s, distance, score = r.unpack(_EVENT)
     if kind not in _EVENT_KIND_NAMES:
@@ -636,20 +657,28 @@ def decode(data: bytes) -> Message:
     expected = ("frame", "feedback") if kind == "end" else (kind,)
     if family not in expected or not name:
         raise DecodeError(f"{kind} message on topic '{topic}'; expected '{expected[0]}/<name>'")
-    payload = memoryview(data)[off + HEADER_SIZE:]
+    source_name = _SOURCE_NAMES.get(source, "unknown")
+    start, estimated = off + HEADER_SIZE, flags & FLAG_ESTIMATED
+    if (kind == "frame" and not flags & FLAG_JOINT_NAMES and len(data) - start == length
+            and length == 12 + (26 if estimated else 25) * count):
+        # a stream's usual frame: joints as a mask seen before, every size as the header says; read
+        # in place (5.2 against 8.2 µs through the reader, 21 joints, 2-core VM); anything else
+        # takes the reader, which names what is wrong
+        joints = _MASK_JOINTS.get(_U32.unpack_from(data, start)[0])
+        if joints is not None and len(joints) == count:
+            body = _frame_body(data, start + 4, name, seq, capture_ns, joints, source_name, estimated)
+            # positional, in _MESSAGE_FIELDS order
+            return Message(kind, topic, body, seq, capture_ns, send_ns, source_name, flags, (major, minor), len(data))
+    payload = memoryview(data)[start:]
     if len(payload) != length:
         raise DecodeError(f"message on '{topic}' has {len(payload)} payload bytes, header says {length}")
     r = _Reader(payload, f"{kind} message on '{topic}'")
-    source_name = _SOURCE_NAMES.get(source, "unknown")
     body: Any
     if kind == "frame":
         joints = _read_joints(r, flags, count)
-        n, estimated = len(joints), flags & FLAG_ESTIMATED
+        n = len(joints)
         rest = r.take(8 + 25 * n + (n if estimated else 0))  # time, positions, valid (, estimated): one check
-        body = Frame(performer_id=name, seq=seq, time_s=_F64.unpack_from(rest)[0], capture_ns=capture_ns,
-                     joints=joints, positions=np.frombuffer(rest, _F8, 3 * n, 8).reshape(n, 3).astype(np.float64),
-                     valid=np.frombuffer(rest, _U1, n, 8 + 24 * n).astype(bool), source=source_name,
-                     estimated=np.frombuffer(rest, _U1, n, 8 + 25 * n).astype(bool) if estimated else None)
+        body = _frame_body(rest, 0, name, seq, capture_ns, joints, source_name, estimated)
     elif kind == "feedback":
         joints = _read_joints(r, flags, count)
         n = len(joints)

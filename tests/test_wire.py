@@ -108,6 +108,45 @@ def test_event_status_hello_end_round_trip():
     assert wire.decode(wire.encode_end("p1", "feedback")).topic == "feedback/p1"
 
 
+@pytest.mark.parametrize("joints", [JOINTS, ("chest", "r_knee", "l_toe")])
+@pytest.mark.parametrize("estimated", [False, True])
+def test_a_frame_reads_the_same_in_place_as_through_the_reader(joints, estimated):
+    """A stream's first frame goes through the reader (its joint mask is new); the next ones,
+    with that mask remembered, are read in place: the same Frame and message to the bit, and a
+    damaged one still refused with the reader's words."""
+    saved = dict(wire._MASK_JOINTS)
+    wire._MASK_JOINTS.clear()
+    try:
+        data = wire.encode_frame(_frame(joints, estimated), send_ns=77)
+        first = wire.decode(data)                      # the reader: the mask is new
+        assert list(wire._MASK_JOINTS.values()) == [tuple(joints)]
+        again = wire.decode(data)                      # in place
+        for m in (first, again):
+            assert (m.kind, m.topic, m.seq, m.capture_ns, m.send_ns, m.source, m.flags, m.version, m.size) == \
+                   ("frame", "frame/athlete-2", 123456789, 987654321012, 77, "optical", first.flags,
+                    (wire.VERSION_MAJOR, wire.VERSION_MINOR), len(data))
+        a, b = first.body, again.body
+        assert (b.performer_id, b.seq, b.time_s, b.capture_ns, b.joints, b.source) == \
+               (a.performer_id, a.seq, a.time_s, a.capture_ns, a.joints, a.source)
+        for x, y in ((a.positions, b.positions), (a.valid, b.valid)) + (((a.estimated, b.estimated),) if estimated else ()):
+            assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes() and y.flags.writeable
+        assert b.estimated is None if not estimated else b.estimated is not None
+        _, off = wire.split(data)
+        wrong = bytearray(data)
+        struct.pack_into("<H", wrong, off + 10, len(joints) + 1)        # the header's joint count
+        with pytest.raises(DecodeError, match=rf"lists {len(joints)} joints but its header says {len(joints) + 1}"):
+            wire.decode(bytes(wrong))
+        longer = bytearray(wrong + bytes(26 if estimated else 25))     # ... and a payload of that many
+        struct.pack_into("<I", longer, off + wire.HEADER_SIZE - 4, len(longer) - off - wire.HEADER_SIZE)
+        with pytest.raises(DecodeError, match=rf"lists {len(joints)} joints but its header says {len(joints) + 1}"):
+            wire.decode(bytes(longer))
+        with pytest.raises(DecodeError, match="payload bytes, header says"):
+            wire.decode(data[:-1])                                       # cut short
+    finally:
+        wire._MASK_JOINTS.clear()
+        wire._MASK_JOINTS.update(saved)
+
+
 def test_topic_ends_with_nul_so_prefixes_do_not_collide():
     data = wire.encode_frame(_frame())
     assert data.startswith(b"frame/athlete-2\x00")
