@@ -165,7 +165,7 @@ def _joints_block_uncached(joints: tuple[str, ...]) -> tuple[bytes, int]:
             return struct.pack("<H", len(names)) + names, FLAG_JOINT_NAMES
         last = bit.bit_length() - 1
         mask |= bit
-    return struct.pack("<I", mask), 0
+    return _U32.pack(mask), 0
 
 
 def _arrow_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -469,7 +469,7 @@ def _read_joints(r: _Reader, flags: int, count: int) -> tuple[str, ...]:
         text = r.text()
         joints = tuple(text.split(",")) if text else ()
     else:
-        (mask,) = struct.unpack("<I", r.take(4))
+        (mask,) = _U32.unpack(r.take(4))
         if mask >> len(JOINTS):
             raise DecodeError(f"{r.what} joint mask {mask:#x} names joints beyond the {len(JOINTS)} "
                               f"known{_FORMAT_HINT}")
